@@ -1,0 +1,48 @@
+"""Column layout of the flat arrays shared by the numba kernels and the numpy reference.
+
+Bodies (grains first, then walls), indexed by integers into arrays of shape (nb, 3) whose
+columns are the degrees of freedom x, y, θ:
+
+    q     (nb, 3)  position of the centre of mass [m, m, rad]; for a wall, a point on its face
+    v     (nb, 3)  velocity [m/s, m/s, rad/s]
+    invm  (nb, 3)  inverse mass per degree of freedom [1/kg, 1/kg, 1/(kg·m²)]; 0 = not free
+                   (fixed, or moved at an imposed velocity that the contacts cannot change)
+    fext  (nb, 3)  constant external force [N, N, N·m] (gravity)
+
+Shapes:
+    kind   (nb,)    GRAIN (convex polygon) or WALL (half-plane)
+    voff   (nb+1,)  grain i's body-frame vertices are vbody[voff[i]:voff[i+1]] (CCW)
+    vbody  (nv, 2)  body-frame vertices [m]; walls have none
+    radius (nb,)    bounding radius about the centre of mass [m] (0 for walls)
+    wnorm  (nb, 2)  a wall's inward unit normal (pointing into the box), body frame
+    mat    (nb,)    material index into the friction table mu (nmat, nmat)
+
+Contacts, capacity C, one row per contact point:
+    cint (C, 4) int64   A, B (normal points from A to B; a wall is always A), FID (feature id),
+                        STATUS (OPEN, STICK, SLIDE)
+    cflt (C, NCF) f8    the columns below
+"""
+GRAIN = 0
+WALL = 1
+
+# cint columns
+A, B, FID, STATUS = 0, 1, 2, 3
+OPEN, STICK, SLIDE = 0, 1, 2
+
+# cflt columns
+NX, NY = 0, 1            # unit normal, from A to B; the tangent is t = (-NY, NX)
+GAP = 2                  # gap at the predicted configuration q_m [m] (negative = overlap)
+PX, PY = 3, 4            # contact point (world) [m]
+CNA, CTA, CNB, CTB = 5, 6, 7, 8   # lever-arm cross products r_A×n, r_A×t, r_B×n, r_B×t [m]
+WNN, WNT, WTT = 9, 10, 11          # Delassus block W = H^T M^-1 H of this contact [1/kg]
+MU = 12                  # friction coefficient of the pair
+RN, RT = 13, 14          # impulse (normal, tangential) [N·s]
+UN, UT = 15, 16          # local relative velocity after the last local solve [m/s]
+NCF = 17
+
+# feature ids: polygon–polygon ((ref edge·8 + incident edge)·2 + clip end); polygon–wall: vertex
+FID_BASE = 128           # every feature id is < FID_BASE
+
+# step statistics returned by the step kernel, one float array
+ST_NC, ST_NACT, ST_ITER, ST_CONV, ST_QDV, ST_QDVR, ST_MDVOR, ST_OVERLAP = range(8)
+NSTAT = 8

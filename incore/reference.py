@@ -1,0 +1,457 @@
+"""Reference backend: one Moreau–Jean step in plain numpy and plain Python.
+
+`reference.step` has the signature, in/out arrays and return value of `kernels.step` (layout in
+`layout.py`, maths in the `kernels` module docstring); `Simulation(..., backend="reference")`
+runs it. The same tests run on both backends (trackpy's wrapper / kernel / reference split).
+This is separate code, written for reading and not for speed: not a copy of the numba loops, not
+`.py_func`, no switching the JIT off.
+
+How it differs from the kernels, on purpose:
+
+    kinematics, vertex transform, free velocity,   vectorised numpy
+    lever arms and Delassus blocks (W = H M⁻¹ Hᵀ)
+    broad phase                                    all pairs, O(N²): bounding circles on a numpy
+                                                   distance matrix (the kernels use a cell grid)
+    narrow phase                                   Python per pair: the same Box2D reference-face
+                                                   clipping, feature ids, FLIP_TOL rule and
+                                                   midpoint placement as kernels.collide_*
+    local 2×2 solve                                the four candidates (open, stick, slide+,
+                                                   slide−) checked against the complementarity
+                                                   conditions, the first valid one taken
+    warm start                                     a dict keyed by (A, B, FID)
+    NLGS                                           a Python loop over the contacts, same 'Quad'
+                                                   norms and the same β shift of the gap
+
+Contact order. Gauss–Seidel results depend on the order of the contacts, so it matters when the
+two backends' trajectories are compared. The contact *set* is the backend-independent quantity
+(the tests compare it after sorting by (A, B, FID)). This backend puts the contacts in a
+canonical order, then sweeps them in that order:
+
+    1. polygon–polygon contacts by unordered pair (lower body index, higher), then FID;
+    2. polygon–wall contacts by (wall, grain), then by gap (deepest first), ties by FID.
+
+Within one pair this is also the kernels' order (clip ends lo, hi = FID base, base+1; a wall's
+two closest vertices, closest first) and walls come after polygon pairs in both. Only the order
+*between* polygon pairs differs: the kernels follow their cell-grid traversal. The two orders are
+the same when all grain centres fall in one grid cell (then the kernels visit pairs in
+(lower, higher) order too), so a single grain, or a few grains in a box of about one cell, give
+trajectories that agree to round-off; a larger packing agrees only to the NLGS tolerance.
+
+One deliberate difference in `solve_local`: at the edge of the Coulomb cone, stick and slide are
+the same point, and round-off can make both exact tests fail. The kernel then returns its
+frictionless fallback (r_t = 0); this backend accepts the slide candidate with a round-off
+allowance (`SLIDE_TOL`) and so returns the edge point. Off the edge both backends agree.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .layout import (A, B, CNA, CNB, CTA, CTB, FID, FID_BASE, GAP, GRAIN, MU, NX, NY, OPEN, PX,
+                     PY, RN, RT, SLIDE, STATUS, STICK, UN, UT, WALL, WNN, WNT, WTT, ST_CONV,
+                     ST_ITER, ST_MDVOR, ST_NACT, ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR)
+from .kernels import (FLIP_TOL, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT,
+                      P_OMEGA, P_T, P_THETA, P_TOL)
+
+STICK_DET = 1e-12    # stick candidate only when det W > STICK_DET · W_nn W_tt (as the kernel)
+CLIP_SPAN = 1e-12    # m: an incident edge shorter than this along the reference face is not clipped
+SLIDE_TOL = 1e-12    # relative round-off allowance on the sliding direction, s·u_t ≥ −SLIDE_TOL·|u|
+
+
+# ----------------------------------------------------------------------------- kinematics
+def predict_positions(q, v, h, theta, qm):
+    """q_m = q + (1−θ) h v."""
+    qm[:] = q + ((1.0 - theta) * h) * v
+
+
+def update_positions(qm, v, h, theta, q):
+    """q⁺ = q_m + θ h v⁺."""
+    q[:] = qm + (theta * h) * v
+
+
+def transform_vertices(qm, kind, voff, vbody, vworld):
+    """World coordinates of every grain vertex at qm: x = x_c + R(θ) x_body."""
+    owner = np.repeat(np.arange(len(kind)), np.diff(voff))     # body of every vertex
+    k = np.flatnonzero(kind[owner] == GRAIN)
+    x, y, theta = qm[owner[k], 0], qm[owner[k], 1], qm[owner[k], 2]
+    c, s = np.cos(theta), np.sin(theta)
+    vworld[k, 0] = x + c * vbody[k, 0] - s * vbody[k, 1]
+    vworld[k, 1] = y + s * vbody[k, 0] + c * vbody[k, 1]
+
+
+# ----------------------------------------------------------------------------- narrow phase
+# A contact point, as the narrow phase returns it:
+#     (a, b, fid, nx, ny, gap, px, py, mu)   normal from a to b, gap [m], point (px, py) [m]
+
+def _edges(poly):
+    """Edge vectors, lengths and outward unit normals of a CCW polygon (n, 2)."""
+    e = np.roll(poly, -1, axis=0) - poly
+    length = np.hypot(e[:, 0], e[:, 1])
+    normal = np.column_stack([e[:, 1], -e[:, 0]]) / length[:, None]
+    return e, length, normal
+
+
+def _max_separation(pa, pb):
+    """Separating-axis test: for every edge of pa the smallest distance of pb's vertices along
+    its outward normal; returns the largest of these and its edge (first one on a tie)."""
+    _, _, normal = _edges(pa)
+    d = ((pb[None, :, :] - pa[:, None, :]) * normal[:, None, :]).sum(axis=2)   # (edge, vertex)
+    sep = d.min(axis=1)
+    edge = int(np.argmax(sep))
+    return float(sep[edge]), edge
+
+
+def collide_polygons(ia, ib, pa, pb, margin, mu):
+    """Contact points of convex polygons ia, ib with world vertices pa, pb (CCW): Box2D's
+    reference-face clipping, as documented in kernels.collide_polygons.
+
+    1. Reference face: the edge of largest SAT separation over both polygons, on A unless B's
+       is larger by more than FLIP_TOL. Nothing if either separation exceeds the margin.
+    2. Incident face: the other polygon's edge whose outward normal is most anti-parallel.
+    3. Clip the incident edge to the reference edge's extent [0, length] along its tangent;
+       each clipped end closer than the margin becomes a point, placed midway between the
+       incident point and the reference face, FID = (ref edge·8 + incident edge)·2 + end
+       (end 0 at the lower abscissa). The normal points from the reference polygon to the other.
+    Returns a list of 0, 1 or 2 contact tuples.
+    """
+    sa, ea = _max_separation(pa, pb)
+    sb, eb = _max_separation(pb, pa)
+    if sa > margin or sb > margin:
+        return []
+    if sb > sa + FLIP_TOL:
+        ref, inc, iref, iinc, eref = pb, pa, ib, ia, eb
+    else:
+        ref, inc, iref, iinc, eref = pa, pb, ia, ib, ea
+    _, ref_len, ref_normal = _edges(ref)
+    n = ref_normal[eref]
+    tangent = np.array([-n[1], n[0]])          # along the reference edge v1 → v2
+    length = ref_len[eref]
+    v1 = ref[eref]
+
+    _, _, inc_normal = _edges(inc)
+    einc = int(np.argmin(inc_normal @ n))
+    i1, i2 = inc[einc], inc[(einc + 1) % len(inc)]
+    # an anti-parallel incident edge runs against the reference edge: i2 is at the lower abscissa
+    u_hi = float(tangent @ (i1 - v1))
+    u_lo = float(tangent @ (i2 - v1))
+    span = u_hi - u_lo
+    lo, hi = i2, i1
+    if span > CLIP_SPAN:
+        if u_lo < 0.0:
+            lo = i2 + ((0.0 - u_lo) / span) * (i1 - i2)
+        if u_hi > length:
+            hi = i2 + ((length - u_lo) / span) * (i1 - i2)
+
+    out = []
+    base = (eref * 8 + einc) * 2
+    for end, p in enumerate((lo, hi)):
+        gap = float(n @ (p - v1))
+        if gap < margin:
+            point = p - 0.5 * gap * n
+            out.append((iref, iinc, base + end, float(n[0]), float(n[1]), gap,
+                        float(point[0]), float(point[1]), mu))
+    return out
+
+
+def collide_wall(iw, ig, wall_point, wall_normal, poly, margin, mu):
+    """Contact points of grain ig (world vertices poly) with the half-plane wall iw: its two
+    vertices closest to the face (closest first; the lower index on a tie), when closer than
+    the margin. FID = vertex index; normal = the wall's inward normal."""
+    n = wall_normal
+    gap = n[0] * (poly[:, 0] - wall_point[0]) + n[1] * (poly[:, 1] - wall_point[1])
+    out = []
+    for k in np.argsort(gap, kind="stable")[:2]:
+        if gap[k] < margin:
+            point = poly[k] - 0.5 * gap[k] * n
+            out.append((iw, ig, int(k), float(n[0]), float(n[1]), float(gap[k]),
+                        float(point[0]), float(point[1]), mu))
+    return out
+
+
+# ----------------------------------------------------------------------------- broad phase
+def _canonical_key(contact, kind):
+    """Sort key of a contact tuple: polygon pairs first by unordered pair, then FID; then wall
+    contacts by (wall, grain, gap, FID). See the module docstring."""
+    a, b, fid, _, _, gap = contact[:6]
+    if kind[a] == WALL:
+        return (1, a, b, gap, fid)
+    return (0, min(a, b), max(a, b), 0.0, fid)
+
+
+def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt):
+    """All contact points at configuration qm, written to cint/cflt in canonical order (see the
+    module docstring); returns their number, which may exceed the capacity (then only the first
+    rows are written).
+
+    Broad phase: every pair of grains whose bounding circles come closer than the margin,
+    |x_i − x_j| < r_i + r_j + margin (numpy distance matrix, O(N²)), and every grain whose centre
+    is closer than r_i + margin to a wall face. Friction: mutab[mat[lower index], mat[higher]].
+    """
+    grains = np.flatnonzero(kind == GRAIN)
+    walls = np.flatnonzero(kind == WALL)
+    poly = {i: vworld[voff[i]: voff[i + 1]] for i in grains}
+    contacts = []
+
+    x = qm[grains, :2]
+    d = x[None, :, :] - x[:, None, :]
+    dist2 = d[:, :, 0] * d[:, :, 0] + d[:, :, 1] * d[:, :, 1]
+    reach = radius[grains][:, None] + radius[grains][None, :] + margin
+    near = np.triu(dist2 < reach * reach, k=1)
+    for p, r in zip(*np.nonzero(near)):
+        i, j = int(grains[p]), int(grains[r])
+        contacts += collide_polygons(i, j, poly[i], poly[j], margin, mutab[mat[i], mat[j]])
+
+    for w in walls:
+        n = wnorm[w]
+        dist = n[0] * (x[:, 0] - qm[w, 0]) + n[1] * (x[:, 1] - qm[w, 1])
+        for i in grains[dist < radius[grains] + margin]:
+            contacts += collide_wall(int(w), int(i), qm[w, :2], n, poly[i], margin,
+                                     mutab[mat[w], mat[i]])
+
+    contacts.sort(key=lambda c: _canonical_key(c, kind))
+    cap = cint.shape[0]
+    for row, (a, b, fid, nx, ny, gap, px, py, mu) in enumerate(contacts[:cap]):
+        cint[row, [A, B, FID, STATUS]] = (a, b, fid, OPEN)
+        cflt[row, [NX, NY, GAP, PX, PY, MU]] = (nx, ny, gap, px, py, mu)
+    return len(contacts)
+
+
+# ----------------------------------------------------------------------------- local problem
+def _jacobians(cflt, nc):
+    """H_A, H_B of every contact, shape (nc, 2, 3), from its normal and lever-arm columns:
+    u = (u_n, u_t) = H_A v_A + H_B v_B with
+
+        H_B = [[n_x, n_y, r_B×n], [t_x, t_y, r_B×t]],   H_A = −[[n_x, n_y, r_A×n], [t_x, t_y, r_A×t]]
+
+    (t = (−n_y, n_x), r the arm from the body's centre to the contact point)."""
+    n = cflt[:nc, [NX, NY]]
+    t = np.column_stack([-n[:, 1], n[:, 0]])
+
+    def rows(cross_n, cross_t):
+        return np.stack([np.column_stack([n, cross_n]), np.column_stack([t, cross_t])], axis=1)
+
+    return -rows(cflt[:nc, CNA], cflt[:nc, CTA]), rows(cflt[:nc, CNB], cflt[:nc, CTB])
+
+
+def build_local_problem(qm, invm, cint, cflt, nc):
+    """Lever-arm cross products r×n, r×t of both bodies and the Delassus block
+    W_αα = H_A M_A⁻¹ H_Aᵀ + H_B M_B⁻¹ H_Bᵀ of every contact."""
+    a, b = cint[:nc, A], cint[:nc, B]
+    n = cflt[:nc, [NX, NY]]
+    t = np.column_stack([-n[:, 1], n[:, 0]])
+    p = cflt[:nc, [PX, PY]]
+    for body, cn, ct in ((a, CNA, CTA), (b, CNB, CTB)):
+        arm = p - qm[body, :2]
+        cflt[:nc, cn] = arm[:, 0] * n[:, 1] - arm[:, 1] * n[:, 0]
+        cflt[:nc, ct] = arm[:, 0] * t[:, 1] - arm[:, 1] * t[:, 0]
+    ha, hb = _jacobians(cflt, nc)
+    w = (np.einsum("cik,ck,cjk->cij", ha, invm[a], ha)
+         + np.einsum("cik,ck,cjk->cij", hb, invm[b], hb))
+    cflt[:nc, WNN], cflt[:nc, WNT], cflt[:nc, WTT] = w[:, 0, 0], w[:, 0, 1], w[:, 1, 1]
+
+
+def drive_force(t, fmean, famp, omega):
+    """f(t) = (fmax+fmin)/2 − (fmax−fmin)/2 · sin(ω t) [N], compressive, on the driven wall."""
+    return fmean - famp * math.sin(omega * t)
+
+
+def free_velocity(v, invm, fext, h, driven, fdrive):
+    """v_free = v + h M⁻¹ F; F = fext plus fdrive [N] along +x on body `driven` (none if < 0)."""
+    force = fext.copy()
+    if driven >= 0:
+        force[driven, 0] += fdrive
+    v += h * invm * force
+
+
+def _impulse_velocities(invm, cint, cflt, nc, rn, rt):
+    """Δv = M⁻¹ Hᵀ r for impulses (rn, rt) on contacts 0..nc−1, summed per body."""
+    a, b = cint[:nc, A], cint[:nc, B]
+    # world impulse on B, P = r_n n + r_t t; on A, −P; angular impulse r × P
+    nx, ny = cflt[:nc, NX], cflt[:nc, NY]
+    imp_b = np.column_stack([nx * rn - ny * rt, ny * rn + nx * rt,
+                             cflt[:nc, CNB] * rn + cflt[:nc, CTB] * rt])
+    imp_a = -np.column_stack([imp_b[:, 0], imp_b[:, 1],
+                              cflt[:nc, CNA] * rn + cflt[:nc, CTA] * rt])
+    dv = np.zeros_like(invm)
+    np.add.at(dv, a, imp_a)
+    np.add.at(dv, b, imp_b)
+    return invm * dv
+
+
+def _decode_key(key, nb):
+    """(A, B, FID) of a warm-start key (A·nb + B)·FID_BASE + FID (kernels.contact_key)."""
+    pair, fid = divmod(int(key), FID_BASE)
+    a, b = divmod(pair, nb)
+    return a, b, fid
+
+
+def warm_start(v, invm, cint, cflt, nc, wkeys, wr, nw):
+    """r_α ← last step's impulse on the same (A, B, FID), 0 if none; v += M⁻¹ H r."""
+    nb = v.shape[0]
+    memory = {_decode_key(k, nb): (r[0], r[1]) for k, r in zip(wkeys[:nw], wr[:nw])}
+    for c in range(nc):
+        cflt[c, RN], cflt[c, RT] = memory.get((cint[c, A], cint[c, B], cint[c, FID]), (0.0, 0.0))
+    v += _impulse_velocities(invm, cint, cflt, nc, cflt[:nc, RN], cflt[:nc, RT])
+
+
+# ----------------------------------------------------------------------------- local solve
+def solve_local(wnn, wnt, wtt, mu, bn, bt):
+    """Exact solution of the 2D Signorini–Coulomb problem u = W r + b,
+
+        0 ≤ r_n ⊥ u_n ≥ 0,   |r_t| ≤ μ r_n,   u_t ≠ 0 ⇒ r_t = −μ r_n sign(u_t),
+
+    by enumeration: each candidate satisfies some of the conditions by construction and is
+    checked against the rest; the first valid one is returned as (r_n, r_t, status).
+
+        open    r = 0                   valid if u_n = b_n ≥ 0
+        stick   u = 0, r = −W⁻¹ b       valid if r_n > 0 and |r_t| ≤ μ r_n
+        slide+  u_n = 0, r_t = −μ r_n   valid if r_n > 0 and u_t ≥ 0
+        slide−  u_n = 0, r_t = +μ r_n   valid if r_n > 0 and u_t ≤ 0
+
+    For W symmetric positive definite one of them is valid (at most one slide, unless μ = 0
+    when both are the same). The slide test allows SLIDE_TOL of round-off (see module docstring).
+    """
+    if bn >= 0.0:
+        return 0.0, 0.0, OPEN
+    det = wnn * wtt - wnt * wnt
+    if det > STICK_DET * wnn * wtt:
+        rn = (wnt * bt - wtt * bn) / det
+        rt = (wnt * bn - wnn * bt) / det
+        if rn > 0.0 and abs(rt) <= mu * rn:
+            return rn, rt, STICK
+    for s in (1.0, -1.0):             # u_t has the sign of s, r_t = −s μ r_n
+        den = wnn - s * mu * wnt      # from u_n = W_nn r_n + W_nt r_t + b_n = 0
+        if den <= 0.0:
+            continue                  # r_n > 0 impossible
+        rn = -bn / den
+        rt = -s * mu * rn
+        ut = wnt * rn + wtt * rt + bt
+        if s * ut >= -SLIDE_TOL * (abs(wnt * rn) + abs(wtt * rt) + abs(bt)):
+            return rn, rt, SLIDE
+    raise ArithmeticError(f"no solution of the local problem: W = [[{wnn}, {wnt}], [{wnt}, {wtt}]],"
+                          f" mu = {mu}, b = ({bn}, {bt}); W not positive definite?")
+
+
+# ----------------------------------------------------------------------------- NLGS
+def nlgs(v, invm, cint, cflt, nc, h, theta, beta, tol, max_iter, stats):
+    """Nonlinear Gauss–Seidel over the contacts in their order, until 'Quad' convergence or
+    max_iter sweeps (norms in the kernels module docstring). Contact α solves
+    ũ = W_αα r + b_α + (s(g)/(θh), 0), with b_α = u_α − W_αα r_α read from the current body
+    velocities, s(g) = g if g > 0 else β g. Writes RN, RT, UN, UT, STATUS, the stats; returns
+    True when converged."""
+    ha, hb = (x.tolist() for x in _jacobians(cflt, nc))
+    a_of, b_of = cint[:nc, A].tolist(), cint[:nc, B].tolist()
+    w = cflt[:nc, [WNN, WNT, WTT]].tolist()
+    mu = cflt[:nc, MU].tolist()
+    r = cflt[:nc, [RN, RT]].tolist()
+    gap = cflt[:nc, GAP].tolist()
+    shift = [(g if g > 0.0 else beta * g) / (theta * h) for g in gap]
+    vel = v.tolist()                 # body velocities, carry Σ M⁻¹ Hᵀ r
+    im = invm.tolist()
+    status = [OPEN] * nc
+
+    def local_velocity(c):
+        va, vb = vel[a_of[c]], vel[b_of[c]]
+        return [sum(ha[c][i][k] * va[k] + hb[c][i][k] * vb[k] for k in range(3)) for i in (0, 1)]
+
+    def push(c, dr):
+        for body, hh in ((a_of[c], ha[c]), (b_of[c], hb[c])):
+            for k in range(3):
+                vel[body][k] += im[body][k] * (hh[0][k] * dr[0] + hh[1][k] * dr[1])
+
+    u = [local_velocity(c) for c in range(nc)]
+    it, converged = 0, nc == 0
+    qdv = qdvr = mdvor = 0.0
+    nact = 0
+    while not converged and it < max_iter:
+        it += 1
+        sum_dv2 = sum_wr2 = sum_dv2r2 = sum_wrr = sum_rdv = 0.0
+        nact = 0
+        for c in range(nc):
+            (wnn, wnt, wtt), r_old = w[c], r[c]
+            u_now = local_velocity(c)
+            bn = u_now[0] - (wnn * r_old[0] + wnt * r_old[1])
+            bt = u_now[1] - (wnt * r_old[0] + wtt * r_old[1])
+            rn, rt, status[c] = solve_local(wnn, wnt, wtt, mu[c], bn + shift[c], bt)
+            push(c, (rn - r_old[0], rt - r_old[1]))
+            r[c] = [rn, rt]
+            wr = (wnn * rn + wnt * rt, wnt * rn + wtt * rt)
+            u_new = [wr[0] + bn, wr[1] + bt]
+            dv = (u_new[0] - u[c][0], u_new[1] - u[c][1])
+            u[c] = u_new
+            if rn > 0.0:
+                nact += 1
+                dv2 = dv[0] ** 2 + dv[1] ** 2
+                sum_dv2 += dv2
+                sum_wr2 += wr[0] ** 2 + wr[1] ** 2
+                sum_dv2r2 += dv2 * (rn ** 2 + rt ** 2)
+                sum_wrr += wr[0] * rn + wr[1] * rt
+                sum_rdv += rn * dv[0] + rt * dv[1]
+        if nact == 0:
+            converged = True
+            qdv = qdvr = mdvor = 0.0
+            break
+        quad_wr = math.sqrt(sum_wr2 / nact)
+        mean_wrr = sum_wrr / nact
+        qdv = math.sqrt(sum_dv2 / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
+        qdvr = math.sqrt(sum_dv2r2 / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
+        mdvor = abs(sum_rdv) / (sum_wrr * tol) if sum_wrr > 0.0 else 0.0
+        converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0
+
+    v[:] = vel
+    if nc:
+        cflt[:nc, [RN, RT]] = r
+        cflt[:nc, [UN, UT]] = u
+        if it:
+            cint[:nc, STATUS] = status
+    stats[ST_ITER], stats[ST_CONV] = it, float(converged)
+    stats[ST_QDV], stats[ST_QDVR], stats[ST_MDVOR] = qdv, qdvr, mdvor
+    stats[ST_NACT] = nact
+    return converged
+
+
+# ----------------------------------------------------------------------------- bookkeeping
+def store_impulses(cint, cflt, nc, nb, wkeys, wr):
+    """Keep key(A, B, FID) → (r_n, r_t) of this step, sorted by key; returns their number."""
+    keys = (cint[:nc, A] * nb + cint[:nc, B]) * FID_BASE + cint[:nc, FID]
+    order = np.argsort(keys)
+    wkeys[:nc] = keys[order]
+    wr[:nc] = cflt[:nc, [RN, RT]][order]
+    return nc
+
+
+def contact_reactions(cint, cflt, nc, react):
+    """react[i] = Σ of the contact impulses (x, y) on body i over the step [N·s]."""
+    n = cflt[:nc, [NX, NY]]
+    t = np.column_stack([-n[:, 1], n[:, 0]])
+    p = cflt[:nc, RN, None] * n + cflt[:nc, RT, None] * t      # impulse on B
+    react[:] = 0.0
+    np.add.at(react, cint[:nc, B], p)
+    np.add.at(react, cint[:nc, A], -p)
+
+
+# ----------------------------------------------------------------------------- the step
+def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
+         qm, vworld, cint, cflt, wkeys, wr, wcount, react, stats):
+    """One Moreau–Jean step from t = par[P_T], as kernels.step; returns the number of contacts,
+    or −n when the contact arrays (capacity) were too small for the n contacts (nothing is
+    advanced then)."""
+    h, theta, margin = par[P_H], par[P_THETA], par[P_MARGIN]
+    predict_positions(q, v, h, theta, qm)
+    transform_vertices(qm, kind, voff, vbody, vworld)
+    nc = detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt)
+    if nc > cint.shape[0]:
+        return -nc
+    build_local_problem(qm, invm, cint, cflt, nc)
+    fdrive = -drive_force(par[P_T] + theta * h, par[P_FMEAN], par[P_FAMP], par[P_OMEGA])
+    free_velocity(v, invm, fext, h, int(par[P_DRIVEN]), fdrive)
+    warm_start(v, invm, cint, cflt, nc, wkeys, wr, int(wcount[0]))
+    nlgs(v, invm, cint, cflt, nc, h, theta, par[P_BETA], par[P_TOL], int(par[P_MAXIT]), stats)
+    update_positions(qm, v, h, theta, q)
+    wcount[0] = store_impulses(cint, cflt, nc, q.shape[0], wkeys, wr)
+    contact_reactions(cint, cflt, nc, react)
+    stats[ST_NC] = nc
+    stats[ST_OVERLAP] = float((-cflt[:nc, GAP]).max(initial=0.0))
+    par[P_T] += h
+    return nc

@@ -1,0 +1,197 @@
+"""One driven run written as a run directory (the contract in ../shared/DESIGN.md).
+
+    params.json      every resolved parameter (SI), engine, version, seed
+    sample.json      the prepared packing the run started from
+    timeseries.csv   one row per recorded step (columns: box.COLUMNS)
+    snapshots.npz    grain states and contact forces at chosen instants
+    run.json         what the run cost: wall time, steps, unconverged steps
+    DONE             written last
+
+Every file is written to a temporary name and renamed, so no file is ever half-written. While
+the run goes, `checkpoint.npz` (the whole state: positions, velocities, warm-start impulses,
+rows so far) is refreshed every `checkpoint_every` wall-clock seconds; a run started again on a
+folder with a checkpoint of the same parameters continues from it and gives the same numbers
+as an uninterrupted run.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .box import COLUMNS, COLUMN_DOC, Recorder, RunParams, build_run
+
+ENGINE = "incore"
+
+
+class RunDirError(ValueError):
+    """The output folder cannot take this run."""
+
+
+def atomic_write(path: Path, write, mode="w"):
+    """Write a file through a temporary sibling and os.replace (atomic on POSIX)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode) as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_json(path, obj):
+    atomic_write(path, lambda fh: json.dump(obj, fh, indent=1, sort_keys=True))
+
+
+def params_record(run: RunParams, sample: dict, sample_path=None) -> dict:
+    return {"engine": ENGINE, "version": __version__, "seed": run.seed,
+            "params": dataclasses.asdict(run), "n_grains": len(sample["grains"]),
+            "total_mass": float(sum(g["mass"] for g in sample["grains"])),
+            "box_width": float(sample["box"]["width"]), "lid_y": float(sample["box"]["height"]),
+            "sample_source": str(sample_path) if sample_path else f"prepared, seed {sample.get('seed')}",
+            "columns": COLUMN_DOC, "units": "SI; forces per metre of thickness"}
+
+
+def check_out(out: Path, record: dict) -> str:
+    """'new', 'resume' or 'done' for this output folder, or RunDirError."""
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"output path exists and is not a directory: {out}")
+    if not out.exists() or not any(out.iterdir()):
+        return "new"
+    p = out / "params.json"
+    if not p.exists():
+        raise RunDirError(f"output folder {out} is not empty and holds no run")
+    try:
+        old = json.loads(p.read_text())
+    except json.JSONDecodeError:
+        raise RunDirError(f"output folder {out} has an unreadable params.json") from None
+    if old.get("params") != record["params"] or old.get("engine") != ENGINE:
+        raise RunDirError(f"output folder {out} holds a run with other parameters")
+    return "done" if (out / "DONE").exists() else "resume"
+
+
+def _save_snapshots(path, snaps):
+    def write(fh):
+        counts = [len(s["contacts"]["a"]) for s in snaps]
+        off = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        cat = lambda k: (np.concatenate([s["contacts"][k] for s in snaps]) if snaps else np.zeros(0))
+        dt = snaps[0]["dt"] if snaps else 1.0
+        np.savez(fh, t=np.array([s["t"] for s in snaps]),
+                 q=np.array([s["q"] for s in snaps]), v=np.array([s["v"] for s in snaps]),
+                 wall_x=np.array([s["wall_x"] for s in snaps]), contact_offset=off,
+                 a=cat("a"), b=cat("b"), px=cat("px"), py=cat("py"), nx=cat("nx"),
+                 ny=cat("ny"), fn=cat("rn") / dt, ft=cat("rt") / dt, status=cat("status"))
+    atomic_write(path, write, mode="wb")
+
+
+def execute(sample: dict, run: RunParams, out, sample_path=None, progress=None,
+            checkpoint_every: float = 30.0, backend: str = "numba") -> dict:
+    """Run the driven box and write the run directory `out`. Returns run.json's content.
+
+    progress: optional callable(steps_done, steps_total) called every 50 steps."""
+    out = Path(out)
+    run.validate()
+    record = params_record(run, sample, sample_path)
+    state = check_out(out, record)
+    if state == "done":
+        return json.loads((out / "run.json").read_text())
+    sim = build_run(sample, run, backend=backend)
+    rec = Recorder(sim, sample, run)
+    rows, snaps = [], []
+    snap_dt = run.snapshot_interval
+    n_steps = run.n_steps
+    ckpt = out / "checkpoint.npz"
+    resumed = False
+    if state == "resume" and ckpt.exists():
+        with np.load(ckpt, allow_pickle=False) as z:
+            sim.q[:], sim.v[:], sim.par[:] = z["q"], z["v"], z["par"]
+            n = int(z["wcount"][0])
+            sim._alloc(max(sim.cint.shape[0], n))
+            sim.wkeys[:n], sim.wr[:n], sim.wcount[:] = z["wkeys"], z["wr"], z["wcount"]
+            sim.steps, sim.unconverged_steps = int(z["steps"]), int(z["unconverged"])
+            rows = [list(r) for r in z["rows"]]
+            snaps = json.loads(str(z["snaps"]))
+            for s in snaps:
+                s["q"], s["v"] = np.asarray(s["q"]), np.asarray(s["v"])
+                s["contacts"] = {k: np.asarray(v) for k, v in s["contacts"].items()}
+        resumed = True
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "params.json", record)
+        write_json(out / "sample.json", sample)
+        rows.append(_initial_row(rec))
+        snaps.append(_snap(rec, sim))
+    t_wall = time.perf_counter()
+    last_ckpt = t_wall
+    next_snap = (len(snaps)) * snap_dt
+    while sim.steps < n_steps:
+        sim.step()
+        if sim.steps % run.stride == 0 or sim.steps == n_steps:
+            rows.append(rec.row())
+        if sim.t >= next_snap - 0.5 * sim.dt:
+            snaps.append(_snap(rec, sim))
+            next_snap += snap_dt
+        if progress and sim.steps % 50 == 0:
+            progress(sim.steps, n_steps)
+        if time.perf_counter() - last_ckpt > checkpoint_every:
+            _checkpoint(ckpt, sim, rows, snaps)
+            last_ckpt = time.perf_counter()
+    wall = time.perf_counter() - t_wall
+    atomic_write(out / "timeseries.csv", lambda fh: _write_csv(fh, rows))
+    _save_snapshots(out / "snapshots.npz", snaps)
+    info = {"engine": ENGINE, "version": __version__, "steps": sim.steps,
+            "unconverged_steps": sim.unconverged_steps, "wall_time_s": wall,
+            "resumed": resumed, "snapshots": len(snaps)}
+    write_json(out / "run.json", info)
+    atomic_write(out / "DONE", lambda fh: fh.write(time.strftime("%Y-%m-%dT%H:%M:%S\n")))
+    if ckpt.exists():
+        ckpt.unlink()
+    return info
+
+
+def _initial_row(rec: Recorder) -> list:
+    """The row at t = 0, before the first step: the forces over a step are not known yet (NaN)."""
+    row = rec.row()
+    for k in ("f_g", "p", "f_floor", "f_lid"):
+        row[COLUMNS.index(k)] = float("nan")
+    return row
+
+
+def _snap(rec, sim):
+    s = rec.snapshot()
+    s["dt"] = sim.dt
+    return s
+
+
+INT_COLUMNS = {"n_contacts", "n_active", "iterations", "converged"}
+
+
+def _write_csv(fh, rows):
+    """Floats with repr (shortest round-trip), counts as integers."""
+    is_int = [c in INT_COLUMNS for c in COLUMNS]
+    fh.write(",".join(COLUMNS) + "\n")
+    for r in rows:
+        fh.write(",".join(str(int(x)) if k else repr(float(x)) for x, k in zip(r, is_int)) + "\n")
+
+
+def _checkpoint(path, sim, rows, snaps):
+    n = int(sim.wcount[0])
+    js = json.dumps([{"t": s["t"], "q": s["q"].tolist(), "v": s["v"].tolist(), "dt": s["dt"],
+                      "wall_x": s["wall_x"],
+                      "contacts": {k: v.tolist() for k, v in s["contacts"].items()}} for s in snaps])
+    atomic_write(path, lambda fh: np.savez(fh, q=sim.q, v=sim.v, par=sim.par,
+                                           wkeys=sim.wkeys[:n], wr=sim.wr[:n], wcount=sim.wcount,
+                                           steps=sim.steps, unconverged=sim.unconverged_steps,
+                                           rows=np.array(rows, float), snaps=np.array(js)),
+                 mode="wb")

@@ -1,0 +1,280 @@
+"""The mechanical system as flat arrays, and the time stepper that drives the kernels.
+
+Wrapper / kernel / reference (as trackpy does it): `Simulation` validates and preallocates,
+`kernels.step` (numba) or `reference.step` (plain numpy + Python) does the work on arrays, and
+the same tests run on both backends.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kernels, reference
+from .layout import GRAIN, NCF, NSTAT, WALL, ST_CONV
+from .kernels import (NPAR, P_BETA, P_SLOP, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_OMEGA, P_T,
+                      P_THETA, P_TOL)
+
+# Materials (index into the friction table).
+MAT_GRAIN, MAT_HWALL, MAT_VWALL = 0, 1, 2
+
+# Degree-of-freedom controls of a wall.
+FIXED, IMPOSED, FREE = "fixed", "imposed", "free"
+
+
+@dataclass(frozen=True)
+class SolverParams:
+    """Numerical parameters of the Moreau–Jean / NLGS solver."""
+    dt: float = 2.5e-4          # s, time step h (the paper's)
+    theta: float = 0.5          # θ of the θ-method, in (0, 1]
+    tol: float = 1.666e-4       # 'Quad' tolerance of NLGS (LMGC90's usual value)
+    max_iter: int = 2000        # sweeps per step before a step is counted as not converged
+    margin: float = 1.0e-3      # m, contacts are detected up to this gap (speculative)
+    beta: float = 0.05          # fraction of a predicted overlap removed per step, in [0, θ)
+    slop: float = 5.0e-7        # m, overlaps below this get no correction velocity
+
+    def validate(self):
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {self.dt}")
+        if not (0.0 < self.theta <= 1.0):
+            raise ValueError(f"theta must lie in (0, 1], got {self.theta}")
+        if not (np.isfinite(self.tol) and self.tol > 0):
+            raise ValueError(f"tol must be positive, got {self.tol}")
+        if int(self.max_iter) < 1:
+            raise ValueError(f"max_iter must be at least 1, got {self.max_iter}")
+        if not (0.0 <= self.beta < self.theta):
+            raise ValueError(f"beta must lie in [0, theta), got {self.beta}")
+        if not (np.isfinite(self.slop) and self.slop >= 0):
+            raise ValueError(f"slop must be a length >= 0, got {self.slop}")
+        if not (np.isfinite(self.margin) and self.margin > 0):
+            raise ValueError(f"margin must be positive, got {self.margin}")
+
+
+@dataclass(frozen=True)
+class Friction:
+    """Coulomb coefficients per material pair (the paper's values by default)."""
+    grain_grain: float = 0.4
+    grain_hwall: float = 0.4    # floor and lid
+    grain_vwall: float = 0.0    # left wall and the driven wall D
+
+    def table(self) -> np.ndarray:
+        for name, val in vars(self).items():
+            if not (np.isfinite(val) and val >= 0):
+                raise ValueError(f"friction {name} must be a number >= 0, got {val}")
+        t = np.zeros((3, 3))
+        t[MAT_GRAIN, MAT_GRAIN] = self.grain_grain
+        t[MAT_GRAIN, MAT_HWALL] = t[MAT_HWALL, MAT_GRAIN] = self.grain_hwall
+        t[MAT_GRAIN, MAT_VWALL] = t[MAT_VWALL, MAT_GRAIN] = self.grain_vwall
+        return t
+
+
+@dataclass
+class Wall:
+    """A rigid half-plane: a point on its face, its inward unit normal, and per-DOF control.
+
+    control[k] for k in (x, y, θ) is FIXED, IMPOSED (velocity[k] is kept) or FREE (moves under
+    the contacts and applied forces with `mass`)."""
+    name: str
+    point: tuple
+    normal: tuple
+    material: int
+    control: tuple = (FIXED, FIXED, FIXED)
+    velocity: tuple = (0.0, 0.0, 0.0)
+    mass: float = np.inf
+
+
+@dataclass
+class Grain:
+    verts: np.ndarray        # (n, 2) body frame, CCW, centroid at origin
+    x: float
+    y: float
+    theta: float
+    mass: float              # kg (per metre of thickness)
+    inertia: float           # kg·m
+
+
+@dataclass
+class Drive:
+    """Harmonic compressive force on a wall, pushing it along −x:
+    f(t) = (fmax + fmin)/2 − (fmax − fmin)/2 · sin(2π ν t)."""
+    body: int = -1
+    fmax: float = 0.0
+    fmin: float = 0.0
+    nu: float = 1.0
+
+    def force(self, t):
+        return 0.5 * (self.fmax + self.fmin) - 0.5 * (self.fmax - self.fmin) * np.sin(2 * np.pi * self.nu * t)
+
+
+class Simulation:
+    """Grains (indices 0..n_grains−1) then walls, stepped by Moreau–Jean with NLGS.
+
+    State after each `step()`: q, v (body arrays), t, the contacts (`contacts()`), the per-body
+    contact impulses `react`, and the step's statistics `stats` (layout.ST_*)."""
+
+    def __init__(self, grains: list[Grain], walls: list[Wall], gravity=(0.0, -9.81),
+                 friction: Friction = Friction(), params: SolverParams = SolverParams(),
+                 drive: Drive | None = None, backend: str = "numba", t0: float = 0.0):
+        params.validate()
+        if backend not in ("numba", "reference"):
+            raise ValueError(f"unknown backend {backend!r}")
+        self.backend = backend
+        self._step = kernels.step if backend == "numba" else reference.step
+        self.params = params
+        self.n_grains = len(grains)
+        self.walls = list(walls)
+        self.wall_index = {w.name: self.n_grains + k for k, w in enumerate(walls)}
+        nb = self.n_grains + len(walls)
+        self.q = np.zeros((nb, 3))
+        self.v = np.zeros((nb, 3))
+        self.invm = np.zeros((nb, 3))
+        self.mass = np.zeros(nb)
+        self.inertia = np.zeros(nb)
+        self.fext = np.zeros((nb, 3))
+        self.kind = np.zeros(nb, np.int64)
+        self.mat = np.zeros(nb, np.int64)
+        self.radius = np.zeros(nb)
+        self.wnorm = np.zeros((nb, 2))
+        counts = [len(g.verts) for g in grains] + [0] * len(walls)
+        self.voff = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.vbody = (np.concatenate([np.asarray(g.verts, float) for g in grains])
+                      if grains else np.zeros((0, 2)))
+        g = np.asarray(gravity, float)
+        for i, gr in enumerate(grains):
+            if not (gr.mass > 0 and gr.inertia > 0):
+                raise ValueError(f"grain {i}: mass and inertia must be positive")
+            self.q[i] = (gr.x, gr.y, gr.theta)
+            self.kind[i] = GRAIN
+            self.mat[i] = MAT_GRAIN
+            self.mass[i], self.inertia[i] = gr.mass, gr.inertia
+            self.invm[i] = (1 / gr.mass, 1 / gr.mass, 1 / gr.inertia)
+            self.fext[i, :2] = gr.mass * g
+            self.radius[i] = np.sqrt((np.asarray(gr.verts) ** 2).sum(axis=1)).max()
+        for k, w in enumerate(walls):
+            i = self.n_grains + k
+            n = np.asarray(w.normal, float)
+            self.q[i, :2] = w.point
+            self.kind[i] = WALL
+            self.mat[i] = w.material
+            self.wnorm[i] = n / np.linalg.norm(n)
+            self.mass[i] = w.mass
+            for d in range(3):
+                if w.control[d] == FREE:
+                    if not (np.isfinite(w.mass) and w.mass > 0):
+                        raise ValueError(f"wall {w.name}: a free DOF needs a positive mass")
+                    self.invm[i, d] = 1.0 / w.mass
+                elif w.control[d] == IMPOSED:
+                    self.v[i, d] = w.velocity[d]
+                elif w.control[d] != FIXED:
+                    raise ValueError(f"wall {w.name}: unknown control {w.control[d]!r}")
+        if walls and any(w.control[2] == FREE for w in walls):
+            raise ValueError("walls do not rotate: θ must be fixed or imposed")
+        self.mutab = friction.table()
+        self.friction = friction
+        self.gravity = g
+        self.drive = drive or Drive()
+        self.par = np.zeros(NPAR)
+        self.par[P_H] = params.dt
+        self.par[P_THETA] = params.theta
+        self.par[P_TOL] = params.tol
+        self.par[P_MAXIT] = params.max_iter
+        self.par[P_MARGIN] = params.margin
+        self.par[P_BETA] = params.beta
+        self.par[P_SLOP] = params.slop
+        self.par[P_T] = t0
+        self.set_drive(self.drive)
+        self.qm = np.zeros_like(self.q)
+        self.vworld = np.zeros_like(self.vbody)
+        self._alloc(max(64, 8 * nb))
+        self.react = np.zeros((nb, 2))
+        self.stats = np.zeros(NSTAT)
+        self.nc = 0
+        self.steps = 0
+        self.unconverged_steps = 0
+
+    # -- set-up -----------------------------------------------------------------------------
+    def _alloc(self, cap):
+        old = getattr(self, "cint", None)
+        self.cint = np.zeros((cap, 4), np.int64)
+        self.cflt = np.zeros((cap, NCF))
+        wkeys = np.zeros(cap, np.int64)
+        wr = np.zeros((cap, 2))
+        if old is not None:   # keep the warm-start memory
+            n = int(self.wcount[0])
+            wkeys[:n] = self.wkeys[:n]
+            wr[:n] = self.wr[:n]
+        else:
+            self.wcount = np.zeros(1, np.int64)
+        self.wkeys, self.wr = wkeys, wr
+
+    def set_drive(self, drive: Drive):
+        self.drive = drive
+        self.par[P_DRIVEN] = drive.body
+        self.par[P_FMEAN] = 0.5 * (drive.fmax + drive.fmin)
+        self.par[P_FAMP] = 0.5 * (drive.fmax - drive.fmin)
+        self.par[P_OMEGA] = 2 * np.pi * drive.nu
+
+    def set_wall_control(self, name, dof, control, velocity=0.0, mass=None):
+        """Change one degree of freedom of a wall: FIXED, IMPOSED (with velocity) or FREE."""
+        i = self.wall_index[name]
+        if control == FREE:
+            m = self.mass[i] if mass is None else mass
+            self.mass[i] = m
+            self.invm[i, dof] = 1.0 / m
+        else:
+            self.invm[i, dof] = 0.0
+            self.v[i, dof] = velocity if control == IMPOSED else 0.0
+
+    def set_gravity(self, gravity):
+        self.gravity = np.asarray(gravity, float)
+        self.fext[: self.n_grains, :2] = self.mass[: self.n_grains, None] * self.gravity
+
+    # -- stepping ---------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        return float(self.par[P_T])
+
+    @property
+    def dt(self) -> float:
+        return float(self.par[P_H])
+
+    def step(self) -> np.ndarray:
+        """Advance one time step; returns the statistics array (layout.ST_*)."""
+        while True:
+            nc = self._step(self.q, self.v, self.invm, self.fext, self.kind, self.mat, self.voff,
+                            self.vbody, self.radius, self.wnorm, self.mutab, self.par, self.qm,
+                            self.vworld, self.cint, self.cflt, self.wkeys, self.wr, self.wcount,
+                            self.react, self.stats)
+            if nc >= 0:
+                break
+            self._alloc(2 * max(-nc, self.cint.shape[0]))   # contacts did not fit: retry
+        self.nc = nc
+        self.steps += 1
+        if self.stats[ST_CONV] == 0.0:
+            self.unconverged_steps += 1
+        return self.stats
+
+    # -- views ------------------------------------------------------------------------------
+    def contacts(self) -> dict:
+        """The current contacts as named arrays (copies)."""
+        from . import layout as L
+        n = self.nc
+        ci, cf = self.cint[:n], self.cflt[:n]
+        return {"a": ci[:, L.A].copy(), "b": ci[:, L.B].copy(), "fid": ci[:, L.FID].copy(),
+                "status": ci[:, L.STATUS].copy(), "nx": cf[:, L.NX].copy(),
+                "ny": cf[:, L.NY].copy(), "gap": cf[:, L.GAP].copy(), "px": cf[:, L.PX].copy(),
+                "py": cf[:, L.PY].copy(), "mu": cf[:, L.MU].copy(), "rn": cf[:, L.RN].copy(),
+                "rt": cf[:, L.RT].copy(), "un": cf[:, L.UN].copy(), "ut": cf[:, L.UT].copy()}
+
+    def grain_speed(self) -> np.ndarray:
+        """Speed of every grain's centre of mass (m/s)."""
+        return np.hypot(self.v[: self.n_grains, 0], self.v[: self.n_grains, 1])
+
+    def wall_force(self, name) -> np.ndarray:
+        """Mean contact force (x, y) on a wall over the last step [N]."""
+        return self.react[self.wall_index[name]] / self.dt
+
+    def world_vertices(self, i) -> np.ndarray:
+        c, s = np.cos(self.q[i, 2]), np.sin(self.q[i, 2])
+        vb = self.vbody[self.voff[i]: self.voff[i + 1]]
+        return self.q[i, :2] + vb @ np.array([[c, s], [-s, c]])
