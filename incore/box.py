@@ -25,7 +25,7 @@ import numpy as np
 from . import __version__
 from .geometry import (DEFAULT_DENSITY, PAPER_DIAMETERS, make_grains, mass_properties,
                        solid_fraction)
-from .layout import ST_CONV, ST_ITER, ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR, ST_MDVOR
+from .layout import FID_BASE, ST_CONV, ST_ITER, ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR, ST_MDVOR
 from .system import (FIXED, FREE, IMPOSED, MAT_GRAIN, MAT_HWALL, MAT_VWALL, Drive, Friction,
                      Grain, Simulation, SolverParams, Wall)
 
@@ -73,6 +73,7 @@ class RunParams:
     theta: float = 0.5
     tol: float = 1.666e-4
     max_iter: int = 2000
+    min_iter: int = 50           # NLGS sweeps before the first convergence check
     margin: float = 1.0e-3       # m
     beta: float = 0.05           # fraction of an overlap removed per step
     slop: float = 5.0e-7         # m, overlaps below this are not corrected
@@ -93,7 +94,7 @@ class RunParams:
                 raise ValueError(f"{name} must be a finite number >= 0, got {val!r}")
         if self.fmin > self.fmax:
             raise ValueError(f"fmin ({self.fmin}) must not exceed fmax ({self.fmax})")
-        for name in ("stride", "max_iter", "seed"):
+        for name in ("stride", "max_iter", "min_iter", "seed"):
             val = getattr(self, name)
             if not isinstance(val, int) or isinstance(val, bool) or val < (0 if name == "seed" else 1):
                 raise ValueError(f"{name} must be an integer >= {0 if name == 'seed' else 1}, got {val!r}")
@@ -103,6 +104,7 @@ class RunParams:
 
     def solver(self) -> SolverParams:
         return SolverParams(dt=self.dt, theta=self.theta, tol=self.tol, max_iter=self.max_iter,
+                            min_iter=self.min_iter,
                             margin=self.margin, beta=self.beta, slop=self.slop)
 
     def friction(self) -> Friction:
@@ -246,9 +248,38 @@ def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams 
         "phi_top": grain_area / (cfg.width * top),
         "phi_box": grain_area / (cfg.width * float(sim.q[lid, 1])),
         "total_mass": float(sim.mass[: sim.n_grains].sum()),
+        "impulses": impulses_record(sim),
         "log": log,
     }
     return sample
+
+
+def impulses_record(sim: Simulation) -> dict:
+    """The packing's force network at the end of preparation: contact impulses (N·s over one
+    step) by body pair and feature id, so that a run starts warm from the settled state."""
+    n = int(sim.wcount[0])
+    keys = sim.wkeys[:n]
+    nb = sim.q.shape[0]
+    pair, fid = np.divmod(keys, FID_BASE)
+    a, b = np.divmod(pair, nb)
+    return {"a": a.tolist(), "b": b.tolist(), "fid": fid.tolist(),
+            "rn": sim.wr[:n, 0].tolist(), "rt": sim.wr[:n, 1].tolist(), "dt": sim.dt}
+
+
+def load_impulses(sim: Simulation, rec: dict):
+    """Warm-start memory from impulses_record (rescaled to this time step)."""
+    nb = sim.q.shape[0]
+    keys = (np.asarray(rec["a"], np.int64) * nb + np.asarray(rec["b"], np.int64)) * FID_BASE \
+        + np.asarray(rec["fid"], np.int64)
+    order = np.argsort(keys)
+    n = len(keys)
+    if n > sim.cint.shape[0]:
+        sim._alloc(n)
+    scale = sim.dt / float(rec.get("dt", sim.dt))
+    sim.wkeys[:n] = keys[order]
+    sim.wr[:n, 0] = np.asarray(rec["rn"], float)[order] * scale
+    sim.wr[:n, 1] = np.asarray(rec["rt"], float)[order] * scale
+    sim.wcount[0] = n
 
 
 # --------------------------------------------------------------------------- samples
@@ -343,6 +374,8 @@ def build_run(sample: dict, run: RunParams, backend: str = "numba") -> Simulatio
     sim = Simulation(grains, walls, gravity=(0.0, -run.g), friction=run.friction(),
                      params=run.solver(), backend=backend)
     sim.set_drive(Drive(body=sim.wall_index["right"], fmax=run.fmax, fmin=run.fmin, nu=run.nu))
+    if "impulses" in sample:
+        load_impulses(sim, sample["impulses"])
     return sim
 
 

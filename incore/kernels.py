@@ -46,8 +46,8 @@ from .layout import (A, B, CNA, CNB, CTA, CTB, FID, FID_BASE, GAP, GRAIN, MU, NC
                      ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR)
 
 # Parameter vector of a step (floats), filled by the Python wrapper.
-P_H, P_THETA, P_TOL, P_MAXIT, P_MARGIN, P_T, P_FMEAN, P_FAMP, P_OMEGA, P_DRIVEN, P_BETA, P_SLOP = range(12)
-NPAR = 12
+P_H, P_THETA, P_TOL, P_MAXIT, P_MARGIN, P_T, P_FMEAN, P_FAMP, P_OMEGA, P_DRIVEN, P_BETA, P_SLOP, P_MINIT = range(13)
+NPAR = 13
 
 FLIP_TOL = 1.0e-6   # m: prefer polygon A as reference unless B separates by more (stable ids)
 
@@ -457,7 +457,7 @@ def solve_local(wnn, wnt, wtt, mu, bn, bt):
 
 
 @njit(cache=True)
-def nlgs(v, invm, cint, cflt, nc, h, theta, beta, slop, tol, max_iter, stats):
+def nlgs(v, invm, cint, cflt, nc, h, theta, beta, slop, tol, min_iter, max_iter, stats):
     """Nonlinear Gauss–Seidel over the contacts until 'Quad' convergence or max_iter sweeps.
 
     Body velocities carry Σ M⁻¹ H r, so each local solve reads its u from them (O(1) per
@@ -516,15 +516,15 @@ def nlgs(v, invm, cint, cflt, nc, h, theta, beta, slop, tol, max_iter, stats):
                 s_wrr += wrn * rn + wrt * rt
                 s_dvor += rn * dvn + rt * dvt
         if nact == 0:
-            converged = True
             qdv = qdvr = mdvor = 0.0
-            break
+            converged = it >= min_iter
+            continue
         quad_wr = math.sqrt(s_wrwr / nact)
         mean_wrr = s_wrr / nact
         qdv = math.sqrt(s_dvdv / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
         qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
         mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
-        converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0
+        converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0
     stats[ST_QDV] = qdv
@@ -588,7 +588,8 @@ def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
     fdrive = -drive_force(par[P_T] + theta * h, par[P_FMEAN], par[P_FAMP], par[P_OMEGA])
     free_velocity(v, invm, fext, h, int(par[P_DRIVEN]), fdrive)
     warm_start(v, invm, cint, cflt, nc, wkeys, wr, wcount[0])
-    nlgs(v, invm, cint, cflt, nc, h, theta, par[P_BETA], par[P_SLOP], par[P_TOL], int(par[P_MAXIT]), stats)
+    nlgs(v, invm, cint, cflt, nc, h, theta, par[P_BETA], par[P_SLOP], par[P_TOL], int(par[P_MINIT]),
+         int(par[P_MAXIT]), stats)
     update_positions(qm, v, h, theta, q)
     wcount[0] = store_impulses(cint, cflt, nc, q.shape[0], wkeys, wr)
     contact_reactions(cint, cflt, nc, react)

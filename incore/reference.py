@@ -20,7 +20,7 @@ How it differs from the kernels, on purpose:
                                                    conditions, the first valid one taken
     warm start                                     a dict keyed by (A, B, FID)
     NLGS                                           a Python loop over the contacts, same 'Quad'
-                                                   norms and the same β shift of the gap
+                                                   norms and the same β / slop shift of the gap
 
 Contact order. Gauss–Seidel results depend on the order of the contacts, so it matters when the
 two backends' trajectories are compared. The contact *set* is the backend-independent quantity
@@ -37,10 +37,20 @@ the same when all grain centres fall in one grid cell (then the kernels visit pa
 (lower, higher) order too), so a single grain, or a few grains in a box of about one cell, give
 trajectories that agree to round-off; a larger packing agrees only to the NLGS tolerance.
 
-One deliberate difference in `solve_local`: at the edge of the Coulomb cone, stick and slide are
-the same point, and round-off can make both exact tests fail. The kernel then returns its
-frictionless fallback (r_t = 0); this backend accepts the slide candidate with a round-off
-allowance (`SLIDE_TOL`) and so returns the edge point. Off the edge both backends agree.
+Measured (tests/test_reference.py): the contact sets agree to ~1e-16 m; a square dropped on a
+floor and three grains in one cell follow the kernels' trajectories to ~1e-14 m; a settled pile
+of 12 grains (several cells, so different sweep orders) agrees to ~3e-8 m over 200 steps at the
+default tol = 1.7e-4 and to ~1e-12 m at tol = 1e-8: the difference is the NLGS residual.
+
+Deliberate differences:
+  * `solve_local` at the edge of the Coulomb cone, where stick and slide are the same point and
+    round-off can fail both exact tests: the kernel then returns its frictionless fallback
+    (r_t = 0, which breaks Coulomb's law); this backend accepts the slide candidate within a
+    round-off allowance (`SLIDE_TOL`) and returns the edge point. Off the edge they agree.
+  * a local problem with no solution (W not positive definite, NaN input) raises
+    ArithmeticError here instead of returning the kernel's fallback.
+Shared limits: FID packs (edge·8 + edge), so polygons need at most 8 vertices; wall normals are
+world directions.
 """
 from __future__ import annotations
 
@@ -52,11 +62,11 @@ from .layout import (A, B, CNA, CNB, CTA, CTB, FID, FID_BASE, GAP, GRAIN, MU, NX
                      PY, RN, RT, SLIDE, STATUS, STICK, UN, UT, WALL, WNN, WNT, WTT, ST_CONV,
                      ST_ITER, ST_MDVOR, ST_NACT, ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR)
 from .kernels import (FLIP_TOL, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT,
-                      P_OMEGA, P_T, P_THETA, P_TOL)
+                      P_MINIT, P_OMEGA, P_SLOP, P_T, P_THETA, P_TOL)
 
 STICK_DET = 1e-12    # stick candidate only when det W > STICK_DET · W_nn W_tt (as the kernel)
 CLIP_SPAN = 1e-12    # m: an incident edge shorter than this along the reference face is not clipped
-SLIDE_TOL = 1e-12    # relative round-off allowance on the sliding direction, s·u_t ≥ −SLIDE_TOL·|u|
+SLIDE_TOL = 1e-12    # round-off allowance of the slide test, relative to the terms of u_t
 
 
 # ----------------------------------------------------------------------------- kinematics
@@ -85,17 +95,16 @@ def transform_vertices(qm, kind, voff, vbody, vworld):
 #     (a, b, fid, nx, ny, gap, px, py, mu)   normal from a to b, gap [m], point (px, py) [m]
 
 def _edges(poly):
-    """Edge vectors, lengths and outward unit normals of a CCW polygon (n, 2)."""
+    """Lengths and outward unit normals of the edges v_i → v_i+1 of a CCW polygon (n, 2)."""
     e = np.roll(poly, -1, axis=0) - poly
     length = np.hypot(e[:, 0], e[:, 1])
-    normal = np.column_stack([e[:, 1], -e[:, 0]]) / length[:, None]
-    return e, length, normal
+    return length, np.column_stack([e[:, 1], -e[:, 0]]) / length[:, None]
 
 
 def _max_separation(pa, pb):
     """Separating-axis test: for every edge of pa the smallest distance of pb's vertices along
     its outward normal; returns the largest of these and its edge (first one on a tie)."""
-    _, _, normal = _edges(pa)
+    _, normal = _edges(pa)
     d = ((pb[None, :, :] - pa[:, None, :]) * normal[:, None, :]).sum(axis=2)   # (edge, vertex)
     sep = d.min(axis=1)
     edge = int(np.argmax(sep))
@@ -123,13 +132,13 @@ def collide_polygons(ia, ib, pa, pb, margin, mu):
         ref, inc, iref, iinc, eref = pb, pa, ib, ia, eb
     else:
         ref, inc, iref, iinc, eref = pa, pb, ia, ib, ea
-    _, ref_len, ref_normal = _edges(ref)
+    ref_len, ref_normal = _edges(ref)
     n = ref_normal[eref]
     tangent = np.array([-n[1], n[0]])          # along the reference edge v1 → v2
     length = ref_len[eref]
     v1 = ref[eref]
 
-    _, _, inc_normal = _edges(inc)
+    _, inc_normal = _edges(inc)
     einc = int(np.argmin(inc_normal @ n))
     i1, i2 = inc[einc], inc[(einc + 1) % len(inc)]
     # an anti-parallel incident edge runs against the reference edge: i2 is at the lower abscissa
@@ -157,7 +166,8 @@ def collide_polygons(ia, ib, pa, pb, margin, mu):
 def collide_wall(iw, ig, wall_point, wall_normal, poly, margin, mu):
     """Contact points of grain ig (world vertices poly) with the half-plane wall iw: its two
     vertices closest to the face (closest first; the lower index on a tie), when closer than
-    the margin. FID = vertex index; normal = the wall's inward normal."""
+    the margin. FID = vertex index; normal = the wall's inward normal, taken as a world
+    direction (walls do not turn with q[w, θ]; the kernel does the same)."""
     n = wall_normal
     gap = n[0] * (poly[:, 0] - wall_point[0]) + n[1] * (poly[:, 1] - wall_point[1])
     out = []
@@ -198,8 +208,8 @@ def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, c
     dist2 = d[:, :, 0] * d[:, :, 0] + d[:, :, 1] * d[:, :, 1]
     reach = radius[grains][:, None] + radius[grains][None, :] + margin
     near = np.triu(dist2 < reach * reach, k=1)
-    for p, r in zip(*np.nonzero(near)):
-        i, j = int(grains[p]), int(grains[r])
+    for k, l in zip(*np.nonzero(near)):
+        i, j = int(grains[k]), int(grains[l])
         contacts += collide_polygons(i, j, poly[i], poly[j], margin, mutab[mat[i], mat[j]])
 
     for w in walls:
@@ -287,7 +297,7 @@ def _decode_key(key, nb):
 
 
 def warm_start(v, invm, cint, cflt, nc, wkeys, wr, nw):
-    """r_α ← last step's impulse on the same (A, B, FID), 0 if none; v += M⁻¹ H r."""
+    """r_α ← last step's impulse on the same (A, B, FID), 0 if none; v += M⁻¹ Hᵀ r."""
     nb = v.shape[0]
     memory = {_decode_key(k, nb): (r[0], r[1]) for k, r in zip(wkeys[:nw], wr[:nw])}
     for c in range(nc):
@@ -334,19 +344,40 @@ def solve_local(wnn, wnt, wtt, mu, bn, bt):
 
 
 # ----------------------------------------------------------------------------- NLGS
-def nlgs(v, invm, cint, cflt, nc, h, theta, beta, tol, max_iter, stats):
-    """Nonlinear Gauss–Seidel over the contacts in their order, until 'Quad' convergence or
-    max_iter sweeps (norms in the kernels module docstring). Contact α solves
+def _gap_shift(g, beta, slop):
+    """s(g) [m]: the part of the predicted gap g the step closes (see nlgs)."""
+    if g > 0.0:
+        return g
+    if g > -slop:
+        return 0.0
+    return beta * (g + slop)
+
+
+def nlgs(v, invm, cint, cflt, nc, h, theta, beta, slop, tol, min_iter, max_iter, stats):
+    """Nonlinear Gauss–Seidel over the contacts in their order, at least min_iter and at most
+    max_iter sweeps, until 'Quad' convergence. Over the contacts active in a sweep (r_n > 0, N of them), ΔV the change of
+    a contact's local velocity over the sweep and WR = W_αα r:
+
+        QuadDV = √(Σ|ΔV|²/N) / (√(Σ|WR|²/N) · tol),  QuadDVR = √(Σ|ΔV|²|R|²/N) / (Σ WR·R/N · tol),
+        MeanDVoR = |Σ R·ΔV| / (Σ WR·R · tol);        converged when all three are below 1
+                                                     (or when no contact is active).
+
+    Contact α solves
     ũ = W_αα r + b_α + (s(g)/(θh), 0), with b_α = u_α − W_αα r_α read from the current body
-    velocities, s(g) = g if g > 0 else β g. Writes RN, RT, UN, UT, STATUS, the stats; returns
-    True when converged."""
+    velocities and the gap shift
+
+        s(g) = g             if g > 0          (stop exactly at contact)
+               0             if −slop < g ≤ 0  (round-off overlaps left alone)
+               β (g + slop)  if g ≤ −slop      (remove the fraction β of a deeper overlap)
+
+    Writes RN, RT, UN, UT, STATUS and the stats; returns True when converged."""
     ha, hb = (x.tolist() for x in _jacobians(cflt, nc))
     a_of, b_of = cint[:nc, A].tolist(), cint[:nc, B].tolist()
     w = cflt[:nc, [WNN, WNT, WTT]].tolist()
     mu = cflt[:nc, MU].tolist()
     r = cflt[:nc, [RN, RT]].tolist()
     gap = cflt[:nc, GAP].tolist()
-    shift = [(g if g > 0.0 else beta * g) / (theta * h) for g in gap]
+    shift = [_gap_shift(g, beta, slop) / (theta * h) for g in gap]
     vel = v.tolist()                 # body velocities, carry Σ M⁻¹ Hᵀ r
     im = invm.tolist()
     status = [OPEN] * nc
@@ -389,15 +420,15 @@ def nlgs(v, invm, cint, cflt, nc, h, theta, beta, tol, max_iter, stats):
                 sum_wrr += wr[0] * rn + wr[1] * rt
                 sum_rdv += rn * dv[0] + rt * dv[1]
         if nact == 0:
-            converged = True
             qdv = qdvr = mdvor = 0.0
-            break
+            converged = it >= min_iter
+            continue
         quad_wr = math.sqrt(sum_wr2 / nact)
         mean_wrr = sum_wrr / nact
         qdv = math.sqrt(sum_dv2 / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
         qdvr = math.sqrt(sum_dv2r2 / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
         mdvor = abs(sum_rdv) / (sum_wrr * tol) if sum_wrr > 0.0 else 0.0
-        converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0
+        converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
 
     v[:] = vel
     if nc:
@@ -447,7 +478,8 @@ def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
     fdrive = -drive_force(par[P_T] + theta * h, par[P_FMEAN], par[P_FAMP], par[P_OMEGA])
     free_velocity(v, invm, fext, h, int(par[P_DRIVEN]), fdrive)
     warm_start(v, invm, cint, cflt, nc, wkeys, wr, int(wcount[0]))
-    nlgs(v, invm, cint, cflt, nc, h, theta, par[P_BETA], par[P_TOL], int(par[P_MAXIT]), stats)
+    nlgs(v, invm, cint, cflt, nc, h, theta, par[P_BETA], par[P_SLOP], par[P_TOL],
+         int(par[P_MINIT]), int(par[P_MAXIT]), stats)
     update_positions(qm, v, h, theta, q)
     wcount[0] = store_impulses(cint, cflt, nc, q.shape[0], wkeys, wr)
     contact_reactions(cint, cflt, nc, react)

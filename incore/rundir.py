@@ -43,6 +43,7 @@ def atomic_write(path: Path, write, mode="w"):
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)       # mkstemp makes 0600 files
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -63,11 +64,21 @@ def params_record(run: RunParams, sample: dict, sample_path=None) -> dict:
             "columns": COLUMN_DOC, "units": "SI; forces per metre of thickness"}
 
 
+def check_parent(out: Path):
+    """RunDirError if `out` cannot be created because an existing ancestor is not a directory."""
+    anc = next((p for p in Path(out).absolute().parents if p.exists()), None)
+    if anc is not None and not anc.is_dir():
+        raise RunDirError(f"output path {out} lies under {anc}, which is not a directory")
+
+
 def check_out(out: Path, record: dict) -> str:
     """'new', 'resume' or 'done' for this output folder, or RunDirError."""
     if out.exists() and not out.is_dir():
         raise RunDirError(f"output path exists and is not a directory: {out}")
-    if not out.exists() or not any(out.iterdir()):
+    if not out.exists():
+        check_parent(out)
+        return "new"
+    if not any(out.iterdir()):
         return "new"
     p = out / "params.json"
     if not p.exists():

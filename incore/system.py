@@ -12,7 +12,7 @@ import numpy as np
 
 from . import kernels, reference
 from .layout import GRAIN, NCF, NSTAT, WALL, ST_CONV
-from .kernels import (NPAR, P_BETA, P_SLOP, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_OMEGA, P_T,
+from .kernels import (NPAR, P_BETA, P_MINIT, P_SLOP, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_OMEGA, P_T,
                       P_THETA, P_TOL)
 
 # Materials (index into the friction table).
@@ -29,6 +29,7 @@ class SolverParams:
     theta: float = 0.5          # θ of the θ-method, in (0, 1]
     tol: float = 1.666e-4       # 'Quad' tolerance of NLGS (LMGC90's usual value)
     max_iter: int = 2000        # sweeps per step before a step is counted as not converged
+    min_iter: int = 50          # sweeps per step before convergence is checked (LMGC90 gs_it1)
     margin: float = 1.0e-3      # m, contacts are detected up to this gap (speculative)
     beta: float = 0.05          # fraction of a predicted overlap removed per step, in [0, θ)
     slop: float = 5.0e-7        # m, overlaps below this get no correction velocity
@@ -40,6 +41,8 @@ class SolverParams:
             raise ValueError(f"theta must lie in (0, 1], got {self.theta}")
         if not (np.isfinite(self.tol) and self.tol > 0):
             raise ValueError(f"tol must be positive, got {self.tol}")
+        if not (1 <= int(self.min_iter) <= int(self.max_iter)):
+            raise ValueError(f"min_iter must lie in [1, max_iter], got {self.min_iter}")
         if int(self.max_iter) < 1:
             raise ValueError(f"max_iter must be at least 1, got {self.max_iter}")
         if not (0.0 <= self.beta < self.theta):
@@ -178,6 +181,7 @@ class Simulation:
         self.par[P_THETA] = params.theta
         self.par[P_TOL] = params.tol
         self.par[P_MAXIT] = params.max_iter
+        self.par[P_MINIT] = params.min_iter
         self.par[P_MARGIN] = params.margin
         self.par[P_BETA] = params.beta
         self.par[P_SLOP] = params.slop

@@ -1,0 +1,1 @@
+"""studies: analysis, study definitions, the runner, figures and the `vibro` command line."""

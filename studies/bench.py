@@ -1,0 +1,77 @@
+"""`vibro bench`: the solver's speed on the paper's box (ν = 5 Hz, fmax = 2e4 N), as figures.
+
+Times are wall-clock per step (perf_counter_ns around each step; medians, since a shared
+machine is noisy). `ns_per_contact_sweep` divides the whole step time by the contact updates
+(contacts × sweeps) of the step, so it also carries detection and bookkeeping: an upper bound
+of the cost of one local solve.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from importlib import resources
+
+import numpy as np
+
+from incore.box import RunParams, build_run, validate_sample
+
+FIRST_STEP = """
+import json, sys, time
+t0 = time.perf_counter()
+from importlib import resources
+from incore.box import RunParams, build_run
+sample = json.loads(resources.files("incore").joinpath("data/paper_box_seed0.json").read_text())
+sim = build_run(sample, RunParams())
+sim.step()
+print(time.perf_counter() - t0)
+"""
+
+
+def packaged_sample() -> dict:
+    text = resources.files("incore").joinpath("data/paper_box_seed0.json").read_text()
+    return validate_sample(json.loads(text))
+
+
+def first_step_seconds() -> float:
+    """Wall time of a fresh process from start of import to the end of its first step."""
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", FIRST_STEP], capture_output=True, text=True,
+                         check=True)
+    inner = float(out.stdout.strip().splitlines()[-1])
+    return inner, time.perf_counter() - t0
+
+
+def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
+          fmax: float = 2.0e4) -> dict:
+    sample = sample or packaged_sample()
+    run = RunParams(nu=nu, fmax=fmax, duration=duration)
+    first_inner, first_total = first_step_seconds()   # also fills the compilation cache
+    sim = build_run(sample, run)
+    n = run.n_steps
+    t_ns = np.zeros(n)
+    nc = np.zeros(n)
+    it = np.zeros(n)
+    conv = np.zeros(n)
+    for k in range(n):
+        t0 = time.perf_counter_ns()
+        st = sim.step()
+        t_ns[k] = time.perf_counter_ns() - t0
+        nc[k], it[k], conv[k] = st[0], st[2], st[3]
+    updates = nc * it
+    return {
+        "steps": n,
+        "ms_per_step": float(np.median(t_ns) / 1e6),
+        "ms_per_step_mean": float(t_ns.mean() / 1e6),
+        "sweeps_per_step": float(it.mean()),
+        "sweeps_per_step_max": int(it.max()),
+        "contacts": float(nc.mean()),
+        "ns_per_contact_sweep": float(t_ns.sum() / max(updates.sum(), 1.0)),
+        "ns_per_contact_sweep_median": float(np.median(t_ns[updates > 0] / updates[updates > 0])),
+        "converged_fraction": float(conv.mean()),
+        "unconverged_steps": int(n - conv.sum()),
+        "first_step_s": float(first_inner),
+        "first_process_s": float(first_total),
+        "tol": run.tol, "max_iter": run.max_iter, "dt": run.dt,
+    }

@@ -1,0 +1,286 @@
+"""The `vibro` command line: prepare a packing, run the driven box, benchmark the solver.
+
+Bad input gets one line on stderr ("vibro: error: ...") and exit code 2, before anything is
+written.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+from incore import __version__
+from incore.box import PrepConfig, RunParams, SampleError, load_sample, prepare, validate_sample
+from incore.rundir import RunDirError, check_out, check_parent, execute, write_json
+
+
+class UsageError(Exception):
+    pass
+
+
+class Parser(argparse.ArgumentParser):
+    def error(self, message):   # one line, exit 2 (argparse prints the whole usage otherwise)
+        raise UsageError(message)
+
+
+def finite(kind):
+    """argparse type: a finite float with a sign condition ('pos', 'nonneg' or 'any')."""
+    def conv(text):
+        try:
+            val = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not math.isfinite(val):
+            raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
+        if kind == "pos" and val <= 0:
+            raise argparse.ArgumentTypeError(f"must be > 0: {text!r}")
+        if kind == "nonneg" and val < 0:
+            raise argparse.ArgumentTypeError(f"must be >= 0: {text!r}")
+        return val
+    conv.__name__ = "number"
+    return conv
+
+
+def count(text):
+    try:
+        val = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if val < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0: {text!r}")
+    return val
+
+
+# Options of `vibro run` that map onto RunParams fields: (flag, field, type, help)
+RUN_OPTIONS = [
+    ("--nu", "nu", finite("pos"), "drive frequency ν [Hz] (5)"),
+    ("--fmax", "fmax", finite("nonneg"), "largest compressive force on wall D [N] (2e4)"),
+    ("--fmin", "fmin", finite("nonneg"), "smallest compressive force on wall D [N] (0)"),
+    ("--g", "g", finite("nonneg"), "gravity [m/s²] (9.81)"),
+    ("--duration", "duration", finite("pos"), "simulated time [s] (1)"),
+    ("--seed", "seed", count, "seed of the packing prepared when no --sample is given (0)"),
+    ("--dt", "dt", finite("pos"), "time step h [s] (2.5e-4)"),
+    ("--tol", "tol", finite("pos"), "NLGS 'Quad' tolerance (1.666e-4)"),
+    ("--max-iter", "max_iter", count, "NLGS sweeps per step at most (2000)"),
+    ("--wall-mass", "wall_mass", finite("pos"), "mass of wall D [kg] (15)"),
+    ("--mu", "mu_gg", finite("nonneg"), "grain–grain friction (0.4)"),
+    ("--mu-hwall", "mu_hwall", finite("nonneg"), "grain–floor/lid friction (0.4)"),
+    ("--mu-vwall", "mu_vwall", finite("nonneg"), "grain–vertical wall friction (0)"),
+    ("--stride", "stride", count, "record every N-th step (1)"),
+    ("--snapshot-every", "snapshot_every", finite("nonneg"), "seconds between snapshots (0: 1/(20ν))"),
+]
+
+
+def build_parser() -> Parser:
+    p = Parser(prog="vibro", description="Vibrational dynamics of confined granular materials: "
+               "2D contact dynamics of rigid polygons in a box with a harmonically driven wall.")
+    p.add_argument("--version", action="version", version=f"vibro {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+
+    pp = sub.add_parser("prepare", help="prepare one packing and write DIR/sample.json",
+                        description="Grains on a square network, compressed at zero gravity by the "
+                        "lid until jammed, gravity on, lid raised 1 cm, settled to rest.")
+    pp.add_argument("--seed", type=count, default=0, help="random seed of the grains (0)")
+    pp.add_argument("--n-grains", type=count, default=PrepConfig.n_grains, help="number of grains (95)")
+    pp.add_argument("--width", type=finite("pos"), default=PrepConfig.width, help="box width [m] (0.4)")
+    pp.add_argument("--out", required=True, help="output folder (sample.json is written in it)")
+
+    pr = sub.add_parser("run", help="one driven run, written as a run directory",
+                        description="Run the confined box with wall D free in x under "
+                        "f(t) = (fmax+fmin)/2 − (fmax−fmin)/2 sin(2πνt). Defaults are the paper's; "
+                        "precedence: defaults < --config < flags.")
+    pr.add_argument("--engine", choices=["incore"], default="incore", help="solver (incore)")
+    for flag, field, typ, hlp in RUN_OPTIONS:
+        pr.add_argument(flag, dest=field, type=typ, default=None, help=hlp)
+    pr.add_argument("--sample", help="sample.json to start from (default: prepare one from --seed)")
+    pr.add_argument("--config", help="TOML file of run parameters (names as in params.json)")
+    pr.add_argument("--out", required=True, help="run directory to write")
+    pr.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    pb = sub.add_parser("bench", help="performance figures of the solver on the paper's box")
+    pb.add_argument("--json", action="store_true", help="print one JSON object")
+    pb.add_argument("--duration", type=finite("pos"), default=1.0, help="simulated time [s] (1)")
+    pb.add_argument("--sample", help="sample.json (default: the packaged paper box, seed 0)")
+    return p
+
+
+def load_config(path) -> dict:
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise UsageError(f"config file not found: {path}") from None
+    except IsADirectoryError:
+        raise UsageError(f"config path is a directory: {path}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise UsageError(f"config file {path} is not valid TOML ({e})") from None
+    data = data.get("run", data)
+    if not isinstance(data, dict):
+        raise UsageError(f"config file {path}: 'run' must be a table")
+    known = {f.name: f.type for f in dataclasses.fields(RunParams)}
+    values = {}
+    for k, v in data.items():
+        if k not in known:
+            raise UsageError(f"config file {path}: unknown parameter {k!r}")
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise UsageError(f"config file {path}: {k} must be a number, got {v!r}")
+        if known[k] in (int, "int"):
+            if isinstance(v, float) and not v.is_integer():   # 1.5, inf, nan: no silent int()
+                raise UsageError(f"config file {path}: {k} must be an integer, got {v!r}")
+            values[k] = int(v)
+        else:
+            try:
+                values[k] = float(v)
+            except OverflowError:
+                raise UsageError(f"config file {path}: {k} is too large, got {v!r}") from None
+    return values
+
+
+def resolve_run(args) -> RunParams:
+    values = load_config(args.config) if args.config else {}
+    for _, field, _, _ in RUN_OPTIONS:
+        val = getattr(args, field)
+        if val is not None:
+            values[field] = val
+    for k in ("stride", "max_iter", "seed"):
+        if k in values and float(values[k]) != int(values[k]):
+            raise UsageError(f"{k} must be an integer, got {values[k]}")
+        if k in values:
+            values[k] = int(values[k])
+    try:
+        return RunParams(**values).validate()
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("VIBRO_CACHE", Path.home() / ".cache" / "vibro"))
+
+
+def prepared_sample(seed: int, cfg: PrepConfig = PrepConfig(), quiet=False) -> dict:
+    """The packing of this seed, prepared once and kept in the cache folder."""
+    key = hashlib.sha256(json.dumps([__version__, seed, dataclasses.asdict(cfg)],
+                                    sort_keys=True).encode()).hexdigest()[:16]
+    path = cache_dir() / "samples" / f"seed{seed}-{key}.json"
+    if path.exists():
+        try:
+            return load_sample(path)
+        except SampleError:
+            pass   # a damaged cache entry: prepare again
+    sample = prepare(seed, cfg, progress=None if quiet else _prep_progress())
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json(path, sample)
+    return sample
+
+
+def _prep_progress():
+    from tqdm import tqdm
+    bar = tqdm(total=None, desc="prepare", delay=2.0, file=sys.stderr,
+               bar_format="{desc}: {postfix} [{elapsed}]", disable=not sys.stderr.isatty())
+
+    def report(phase, t, info):
+        bar.set_postfix_str(f"{phase} t={t:.2f} s " + " ".join(f"{k}={v:.3g}" for k, v in info.items()))
+    return report
+
+
+def cmd_prepare(args):
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"output path exists and is not a directory: {out}")
+    try:   # refuse before the (long) preparation, not at mkdir afterwards
+        check_parent(out)
+    except RunDirError as e:
+        raise UsageError(str(e)) from None
+    if args.n_grains < 1:
+        raise UsageError("--n-grains must be at least 1")
+    try:
+        cfg = PrepConfig(n_grains=args.n_grains, width=args.width)
+        sample = prepare(args.seed, cfg, progress=_prep_progress())
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "sample.json", sample)
+    print(f"wrote {out / 'sample.json'}: {len(sample['grains'])} grains, "
+          f"phi (control volume) = {sample['phi_cv']:.4f}, phi (up to the top) = "
+          f"{sample['phi_top']:.4f}, phi (box) = {sample['phi_box']:.4f}, "
+          f"lid gap = {sample['box']['height'] - sample['top']:.4f} m")
+
+
+def cmd_run(args):
+    run = resolve_run(args)
+    out = Path(args.out)
+    if args.sample:
+        try:
+            sample = load_sample(args.sample)
+        except SampleError as e:
+            raise UsageError(str(e)) from None
+    else:
+        sample = None
+    try:   # refuse a bad output folder before preparing anything
+        check_out(out, {"params": dataclasses.asdict(run)})
+    except RunDirError as e:
+        raise UsageError(str(e)) from None
+    if sample is None:
+        sample = prepared_sample(run.seed, quiet=args.quiet)
+    progress = None
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+        bar = tqdm(total=run.n_steps, desc="run", unit="step", delay=2.0, file=sys.stderr,
+                   disable=not sys.stderr.isatty())
+
+        def progress(done, total):
+            bar.n = done
+            bar.refresh()
+    info = execute(sample, run, out, sample_path=args.sample, progress=progress)
+    if bar:
+        bar.close()
+    print(f"wrote {out}: {info['steps']} steps, {info['unconverged_steps']} not converged, "
+          f"{info['wall_time_s']:.1f} s")
+
+
+def cmd_bench(args):
+    from .bench import bench
+    sample = None
+    if args.sample:
+        try:
+            sample = load_sample(args.sample)
+        except SampleError as e:
+            raise UsageError(str(e)) from None
+    res = bench(sample=sample, duration=args.duration)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        for k, v in res.items():
+            print(f"{k:28s} {v}")
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return 2
+        {"prepare": cmd_prepare, "run": cmd_run, "bench": cmd_bench}[args.command](args)
+    except UsageError as e:
+        print(f"vibro: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("vibro: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

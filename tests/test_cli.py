@@ -1,0 +1,382 @@
+"""The `vibro` command line: bad input is refused in one line (exit 2) before anything is written;
+a good run writes a complete run directory; a finished run is not redone; an interrupted run
+resumes from its checkpoint and gives the same numbers as an uninterrupted one."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import incore
+from incore.box import RunParams, load_sample
+from incore.rundir import execute
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE = Path(incore.__file__).resolve().parent / "data" / "paper_box_seed0.json"
+RUN_FILES = ["params.json", "sample.json", "timeseries.csv", "snapshots.npz", "run.json", "DONE"]
+MIN_COLUMNS = ["t", "x", "v", "f", "f_g", "phi", "p", "n_contacts", "iterations", "residual",
+               "max_overlap"]
+
+
+def vibro(*args, cache, timeout=120):
+    """Run `python -m studies.cli ARGS` with the cache folder redirected; CompletedProcess."""
+    env = dict(os.environ, VIBRO_CACHE=str(cache))
+    return subprocess.run([sys.executable, "-m", "studies.cli", *map(str, args)], cwd=REPO,
+                          env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def assert_usage_error(res):
+    assert res.returncode == 2, (res.returncode, res.stdout, res.stderr)
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1, res.stderr
+    assert lines[0].startswith("vibro: error:"), res.stderr
+    assert lines[0][len("vibro: error:"):].strip(), res.stderr       # says something
+    assert res.stderr.strip() == lines[0].strip(), res.stderr
+
+
+def run_args(out, *extra, sample=SAMPLE, duration=0.02):
+    args = ["run", "--out", out, "--duration", duration, "--quiet"]
+    if sample is not None:
+        args += ["--sample", sample]
+    return args + list(extra)
+
+
+@pytest.fixture
+def cache(tmp_path):
+    d = tmp_path / "cache"
+    d.mkdir()
+    return d
+
+
+# --------------------------------------------------------------------------- bad input
+BAD_FLAGS = {
+    "nu-negative": ["--nu", "-1"],
+    "nu-zero": ["--nu", "0"],
+    "dt-zero": ["--dt", "0"],
+    "fmax-text": ["--fmax", "abc"],
+    "fmax-nan": ["--fmax", "nan"],
+    "fmax-inf": ["--fmax", "inf"],
+    "mu-negative": ["--mu", "-0.1"],
+    "mu-vwall-negative": ["--mu-vwall", "-1"],
+    "unknown-option": ["--bogus", "1"],
+    "fmin-above-fmax": ["--fmin", "3e4", "--fmax", "2e4"],
+    "stride-zero": ["--stride", "0"],
+    "max-iter-fraction": ["--max-iter", "1.5"],
+    "engine-unknown": ["--engine", "yade"],
+}
+
+
+@pytest.mark.parametrize("flags", list(BAD_FLAGS.values()), ids=list(BAD_FLAGS))
+def test_bad_flag(tmp_path, cache, flags):
+    out = tmp_path / "out"
+    assert_usage_error(vibro(*run_args(out, *flags), cache=cache))
+    assert not out.exists()
+
+
+def _write_bad_samples(tmp_path):
+    good = json.loads(SAMPLE.read_text())
+    not_json = tmp_path / "not_json.json"
+    not_json.write_text("{this is not json")
+    no_grains = tmp_path / "no_grains.json"
+    s = dict(good)
+    del s["grains"]
+    no_grains.write_text(json.dumps(s))
+    neg_mass = tmp_path / "neg_mass.json"
+    s = json.loads(SAMPLE.read_text())
+    s["grains"][3]["mass"] = -1.0
+    neg_mass.write_text(json.dumps(s))
+    top_list = tmp_path / "list.json"
+    top_list.write_text("[1, 2]")
+    return {"missing": tmp_path / "nonexistent.json", "not-json": not_json,
+            "no-grains": no_grains, "negative-mass": neg_mass, "top-level-list": top_list,
+            "directory": tmp_path}
+
+
+@pytest.mark.parametrize("kind", ["missing", "not-json", "no-grains", "negative-mass",
+                                  "top-level-list", "directory"])
+def test_bad_sample(tmp_path, cache, kind):
+    sample = _write_bad_samples(tmp_path)[kind]
+    out = tmp_path / "out"
+    assert_usage_error(vibro(*run_args(out, sample=sample), cache=cache))
+    assert not out.exists()
+
+
+BAD_TOML = {
+    "syntax": "nu = = 3\n",
+    "unknown-key": "nu = 5.0\nbogus = 1\n",
+    "unknown-key-in-run-table": "[run]\nbogus = 1\n",
+    "string-value": 'nu = "fast"\n',
+    "bool-value": "fmax = true\n",
+    "array-value": "[run]\nnu = [1, 2]\n",
+    "nu-negative": "nu = -5\n",
+    "nu-inf": "[run]\nnu = inf\n",
+    "stride-fraction": "stride = 1.5\n",
+    "stride-inf": "stride = inf\n",
+    "seed-fraction": "seed = 2.5\n",
+    "run-not-a-table": "run = 3\n",
+    "fmin-above-fmax": "fmin = 3e4\nfmax = 2e4\n",
+}
+
+
+@pytest.mark.parametrize("text", list(BAD_TOML.values()), ids=list(BAD_TOML))
+def test_bad_config(tmp_path, cache, text):
+    cfg = tmp_path / "run.toml"
+    cfg.write_text(text)
+    out = tmp_path / "out"
+    assert_usage_error(vibro(*run_args(out, "--config", cfg), cache=cache))
+    assert not out.exists()
+
+
+def test_missing_config(tmp_path, cache):
+    out = tmp_path / "out"
+    assert_usage_error(vibro(*run_args(out, "--config", tmp_path / "nope.toml"), cache=cache))
+    assert not out.exists()
+
+
+def test_config_is_directory(tmp_path, cache):
+    out = tmp_path / "out"
+    assert_usage_error(vibro(*run_args(out, "--config", tmp_path), cache=cache))
+    assert not out.exists()
+
+
+def test_config_flag_precedence(tmp_path, cache):
+    """A bad value in the config is overridden by a good flag (defaults < config < flags)."""
+    cfg = tmp_path / "run.toml"
+    cfg.write_text("nu = -5\n")
+    out = tmp_path / "out"
+    res = vibro(*run_args(out, "--config", cfg, "--nu", "7", duration=0.005), cache=cache)
+    assert res.returncode == 0, res.stderr
+    assert json.loads((out / "params.json").read_text())["params"]["nu"] == 7.0
+
+
+def _unchanged_file(path: Path):
+    path.write_bytes(b"precious content\n")
+    before = (path.read_bytes(), path.stat().st_mtime_ns)
+    return lambda: (path.read_bytes(), path.stat().st_mtime_ns) == before
+
+
+def test_run_out_is_existing_file(tmp_path, cache):
+    out = tmp_path / "a_file"
+    unchanged = _unchanged_file(out)
+    assert_usage_error(vibro(*run_args(out), cache=cache))
+    assert out.is_file() and unchanged()
+
+
+def test_run_out_under_existing_file(tmp_path, cache):
+    parent = tmp_path / "a_file"
+    unchanged = _unchanged_file(parent)
+    assert_usage_error(vibro(*run_args(parent / "sub"), cache=cache))
+    assert parent.is_file() and unchanged()
+
+
+def test_run_out_nonempty_foreign_folder(tmp_path, cache):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine\n")
+    assert_usage_error(vibro(*run_args(out), cache=cache))
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+def test_prepare_out_is_existing_file(tmp_path, cache):
+    out = tmp_path / "a_file"
+    unchanged = _unchanged_file(out)
+    assert_usage_error(vibro("prepare", "--out", out, cache=cache))
+    assert out.is_file() and unchanged()
+    assert not any(cache.iterdir())
+
+
+def test_prepare_out_under_existing_file(tmp_path, cache):
+    parent = tmp_path / "a_file"
+    unchanged = _unchanged_file(parent)
+    assert_usage_error(vibro("prepare", "--out", parent / "sub", cache=cache))
+    assert unchanged()
+
+
+@pytest.mark.parametrize("flags", [["--n-grains", "0"], ["--width", "-1"], ["--seed", "-3"],
+                                   ["--bogus"]], ids=["n-grains-0", "width-neg", "seed-neg", "bogus"])
+def test_prepare_bad_flags(tmp_path, cache, flags):
+    out = tmp_path / "out"
+    assert_usage_error(vibro("prepare", "--out", out, *flags, cache=cache))
+    assert not out.exists()
+
+
+def test_bench_bad_input(tmp_path, cache):
+    assert_usage_error(vibro("bench", "--duration", "0", cache=cache))
+    assert_usage_error(vibro("bench", "--sample", tmp_path / "none.json", cache=cache))
+
+
+def test_run_missing_out(cache):
+    assert_usage_error(vibro("run", "--sample", SAMPLE, cache=cache))
+
+
+def test_unknown_command(cache):
+    assert_usage_error(vibro("frobnicate", cache=cache))
+
+
+# --------------------------------------------------------------------------- good runs
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """One short good run through the command line: (run dir, cache dir, CompletedProcess)."""
+    base = tmp_path_factory.mktemp("good")
+    cache = base / "cache"
+    cache.mkdir()
+    out = base / "D"
+    res = vibro(*run_args(out), cache=cache)
+    return out, cache, res
+
+
+def test_good_run_writes_run_directory(finished):
+    out, cache, res = finished
+    assert res.returncode == 0, res.stderr
+    assert res.stderr == ""
+    for name in RUN_FILES:
+        assert (out / name).is_file(), name
+    header = (out / "timeseries.csv").read_text().splitlines()[0].split(",")
+    for col in MIN_COLUMNS:
+        assert col in header, col
+    rec = json.loads((out / "params.json").read_text())
+    assert rec["engine"] == "incore"
+    assert rec["version"] == incore.__version__
+    assert rec["seed"] == 0
+    fields = {f.name for f in dataclasses.fields(RunParams)}
+    assert fields <= set(rec["params"])
+    assert rec["params"] == dataclasses.asdict(RunParams(duration=0.02))
+    rows = (out / "timeseries.csv").read_text().splitlines()[1:]
+    n_steps = RunParams(duration=0.02).n_steps
+    assert len(rows) == n_steps + 1             # t = 0 and every step (stride 1)
+    assert all(len(r.split(",")) == len(header) for r in rows)
+    info = json.loads((out / "run.json").read_text())
+    assert info["steps"] == n_steps and info["engine"] == "incore"
+    assert json.loads((out / "sample.json").read_text()) == load_sample(SAMPLE)
+    with np.load(out / "snapshots.npz") as z:
+        assert len(z["t"]) == info["snapshots"] >= 1
+    assert not any(cache.iterdir())             # --sample given: nothing prepared or cached
+
+
+def test_good_run_leaves_no_temporary_files(finished):
+    out, _, res = finished
+    assert res.returncode == 0, res.stderr
+    names = [p.name for p in out.iterdir()]
+    assert not [n for n in names if n.endswith(".tmp") or n.startswith(".")], names
+    assert "checkpoint.npz" not in names
+    assert sorted(names) == sorted(RUN_FILES)
+
+
+def test_finished_run_is_not_redone(finished):
+    out, cache, res = finished
+    assert res.returncode == 0, res.stderr
+    before = {n: ((out / n).stat().st_mtime_ns, (out / n).read_bytes()) for n in RUN_FILES}
+    again = vibro(*run_args(out), cache=cache)
+    assert again.returncode == 0, again.stderr
+    after = {n: ((out / n).stat().st_mtime_ns, (out / n).read_bytes()) for n in RUN_FILES}
+    assert after == before                      # timeseries.csv (and the rest) not rewritten
+
+
+def test_finished_run_other_parameters_refused(finished):
+    out, cache, res = finished
+    assert res.returncode == 0, res.stderr
+    mtime = (out / "timeseries.csv").stat().st_mtime_ns
+    assert_usage_error(vibro(*run_args(out, "--nu", "7"), cache=cache))
+    assert_usage_error(vibro(*run_args(out, duration=0.03), cache=cache))
+    assert (out / "timeseries.csv").stat().st_mtime_ns == mtime
+    assert sorted(p.name for p in out.iterdir()) == sorted(RUN_FILES)
+
+
+def test_run_into_empty_existing_folder(tmp_path, cache):
+    out = tmp_path / "out"
+    out.mkdir()
+    res = vibro(*run_args(out, duration=0.005), cache=cache)
+    assert res.returncode == 0, res.stderr
+    assert (out / "DONE").is_file()
+
+
+# --------------------------------------------------------------------------- resume
+class Interrupt:
+    def __init__(self, after):
+        self.after = after
+        self.calls = []
+
+    def __call__(self, done, total):
+        self.calls.append((done, total))
+        if done >= self.after:
+            raise KeyboardInterrupt
+
+
+def test_interrupted_run_resumes_without_loss(tmp_path, monkeypatch):
+    monkeypatch.setenv("VIBRO_CACHE", str(tmp_path / "cache"))
+    sample = load_sample(SAMPLE)
+    run = RunParams(duration=0.05)
+    assert run.n_steps == 200
+
+    ref = tmp_path / "ref"
+    info_ref = execute(sample, run, ref, sample_path=SAMPLE)
+    assert info_ref["steps"] == 200 and not info_ref["resumed"]
+
+    d = tmp_path / "D"
+    stop = Interrupt(after=100)
+    with pytest.raises(KeyboardInterrupt):
+        execute(sample, run, d, sample_path=SAMPLE, progress=stop, checkpoint_every=0)
+    assert stop.calls == [(50, 200), (100, 200)]     # every 50 steps
+    names = {p.name for p in d.iterdir()}
+    assert "DONE" not in names and "timeseries.csv" not in names and "run.json" not in names
+    assert {"checkpoint.npz", "params.json", "sample.json"} <= names
+    assert not [n for n in names if n.endswith(".tmp")], names
+    with np.load(d / "checkpoint.npz") as z:
+        assert 0 < int(z["steps"]) < 200
+
+    seen = []
+    info = execute(sample, run, d, sample_path=SAMPLE, progress=lambda a, b: seen.append(a))
+    assert info["resumed"] and info["steps"] == 200
+    assert seen and seen[0] > 50                   # it continued, it did not start over
+    assert (d / "timeseries.csv").read_bytes() == (ref / "timeseries.csv").read_bytes()
+    assert (d / "params.json").read_bytes() == (ref / "params.json").read_bytes()
+    assert (d / "DONE").is_file() and not (d / "checkpoint.npz").exists()
+    with np.load(d / "snapshots.npz") as a, np.load(ref / "snapshots.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for k in a.files:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert info["unconverged_steps"] == info_ref["unconverged_steps"]
+    assert info["snapshots"] == info_ref["snapshots"]
+
+
+# --------------------------------------------------------------------------- help
+HELP = {
+    (): ["prepare", "run", "bench", "--version"],
+    ("run",): ["--nu", "--fmax", "--fmin", "--dt", "--duration", "--mu", "--mu-vwall",
+               "--sample", "--config", "--out", "--quiet", "--stride"],
+    ("prepare",): ["--seed", "--n-grains", "--width", "--out"],
+    ("bench",): ["--json", "--duration", "--sample"],
+}
+
+
+@pytest.mark.parametrize("cmd", list(HELP), ids=lambda c: " ".join(c) or "top")
+def test_help(tmp_path, cmd):
+    res = vibro(*cmd, "--help", cache=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert res.stderr == ""
+    for opt in HELP[cmd]:
+        assert opt in res.stdout, (opt, res.stdout)
+
+
+def test_entry_point_and_version(tmp_path):
+    exe = Path(sys.executable).with_name("vibro")
+    if not exe.exists():
+        exe = shutil.which("vibro")
+    if exe is None:
+        pytest.skip("no vibro entry point on this interpreter")
+    env = dict(os.environ, VIBRO_CACHE=str(tmp_path))
+    res = subprocess.run([str(exe), "run", "--help"], capture_output=True, text=True, env=env)
+    assert res.returncode == 0 and "--nu" in res.stdout
+    res = subprocess.run([str(exe), "--version"], capture_output=True, text=True, env=env)
+    assert res.returncode == 0 and incore.__version__ in res.stdout
+    res = subprocess.run([str(exe), "run", "--nu", "0", "--out", str(tmp_path / "o")],
+                         capture_output=True, text=True, env=env)
+    assert_usage_error(res)
+    assert not (tmp_path / "o").exists()
