@@ -304,7 +304,8 @@ def validate_sample(s) -> dict:
             vals = [float(g[k]) for k in ("x", "y", "theta", "mass", "inertia")]
         except (TypeError, ValueError):
             raise SampleError(f"sample: grain {i} has non-numeric values") from None
-        _need(v.ndim == 2 and v.shape[1] == 2 and v.shape[0] >= 3, f"sample: grain {i} vertices must be a list of >= 3 [x, y]")
+        _need(v.ndim == 2 and v.shape[1] == 2 and 3 <= v.shape[0] <= 8,
+              f"sample: grain {i} vertices must be a list of 3 to 8 [x, y]")
         _need(np.isfinite(v).all() and all(math.isfinite(x) for x in vals), f"sample: grain {i} has non-finite values")
         _need(vals[3] > 0 and vals[4] > 0, f"sample: grain {i} mass and inertia must be positive")
         x, y = v[:, 0], v[:, 1]

@@ -50,6 +50,8 @@ P_H, P_THETA, P_TOL, P_MAXIT, P_MARGIN, P_T, P_FMEAN, P_FAMP, P_OMEGA, P_DRIVEN,
 NPAR = 13
 
 FLIP_TOL = 1.0e-6   # m: prefer polygon A as reference unless B separates by more (stable ids)
+SLIDE_TOL = 1.0e-12  # round-off allowance of the slide test, relative to the terms of u_t
+MAX_VERTICES = 8     # feature ids (ref edge · 8 + incident edge) need at most 8 vertices
 
 
 # ----------------------------------------------------------------------------- kinematics
@@ -449,10 +451,11 @@ def solve_local(wnn, wnt, wtt, mu, bn, bt):
             rn = -bn / den
             rt = -s * mu * rn
             ut = wnt * rn + wtt * rt + bt
-            if s * ut >= 0.0:
+            # on the cone's edge stick and slide coincide: allow round-off in the slip's sign
+            if s * ut >= -SLIDE_TOL * (abs(wnt * rn) + abs(wtt * rt) + abs(bt)):
                 return rn, rt, SLIDE
         s = -s
-    rn = -bn / wnn   # not reached for a positive definite W with μ finite; frictionless fallback
+    rn = -bn / wnn   # not reached for a positive definite W (tested on cone-edge problems)
     return rn, 0.0, SLIDE
 
 

@@ -14,7 +14,8 @@ Shapes:
     voff   (nb+1,)  grain i's body-frame vertices are vbody[voff[i]:voff[i+1]] (CCW)
     vbody  (nv, 2)  body-frame vertices [m]; walls have none
     radius (nb,)    bounding radius about the centre of mass [m] (0 for walls)
-    wnorm  (nb, 2)  a wall's inward unit normal (pointing into the box), body frame
+    wnorm  (nb, 2)  a wall's inward unit normal (pointing into the box), world frame: walls
+                    translate but never rotate (their θ is always fixed)
     mat    (nb,)    material index into the friction table mu (nmat, nmat)
 
 Contacts, capacity C, one row per contact point:

@@ -61,12 +61,11 @@ import numpy as np
 from .layout import (A, B, CNA, CNB, CTA, CTB, FID, FID_BASE, GAP, GRAIN, MU, NX, NY, OPEN, PX,
                      PY, RN, RT, SLIDE, STATUS, STICK, UN, UT, WALL, WNN, WNT, WTT, ST_CONV,
                      ST_ITER, ST_MDVOR, ST_NACT, ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR)
-from .kernels import (FLIP_TOL, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT,
+from .kernels import (FLIP_TOL, SLIDE_TOL, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT,
                       P_MINIT, P_OMEGA, P_SLOP, P_T, P_THETA, P_TOL)
 
 STICK_DET = 1e-12    # stick candidate only when det W > STICK_DET · W_nn W_tt (as the kernel)
 CLIP_SPAN = 1e-12    # m: an incident edge shorter than this along the reference face is not clipped
-SLIDE_TOL = 1e-12    # round-off allowance of the slide test, relative to the terms of u_t
 
 
 # ----------------------------------------------------------------------------- kinematics

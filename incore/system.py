@@ -12,7 +12,7 @@ import numpy as np
 
 from . import kernels, reference
 from .layout import GRAIN, NCF, NSTAT, WALL, ST_CONV
-from .kernels import (NPAR, P_BETA, P_MINIT, P_SLOP, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_OMEGA, P_T,
+from .kernels import (MAX_VERTICES, NPAR, P_BETA, P_MINIT, P_SLOP, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_OMEGA, P_T,
                       P_THETA, P_TOL)
 
 # Materials (index into the friction table).
@@ -144,6 +144,8 @@ class Simulation:
                       if grains else np.zeros((0, 2)))
         g = np.asarray(gravity, float)
         for i, gr in enumerate(grains):
+            if not 3 <= len(gr.verts) <= MAX_VERTICES:
+                raise ValueError(f"grain {i}: a polygon needs 3 to {MAX_VERTICES} vertices")
             if not (gr.mass > 0 and gr.inertia > 0):
                 raise ValueError(f"grain {i}: mass and inertia must be positive")
             self.q[i] = (gr.x, gr.y, gr.theta)
@@ -170,8 +172,8 @@ class Simulation:
                     self.v[i, d] = w.velocity[d]
                 elif w.control[d] != FIXED:
                     raise ValueError(f"wall {w.name}: unknown control {w.control[d]!r}")
-        if walls and any(w.control[2] == FREE for w in walls):
-            raise ValueError("walls do not rotate: θ must be fixed or imposed")
+        if walls and any(w.control[2] != FIXED for w in walls):
+            raise ValueError("walls do not rotate: their θ must be fixed")
         self.mutab = friction.table()
         self.friction = friction
         self.gravity = g
@@ -219,7 +221,10 @@ class Simulation:
         self.par[P_OMEGA] = 2 * np.pi * drive.nu
 
     def set_wall_control(self, name, dof, control, velocity=0.0, mass=None):
-        """Change one degree of freedom of a wall: FIXED, IMPOSED (with velocity) or FREE."""
+        """Change one translational degree of freedom (0 = x, 1 = y) of a wall: FIXED, IMPOSED
+        (with velocity) or FREE."""
+        if dof not in (0, 1):
+            raise ValueError("walls do not rotate: only x (0) and y (1) can be controlled")
         i = self.wall_index[name]
         if control == FREE:
             m = self.mass[i] if mass is None else mass

@@ -188,3 +188,11 @@ def test_warm_start_cuts_sweeps(paper_sample):
     assert fixed_box(paper_sample, min_iter=1).step()[2] < first / 5
     later = [sim.step()[2] for _ in range(20)][-1]
     assert later < first / 5
+
+
+def test_polygons_beyond_feature_id_range_are_refused():
+    """Feature ids encode (reference edge · 8 + incident edge): a 9-gon would alias another pair."""
+    p = regular_polygon(9, 0.05)
+    m, inertia = mass_properties(p)
+    with pytest.raises(ValueError, match="3 to 8 vertices"):
+        Simulation([Grain(p, 0.0, 0.1, 0.0, m, inertia)], [])

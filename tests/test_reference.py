@@ -244,12 +244,7 @@ def test_local_solve_satisfies_signorini_coulomb(backend):
         check_signorini_coulomb(*prob, *BACKENDS[backend].solve_local(*prob))
 
 
-@pytest.mark.parametrize("backend", [
-    pytest.param("numba", marks=pytest.mark.xfail(strict=True, reason=(
-        "kernels.solve_local: at the edge of the Coulomb cone round-off can fail both the stick "
-        "test and the adjacent slide test; the kernel then returns its frictionless fallback "
-        "r = (−b_n/W_nn, 0), violating Coulomb's law (about 5% of exact cone-edge problems)"))),
-    "reference"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_local_solve_on_the_cone_edge(backend):
     """Problems built so that r = (r_n, ∓μ r_n) on the cone edge solves them with u = 0
     (b = −W r, and b_n < 0 so that the open solution does not): stick and slide coincide there,
