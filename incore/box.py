@@ -92,6 +92,8 @@ class RunParams:
             val = getattr(self, name)
             if not (isinstance(val, (int, float)) and math.isfinite(val) and val >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {val!r}")
+        if self.duration < self.dt:
+            raise ValueError(f"duration ({self.duration} s) is shorter than one time step ({self.dt} s)")
         if self.fmin > self.fmax:
             raise ValueError(f"fmin ({self.fmin}) must not exceed fmax ({self.fmax})")
         for name in ("stride", "max_iter", "min_iter", "seed"):

@@ -43,6 +43,33 @@ def first_step_seconds() -> float:
     return inner, time.perf_counter() - t0
 
 
+def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float:
+    """Cost of one local solve alone: the NLGS kernel on the box's current local problem, cold
+    started and run for exactly `sweeps` sweeps (median over `repeats`), per contact and sweep."""
+    from incore import kernels as K
+    p = sim.par
+    qm, vworld = sim.qm.copy(), sim.vworld.copy()
+    cint, cflt = sim.cint.copy(), sim.cflt.copy()
+    K.predict_positions(sim.q, sim.v, p[K.P_H], p[K.P_THETA], qm)
+    K.transform_vertices(qm, sim.kind, sim.voff, sim.vbody, vworld)
+    nc = K.detect_contacts(qm, sim.kind, sim.voff, vworld, sim.radius, sim.wnorm, sim.mat,
+                           sim.mutab, p[K.P_MARGIN], cint, cflt)
+    K.build_local_problem(qm, sim.invm, cint, cflt, nc)
+    v0 = sim.v.copy()
+    K.free_velocity(v0, sim.invm, sim.fext, p[K.P_H], -1, 0.0)
+    stats = np.zeros_like(sim.stats)
+    times = []
+    for _ in range(repeats + 1):          # the first call may compile
+        v = v0.copy()
+        cflt[:nc, K.RN] = 0.0
+        cflt[:nc, K.RT] = 0.0
+        t0 = time.perf_counter_ns()
+        K.nlgs(v, sim.invm, cint, cflt, nc, p[K.P_H], p[K.P_THETA], p[K.P_BETA], p[K.P_SLOP],
+               1e-300, sweeps, sweeps, stats)
+        times.append(time.perf_counter_ns() - t0)
+    return float(np.median(times[1:]) / (nc * sweeps))
+
+
 def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
           fmax: float = 2.0e4) -> dict:
     sample = sample or packaged_sample()
@@ -60,6 +87,7 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         t_ns[k] = time.perf_counter_ns() - t0
         nc[k], it[k], conv[k] = st[0], st[2], st[3]
     updates = nc * it
+    nlgs_ns = nlgs_ns_per_contact_sweep(sim)
     return {
         "steps": n,
         "ms_per_step": float(np.median(t_ns) / 1e6),
@@ -69,6 +97,7 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         "contacts": float(nc.mean()),
         "ns_per_contact_sweep": float(t_ns.sum() / max(updates.sum(), 1.0)),
         "ns_per_contact_sweep_median": float(np.median(t_ns[updates > 0] / updates[updates > 0])),
+        "nlgs_ns_per_contact_sweep": nlgs_ns,
         "converged_fraction": float(conv.mean()),
         "unconverged_steps": int(n - conv.sum()),
         "first_step_s": float(first_inner),
