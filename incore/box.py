@@ -24,7 +24,7 @@ import numpy as np
 
 from . import __version__
 from .geometry import (DEFAULT_DENSITY, PAPER_DIAMETERS, make_grains, mass_properties,
-                       solid_fraction)
+                       polygon_area_centroid, solid_fraction)
 from .layout import FID_BASE, ST_CONV, ST_ITER, ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR, ST_MDVOR
 from .system import (FIXED, FREE, IMPOSED, MAT_GRAIN, MAT_HWALL, MAT_VWALL, Drive, Friction,
                      Grain, Simulation, SolverParams, Wall)
@@ -413,8 +413,7 @@ class Recorder:
                 self.x0 = float(w["point"][0])
             if w["name"] == "lid":
                 self.lid_y = float(w["point"][1])
-        self.grain_area = float(sum(abs(0.5 * np.sum(np.asarray(g["vertices"])[:, 0] * np.roll(np.asarray(g["vertices"])[:, 1], -1)
-                                                      - np.roll(np.asarray(g["vertices"])[:, 0], -1) * np.asarray(g["vertices"])[:, 1]))
+        self.grain_area = float(sum(polygon_area_centroid(np.asarray(g["vertices"], float))[0]
                                     for g in sample["grains"]))
         self.drive = Drive(fmax=run.fmax, fmin=run.fmin, nu=run.nu)
 
