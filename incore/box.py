@@ -25,7 +25,8 @@ import numpy as np
 from . import __version__
 from .geometry import (DEFAULT_DENSITY, PAPER_DIAMETERS, make_grains, mass_properties,
                        polygon_area_centroid, solid_fraction)
-from .layout import FID_BASE, ST_CONV, ST_ITER, ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR, ST_MDVOR
+from .kernels import contact_key, split_key
+from .layout import ST_CONV, ST_ITER, ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR, ST_MDVOR
 from .system import (FIXED, FREE, IMPOSED, MAT_GRAIN, MAT_HWALL, MAT_VWALL, Drive, Friction,
                      Grain, Simulation, SolverParams, Wall)
 
@@ -259,29 +260,18 @@ def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams 
 def impulses_record(sim: Simulation) -> dict:
     """The packing's force network at the end of preparation: contact impulses (N·s over one
     step) by body pair and feature id, so that a run starts warm from the settled state."""
-    n = int(sim.wcount[0])
-    keys = sim.wkeys[:n]
-    nb = sim.q.shape[0]
-    pair, fid = np.divmod(keys, FID_BASE)
-    a, b = np.divmod(pair, nb)
+    keys, r = sim.impulse_memory()
+    a, b, fid = split_key(keys, sim.q.shape[0])
     return {"a": a.tolist(), "b": b.tolist(), "fid": fid.tolist(),
-            "rn": sim.wr[:n, 0].tolist(), "rt": sim.wr[:n, 1].tolist(), "dt": sim.dt}
+            "rn": r[:, 0].tolist(), "rt": r[:, 1].tolist(), "dt": sim.dt}
 
 
 def load_impulses(sim: Simulation, rec: dict):
     """Warm-start memory from impulses_record (rescaled to this time step)."""
-    nb = sim.q.shape[0]
-    keys = (np.asarray(rec["a"], np.int64) * nb + np.asarray(rec["b"], np.int64)) * FID_BASE \
-        + np.asarray(rec["fid"], np.int64)
-    order = np.argsort(keys)
-    n = len(keys)
-    if n > sim.cint.shape[0]:
-        sim._alloc(n)
+    keys = contact_key(np.asarray(rec["a"], np.int64), np.asarray(rec["b"], np.int64),
+                       np.asarray(rec["fid"], np.int64), sim.q.shape[0])
     scale = sim.dt / float(rec.get("dt", sim.dt))
-    sim.wkeys[:n] = keys[order]
-    sim.wr[:n, 0] = np.asarray(rec["rn"], float)[order] * scale
-    sim.wr[:n, 1] = np.asarray(rec["rt"], float)[order] * scale
-    sim.wcount[0] = n
+    sim.set_impulse_memory(keys, np.column_stack([rec["rn"], rec["rt"]]) * scale)
 
 
 # --------------------------------------------------------------------------- samples

@@ -394,7 +394,15 @@ def apply_impulse(v, invm, cint, cflt, c, drn, drt):
 
 @njit(cache=True)
 def contact_key(a, b, fid, nb):
+    """Warm-start key of a contact: (A·nb + B)·FID_BASE + FID (scalars or int arrays)."""
     return (a * nb + b) * FID_BASE + fid
+
+
+def split_key(key, nb):
+    """(A, B, FID) of warm-start keys, the inverse of contact_key (numpy, not compiled)."""
+    pair, fid = np.divmod(key, FID_BASE)
+    a, b = np.divmod(pair, nb)
+    return a, b, fid
 
 
 @njit(cache=True)

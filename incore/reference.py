@@ -58,10 +58,10 @@ import math
 
 import numpy as np
 
-from .layout import (A, B, CNA, CNB, CTA, CTB, FID, FID_BASE, GAP, GRAIN, MU, NX, NY, OPEN, PX,
+from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, GRAIN, MU, NX, NY, OPEN, PX,
                      PY, RN, RT, SLIDE, STATUS, STICK, UN, UT, WALL, WNN, WNT, WTT, ST_CONV,
                      ST_ITER, ST_MDVOR, ST_NACT, ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR)
-from .kernels import (FLIP_TOL, SLIDE_TOL, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT,
+from .kernels import (FLIP_TOL, SLIDE_TOL, contact_key, split_key, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT,
                       P_MINIT, P_OMEGA, P_SLOP, P_T, P_THETA, P_TOL)
 
 STICK_DET = 1e-12    # stick candidate only when det W > STICK_DET · W_nn W_tt (as the kernel)
@@ -288,17 +288,11 @@ def _impulse_velocities(invm, cint, cflt, nc, rn, rt):
     return invm * dv
 
 
-def _decode_key(key, nb):
-    """(A, B, FID) of a warm-start key (A·nb + B)·FID_BASE + FID (kernels.contact_key)."""
-    pair, fid = divmod(int(key), FID_BASE)
-    a, b = divmod(pair, nb)
-    return a, b, fid
-
-
 def warm_start(v, invm, cint, cflt, nc, wkeys, wr, nw):
     """r_α ← last step's impulse on the same (A, B, FID), 0 if none; v += M⁻¹ Hᵀ r."""
     nb = v.shape[0]
-    memory = {_decode_key(k, nb): (r[0], r[1]) for k, r in zip(wkeys[:nw], wr[:nw])}
+    a, b, fid = split_key(wkeys[:nw], nb)
+    memory = {(int(x), int(y), int(z)): (r[0], r[1]) for x, y, z, r in zip(a, b, fid, wr[:nw])}
     for c in range(nc):
         cflt[c, RN], cflt[c, RT] = memory.get((cint[c, A], cint[c, B], cint[c, FID]), (0.0, 0.0))
     v += _impulse_velocities(invm, cint, cflt, nc, cflt[:nc, RN], cflt[:nc, RT])
@@ -444,7 +438,7 @@ def nlgs(v, invm, cint, cflt, nc, h, theta, beta, slop, tol, min_iter, max_iter,
 # ----------------------------------------------------------------------------- bookkeeping
 def store_impulses(cint, cflt, nc, nb, wkeys, wr):
     """Keep key(A, B, FID) → (r_n, r_t) of this step, sorted by key; returns their number."""
-    keys = (cint[:nc, A] * nb + cint[:nc, B]) * FID_BASE + cint[:nc, FID]
+    keys = contact_key(cint[:nc, A], cint[:nc, B], cint[:nc, FID], nb)
     order = np.argsort(keys)
     wkeys[:nc] = keys[order]
     wr[:nc] = cflt[:nc, [RN, RT]][order]

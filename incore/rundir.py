@@ -127,9 +127,7 @@ def execute(sample: dict, run: RunParams, out, sample_path=None, progress=None,
     if state == "resume" and ckpt.exists():
         with np.load(ckpt, allow_pickle=False) as z:
             sim.q[:], sim.v[:], sim.par[:] = z["q"], z["v"], z["par"]
-            n = int(z["wcount"][0])
-            sim._alloc(max(sim.cint.shape[0], n))
-            sim.wkeys[:n], sim.wr[:n], sim.wcount[:] = z["wkeys"], z["wr"], z["wcount"]
+            sim.set_impulse_memory(z["wkeys"], z["wr"])
             sim.steps, sim.unconverged_steps = int(z["steps"]), int(z["unconverged"])
             rows = [list(r) for r in z["rows"]]
             snaps = json.loads(str(z["snaps"]))
@@ -197,12 +195,12 @@ def _write_csv(fh, rows):
 
 
 def _checkpoint(path, sim, rows, snaps):
-    n = int(sim.wcount[0])
+    wkeys, wr = sim.impulse_memory()
     js = json.dumps([{"t": s["t"], "q": s["q"].tolist(), "v": s["v"].tolist(), "dt": s["dt"],
                       "wall_x": s["wall_x"],
                       "contacts": {k: v.tolist() for k, v in s["contacts"].items()}} for s in snaps])
     atomic_write(path, lambda fh: np.savez(fh, q=sim.q, v=sim.v, par=sim.par,
-                                           wkeys=sim.wkeys[:n], wr=sim.wr[:n], wcount=sim.wcount,
+                                           wkeys=wkeys, wr=wr,
                                            steps=sim.steps, unconverged=sim.unconverged_steps,
                                            rows=np.array(rows, float), snaps=np.array(js)),
                  mode="wb")

@@ -263,6 +263,24 @@ class Simulation:
             self.unconverged_steps += 1
         return self.stats
 
+    # -- warm-start memory ------------------------------------------------------------------
+    def impulse_memory(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of the impulses kept for the next step's warm start: keys (n,) sorted, as
+        kernels.contact_key, and r (n, 2) = (r_n, r_t) [N·s]."""
+        n = int(self.wcount[0])
+        return self.wkeys[:n].copy(), self.wr[:n].copy()
+
+    def set_impulse_memory(self, keys, r):
+        """Replace the warm-start memory (keys as kernels.contact_key, any order; r (n, 2))."""
+        keys = np.asarray(keys, np.int64)
+        order = np.argsort(keys)
+        n = len(keys)
+        if n > self.cint.shape[0]:
+            self._alloc(n)
+        self.wkeys[:n] = keys[order]
+        self.wr[:n] = np.asarray(r, float).reshape(n, 2)[order]
+        self.wcount[0] = n
+
     # -- views ------------------------------------------------------------------------------
     def contacts(self) -> dict:
         """The current contacts as named arrays (copies)."""
