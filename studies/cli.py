@@ -152,11 +152,6 @@ def resolve_run(args) -> RunParams:
         val = getattr(args, field)
         if val is not None:
             values[field] = val
-    for k in ("stride", "max_iter", "seed"):
-        if k in values and float(values[k]) != int(values[k]):
-            raise UsageError(f"{k} must be an integer, got {values[k]}")
-        if k in values:
-            values[k] = int(values[k])
     try:
         return RunParams(**values).validate()
     except ValueError as e:
