@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import json
 import math
 import os
@@ -22,6 +21,8 @@ except ModuleNotFoundError:  # Python 3.10
 from incore import __version__
 from incore.box import PrepConfig, RunParams, SampleError, load_sample, prepare, validate_sample
 from incore.rundir import RunDirError, check_out, check_parent, execute, write_json
+
+from . import samples
 
 
 class UsageError(Exception):
@@ -108,6 +109,21 @@ def build_parser() -> Parser:
     pr.add_argument("--out", required=True, help="run directory to write")
     pr.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    ps = sub.add_parser("study", help="a whole study: runs, tables, figures, summary.json, report.md",
+                        description="Prepare the packings and run every run of a study (a built-in "
+                        "name or a study TOML file), skipping finished runs, then analyse them: "
+                        "OUT/runs/<key>/, OUT/tables/*.csv, OUT/figures/ (PNG and PDF), "
+                        "OUT/summary.json, OUT/report.md. A killed study started again resumes.")
+    ps.add_argument("name", metavar="NAME", help="built-in study (paper) or a study .toml file")
+    ps.add_argument("--quick", action="store_true", help="the study's [quick] variant: fewer seeds and points")
+    ps.add_argument("--jobs", type=count, default=None,
+                    help="worker processes of the local pool (default: the number of cores)")
+    ps.add_argument("--scheduler", metavar="ADDR",
+                    help="address of a running dask.distributed scheduler (tcp://host:port): run "
+                    "there instead of the local pool; workers must see OUT at the same path")
+    ps.add_argument("--out", required=True, help="study folder")
+    ps.add_argument("--quiet", action="store_true", help="no progress output")
+
     pb = sub.add_parser("bench", help="performance figures of the solver on the paper's box")
     pb.add_argument("--json", action="store_true", help="print one JSON object")
     pb.add_argument("--duration", type=finite("pos"), default=1.0, help="simulated time [s] (1)")
@@ -159,24 +175,9 @@ def resolve_run(args) -> RunParams:
         raise UsageError(str(e)) from None
 
 
-def cache_dir() -> Path:
-    return Path(os.environ.get("VIBRO_CACHE", Path.home() / ".cache" / "vibro"))
-
-
 def prepared_sample(seed: int, cfg: PrepConfig = PrepConfig(), quiet=False) -> dict:
     """The packing of this seed, prepared once and kept in the cache folder."""
-    key = hashlib.sha256(json.dumps([__version__, seed, dataclasses.asdict(cfg)],
-                                    sort_keys=True).encode()).hexdigest()[:16]
-    path = cache_dir() / "samples" / f"seed{seed}-{key}.json"
-    if path.exists():
-        try:
-            return load_sample(path)
-        except SampleError:
-            pass   # a damaged cache entry: prepare again
-    sample = prepare(seed, cfg, progress=None if quiet else _prep_progress())
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_json(path, sample)
-    return sample
+    return samples.prepared_sample(seed, cfg, progress=None if quiet else _prep_progress())
 
 
 def _prep_progress():
@@ -245,6 +246,43 @@ def cmd_run(args):
           f"{info['wall_time_s']:.1f} s")
 
 
+def cmd_study(args):
+    from . import report, runner, study as study_mod
+    try:
+        st = study_mod.load(args.name, quick=args.quick)
+    except study_mod.StudyError as e:
+        raise UsageError(str(e)) from None
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"output path exists and is not a directory: {out}")
+    try:
+        check_parent(out)
+    except RunDirError as e:
+        raise UsageError(str(e)) from None
+    if out.exists() and any(out.iterdir()) and not (out / "study.json").exists():
+        raise UsageError(f"output folder {out} is not empty and holds no study")
+    if args.jobs is not None and args.jobs < 1:
+        raise UsageError("--jobs must be at least 1")
+    jobs = args.jobs or os.cpu_count() or 1
+    if args.scheduler:
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise UsageError("--scheduler needs dask.distributed: pip install distributed") from None
+    try:
+        info = runner.run_study(st, out, jobs=jobs, scheduler=args.scheduler, quiet=args.quiet)
+    except OSError as e:   # e.g. the scheduler cannot be reached
+        raise UsageError(f"cannot run the study: {e}") from None
+    info.update(jobs=jobs, scheduler=args.scheduler)
+    fin = report.finish(st, out, info)
+    s = fin["summary"]
+    print(f"wrote {out}: {info['ran']} runs made, {info['skipped']} already done, "
+          f"{len(info['failed'])} failed; {info['wall_time_s']:.1f} s; "
+          f"Δx_max ∝ ν^{s['dx_max_exponent_nu']['value']:.2f}, C = {s['C']['value']:.3g}; "
+          f"report: {out / 'report.md'}")
+    return 1 if info["failed"] else 0
+
+
 def cmd_bench(args):
     from .bench import bench
     sample = None
@@ -268,14 +306,15 @@ def main(argv=None) -> int:
         if args.command is None:
             parser.print_help()
             return 2
-        {"prepare": cmd_prepare, "run": cmd_run, "bench": cmd_bench}[args.command](args)
+        rc = {"prepare": cmd_prepare, "run": cmd_run, "study": cmd_study,
+              "bench": cmd_bench}[args.command](args)
     except UsageError as e:
         print(f"vibro: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("vibro: interrupted", file=sys.stderr)
         return 130
-    return 0
+    return rc or 0
 
 
 if __name__ == "__main__":

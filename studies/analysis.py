@@ -1,0 +1,273 @@
+"""The shared analysis: pure functions on the run tables, whichever engine made them.
+
+Every function takes tables (pandas DataFrames with the columns of `timeseries.csv`, SI units,
+see ../shared/DESIGN.md) and plain numbers, and returns a new table or a dict; nothing here
+reads files, imports the solver or plots.
+
+Conventions (the paper's symbols, x outward as in the run directory):
+    T = 1/ν                      drive period [s]
+    f(t) = (fmax+fmin)/2 − (fmax−fmin)/2 · sin(2πνt)    applied compressive force [N]
+    window k = [(k − 1/4) T, (k + 3/4) T) ∩ [0, duration]
+                                 one period between two force maxima: the wall is jammed at
+                                 both ends, unjams near the force minimum (k + 1/4) T, extends
+                                 (active state, v > 0) to Δx_max, contracts (passive, v < 0)
+                                 and jams again at x'_j.
+    jammed                       |v| ≤ v_jam, v_jam = max(jam_floor, jam_frac · max|v| in the
+                                 window): NSCD walls under a driving force creep at the solver's
+                                 tolerance (≈ 1 mm/s), so "at rest" needs a threshold.
+    transient                    windows that start before `t_skip` (0.1 s: the initial
+                                 contraction that fills the top gap) are flagged and left out
+                                 of every per-period statistic.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+
+JAM_FLOOR = 1.0e-3     # m/s, smallest velocity threshold of the jammed state
+JAM_FRAC = 0.05        # fraction of the window's largest |v| taken as the jammed threshold
+T_SKIP = 0.1           # s, the initial contraction (gap filling): windows starting earlier are transient
+
+PERIOD_COLUMNS = {
+    "period": "k, index of the window [(k − 1/4)T, (k + 3/4)T)",
+    "t_start": "s, start of the window (a force maximum, or 0)",
+    "t_end": "s, end of the window",
+    "transient": "True if the window starts before t_skip (initial contraction)",
+    "v_jam": "m/s, velocity threshold of the jammed state in this window",
+    "t_a": "s, unjamming instant (a): last jammed sample before the largest extension",
+    "t_b": "s, instant of the largest extension (b)",
+    "t_c": "s, re-jamming instant (c): first jammed sample after the fastest contraction",
+    "x_j": "m, jamming position: x at (a)",
+    "x_b": "m, x at (b)",
+    "x_j_next": "m, re-jamming position x'_j: x at (c)",
+    "dx_max": "m, Δx_max = x_b − x_j, largest extension from the jamming position",
+    "dt_r": "s, δt_r = t_b − t_a, delay from unjamming to the largest extension",
+    "lag_fmin": "s, t_b − (k + 1/4)T, delay of (b) after the force minimum",
+    "compaction": "m, x_j − x'_j, net contraction over the period (> 0: compaction)",
+    "v_max": "m/s, largest contraction speed max(−v) in the passive state (b→c)",
+    "v_max_active": "m/s, largest extension speed max(v) in the active state (a→b)",
+    "f1": "N, f_g at unjamming (a)",
+    "f2": "N, f_g at jamming (c)",
+    "f3": "N, f_g at the active→passive transition (b)",
+    "phi_a": "solid fraction at (a)", "phi_b": "solid fraction at (b)", "phi_c": "at (c)",
+    "dphi_active": "phi_b − phi_a, change of solid fraction during extension",
+    "dphi_passive": "phi_c − phi_b, change during contraction",
+    "jammed_time": "s, time spent jammed in the window",
+    "jammed_fraction": "jammed_time / window length",
+}
+
+
+def drive_force(t, nu, fmax, fmin=0.0):
+    """f(t) = (fmax+fmin)/2 − (fmax−fmin)/2 sin(2πνt) [N]."""
+    return 0.5 * (fmax + fmin) - 0.5 * (fmax - fmin) * np.sin(2.0 * np.pi * nu * np.asarray(t))
+
+
+def windows(duration, nu):
+    """The complete windows [(k − 1/4)T, (k + 3/4)T) ∩ [0, ∞) that end by `duration`.
+
+    Returns a DataFrame: period, t_start, t_end."""
+    T = 1.0 / nu
+    rows = []
+    k = 0
+    while (k + 0.75) * T <= duration * (1 + 1e-12) + 1e-12:
+        rows.append((k, max(0.0, (k - 0.25) * T), (k + 0.75) * T))
+        k += 1
+    return pd.DataFrame(rows, columns=["period", "t_start", "t_end"])
+
+
+def _smooth_at(t, y, i, half):
+    """Mean of y over samples within ±half seconds of t[i] (f_g is an impulse mean per step and
+    jumps at every collision; the point values f1, f2, f3 are read through this window)."""
+    lo = np.searchsorted(t, t[i] - half, "left")
+    hi = np.searchsorted(t, t[i] + half, "right")
+    seg = y[lo:hi]
+    seg = seg[np.isfinite(seg)]
+    return float(seg.mean()) if len(seg) else float("nan")
+
+
+def period_table(ts: pd.DataFrame, nu: float, t_skip: float = T_SKIP,
+                 jam_floor: float = JAM_FLOOR, jam_frac: float = JAM_FRAC) -> pd.DataFrame:
+    """Per-period results of one run (columns: PERIOD_COLUMNS).
+
+    ts: a run's timeseries (t, x, v, f_g, phi at least). In each window:
+      (b) the largest x; (a) the last jammed sample before the fastest extension that leads
+      to (b); (c) the first jammed sample after the fastest contraction that follows (b). A window without a jammed sample before
+      (b) or after the contraction has t_a or t_c = NaN and the quantities that need it NaN."""
+    t = ts["t"].to_numpy(float)
+    x = ts["x"].to_numpy(float)
+    v = ts["v"].to_numpy(float)
+    fg = ts["f_g"].to_numpy(float)
+    phi = ts["phi"].to_numpy(float)
+    T = 1.0 / nu
+    half = max(T / 100.0, 0.5 * float(np.median(np.diff(t))) if len(t) > 1 else 0.0)
+    out = []
+    for _, w in windows(t[-1] if len(t) else 0.0, nu).iterrows():
+        lo = np.searchsorted(t, w.t_start, "left")
+        hi = np.searchsorted(t, w.t_end, "left")
+        r = {"period": int(w.period), "t_start": w.t_start, "t_end": w.t_end,
+             "transient": bool(w.t_start < t_skip - 1e-12)}
+        nan = float("nan")
+        r.update({k: nan for k in PERIOD_COLUMNS if k not in r})
+        if hi - lo < 3:
+            out.append(r)
+            continue
+        tw, xw, vw = t[lo:hi], x[lo:hi], v[lo:hi]
+        vj = max(jam_floor, jam_frac * float(np.nanmax(np.abs(vw))))
+        jam = np.abs(vw) <= vj
+        dtw = np.diff(np.append(tw, w.t_end))
+        r["v_jam"] = vj
+        r["jammed_time"] = float(dtw[jam].sum())
+        r["jammed_fraction"] = r["jammed_time"] / (w.t_end - w.t_start)
+        ib = int(np.argmax(xw))
+        ivmax = int(np.argmax(vw[: ib + 1]))      # fastest extension before (b)
+        before = np.nonzero(jam[: ivmax + 1])[0]
+        ia = int(before[-1]) if len(before) else None
+        ic = None
+        if ib < len(vw) - 1:
+            ivmin = ib + int(np.argmin(vw[ib:]))
+            after = np.nonzero(jam[ivmin:])[0]
+            ic = ivmin + int(after[0]) if len(after) else None
+        g = lo   # offset into the run arrays
+        r.update(t_b=tw[ib], x_b=xw[ib], f3=_smooth_at(t, fg, g + ib, half), phi_b=phi[g + ib],
+                 lag_fmin=tw[ib] - (w.period + 0.25) * T)
+        if ia is not None:
+            r.update(t_a=tw[ia], x_j=xw[ia], f1=_smooth_at(t, fg, g + ia, half), phi_a=phi[g + ia],
+                     dx_max=xw[ib] - xw[ia], dt_r=tw[ib] - tw[ia],
+                     v_max_active=float(vw[ia: ib + 1].max()),
+                     dphi_active=phi[g + ib] - phi[g + ia])
+        if ic is not None:
+            r.update(t_c=tw[ic], x_j_next=xw[ic], f2=_smooth_at(t, fg, g + ic, half),
+                     phi_c=phi[g + ic], v_max=float(-vw[ib: ic + 1].min()),
+                     dphi_passive=phi[g + ic] - phi[g + ib])
+        if ia is not None and ic is not None:
+            r["compaction"] = xw[ia] - xw[ic]
+        out.append(r)
+    return pd.DataFrame(out, columns=list(PERIOD_COLUMNS))
+
+
+def label_states(ts: pd.DataFrame, periods: pd.DataFrame) -> pd.Series:
+    """Per sample: 'jammed', 'active' (a→b), 'passive' (b→c) or 'transient'/'unknown'.
+
+    The jammed state is everything outside (a, c) in a window; the transient windows and
+    samples outside every window are 'transient' / 'unknown'."""
+    t = ts["t"].to_numpy(float)
+    lab = np.full(len(t), "unknown", dtype=object)
+    for _, p in periods.iterrows():
+        inw = (t >= p.t_start) & (t < p.t_end)
+        if p.transient:
+            lab[inw] = "transient"
+            continue
+        lab[inw] = "jammed"
+        if np.isfinite(p.t_a) and np.isfinite(p.t_b):
+            lab[inw & (t > p.t_a) & (t <= p.t_b)] = "active"
+        if np.isfinite(p.t_b) and np.isfinite(p.t_c):
+            lab[inw & (t > p.t_b) & (t < p.t_c)] = "passive"
+    return pd.Series(lab, index=ts.index, name="state")
+
+
+def run_summary(periods: pd.DataFrame) -> dict:
+    """Means over the non-transient periods of one run (NaNs skipped), plus counts."""
+    p = periods[~periods["transient"].astype(bool)]
+    cols = ["dx_max", "dt_r", "lag_fmin", "compaction", "v_max", "v_max_active", "f1", "f2", "f3",
+            "dphi_active", "dphi_passive", "jammed_fraction"]
+    res = {c: float(p[c].mean()) if p[c].notna().any() else float("nan") for c in cols}
+    res["n_periods"] = int(len(p))
+    res["n_jammed_periods"] = int((p["jammed_time"] > 0).sum())
+    return res
+
+
+# ----------------------------------------------------------------------------- ensembles
+def ensemble_mean(tables, columns, t_grid=None) -> pd.DataFrame:
+    """Mean, standard deviation, standard error and count over runs on a common time grid.
+
+    tables: timeseries of runs of the same parameters (different seeds); t_grid defaults to
+    the first table's t clipped to the shortest run. Each run is linearly interpolated onto
+    the grid. Columns: t, then <c>_mean, <c>_std, <c>_sem for c in columns, and n."""
+    tables = list(tables)
+    if not tables:
+        raise ValueError("ensemble_mean needs at least one table")
+    if t_grid is None:
+        t_end = min(float(tb["t"].iloc[-1]) for tb in tables)
+        t0 = tables[0]["t"].to_numpy(float)
+        t_grid = t0[t0 <= t_end + 1e-12]
+    t_grid = np.asarray(t_grid, float)
+    out = {"t": t_grid}
+    n = len(tables)
+    for c in columns:
+        stack = np.vstack([np.interp(t_grid, tb["t"].to_numpy(float), tb[c].to_numpy(float))
+                           for tb in tables])
+        out[f"{c}_mean"] = np.nanmean(stack, axis=0)
+        sd = np.nanstd(stack, axis=0, ddof=1) if n > 1 else np.zeros(len(t_grid))
+        out[f"{c}_std"] = sd
+        out[f"{c}_sem"] = sd / math.sqrt(n)
+    out["n"] = np.full(len(t_grid), n)
+    return pd.DataFrame(out)
+
+
+def mean_interval(values, conf: float = 0.95) -> dict:
+    """Mean of independent values with its Student-t confidence interval."""
+    from scipy import stats
+    a = np.asarray(values, float)
+    a = a[np.isfinite(a)]
+    n = len(a)
+    if n == 0:
+        return {"mean": float("nan"), "lo": float("nan"), "hi": float("nan"), "n": 0}
+    m = float(a.mean())
+    if n == 1:
+        return {"mean": m, "lo": float("nan"), "hi": float("nan"), "n": 1}
+    h = float(stats.t.ppf(0.5 + conf / 2, n - 1) * a.std(ddof=1) / math.sqrt(n))
+    return {"mean": m, "lo": m - h, "hi": m + h, "n": n}
+
+
+# ----------------------------------------------------------------------------- inertia, compaction
+def inertia_number(ts: pd.DataFrame, total_mass: float, box_width: float,
+                   pressure: str = "mean") -> pd.Series:
+    """I = |ε̇| √(m/p) (the paper's eq. 3): ε̇ = ẋ / L with L = box_width + x the current box
+    width [1/s], m the grains' total mass [kg per metre of thickness], p the mean pressure [Pa].
+
+    pressure="mean" (default) takes p as the time average of the run's `p` column, the
+    paper's "average pressure"; pressure="instant" uses p(t), which falls to the hydrostatic
+    level (≈ 1e3 Pa) in the active state and makes I several times larger there. Samples
+    with p ≤ 0 give NaN."""
+    L = box_width + ts["x"].to_numpy(float)
+    p = ts["p"].to_numpy(float)
+    p = np.where(p > 0, p, np.nan)
+    if pressure == "mean":
+        p = np.full(len(p), np.nanmean(p))
+    elif pressure != "instant":
+        raise ValueError(f"pressure must be 'mean' or 'instant', got {pressure!r}")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        I = np.abs(ts["v"].to_numpy(float)) / L * np.sqrt(total_mass / p)
+    return pd.Series(I, index=ts.index, name="I")
+
+
+def compaction_start(nu: float, t_skip: float = T_SKIP) -> float:
+    """t0 = the first whole period end at or after max(T, t_skip): the reference instant of ρ0
+    (the paper's "end of the first period"; later at high ν, where the initial contraction
+    outlasts a period)."""
+    T = 1.0 / nu
+    return math.ceil(max(T, t_skip) / T - 1e-9) * T
+
+
+def compaction(ts: pd.DataFrame, nu: float, t_skip: float = T_SKIP) -> dict:
+    """Solid-fraction history of one run.
+
+    phi0: φ at t = 0; rho0: φ at t0 = compaction_start(ν); eta: the compaction rate
+    (1/ρ0) dφ/dt, the least-squares slope of φ(t) over the whole periods in [t0, end] [1/s];
+    dphi_initial = ρ0 − φ(0); n_cycles in the window. eta is NaN with fewer than one period."""
+    t = ts["t"].to_numpy(float)
+    phi = ts["phi"].to_numpy(float)
+    T = 1.0 / nu
+    t0 = compaction_start(nu, t_skip)
+    n_cyc = int(math.floor((t[-1] - t0) / T + 1e-9))
+    rho0 = float(np.interp(t0, t, phi))
+    eta = float("nan")
+    if n_cyc >= 1:
+        m = (t >= t0 - 1e-12) & (t <= t0 + n_cyc * T + 1e-12)
+        slope = np.polyfit(t[m], phi[m], 1)[0]
+        eta = float(slope / rho0)
+    return {"phi0": float(phi[0]), "rho0": rho0, "t0": t0, "eta": eta,
+            "dphi_initial": rho0 - float(phi[0]), "n_cycles": n_cyc,
+            "phi_end": float(phi[-1])}

@@ -1,0 +1,193 @@
+"""From a study's run directories to its tables and headline numbers.
+
+Reads the run directories (either engine, the schema of ../shared/DESIGN.md), applies the pure
+functions of `analysis`, `model` and `scaling`, and returns tidy tables:
+
+    runs     one row per run: parameters, per-run means over the non-transient periods
+             (analysis.run_summary), compaction (analysis.compaction), I_max, model k, k'
+    periods  one row per (run, period): analysis.period_table + the model's k, k', rms_x
+    points   one row per parameter point (ν, fmax, g): mean and 95 % interval over seeds
+
+and `summary(...)`, the numbers of summary.json.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import analysis, model, scaling
+
+PAPER = {   # the paper's values (../shared/PAPER.md)
+    "dx_max_exponent_nu": -2.0, "v_max_exponent_nu": -1.0, "dx_max_exponent_fmax": -1.0,
+    "dx_max_exponent_g": 2.0, "C": 0.04, "nu_c": 6.0, "eta_5hz": 0.009, "I_max": 0.02,
+    "phi_initial": 0.75, "rho0": 0.77, "dphi_initial": 0.03, "drho_max_over_rho0": 1.5e-3,
+}
+
+
+def read_run(run_dir) -> dict:
+    """params.json, run.json and timeseries.csv of one finished run directory."""
+    d = Path(run_dir)
+    rec = json.loads((d / "params.json").read_text())
+    info = json.loads((d / "run.json").read_text()) if (d / "run.json").exists() else {}
+    ts = pd.read_csv(d / "timeseries.csv")
+    return {"dir": d, "record": rec, "params": rec["params"], "info": info, "ts": ts}
+
+
+def analyse_run(run: dict, key: str, sweeps=()) -> tuple[dict, pd.DataFrame]:
+    """The run's row of the runs table and its periods table."""
+    p, rec, ts = run["params"], run["record"], run["ts"]
+    nu = float(p["nu"])
+    per = analysis.period_table(ts, nu)
+    force = lambda t: analysis.drive_force(t, nu, p["fmax"], p["fmin"])
+    fits = pd.DataFrame([model.fit_period(ts, row, p["wall_mass"], force)
+                         for _, row in per.iterrows()])
+    per = per.merge(fits, on="period", how="left")
+    per.insert(0, "key", key)
+    row = {"key": key, "engine": rec.get("engine", "?"), "seed": int(p["seed"]),
+           "sweeps": ";".join(sweeps), "nu": nu, "fmax": float(p["fmax"]),
+           "fmin": float(p["fmin"]), "g": float(p["g"]), "duration": float(p["duration"]),
+           "total_mass": float(rec["total_mass"]), "wall_mass": float(p["wall_mass"]),
+           "box_width": float(rec["box_width"])}
+    row.update(analysis.run_summary(per))
+    row.update(analysis.compaction(ts, nu))
+    late = ts["t"] >= analysis.T_SKIP
+    I = analysis.inertia_number(ts, row["total_mass"], row["box_width"])
+    Ii = analysis.inertia_number(ts, row["total_mass"], row["box_width"], pressure="instant")
+    row["I_max"] = float(np.nanmax(I[late])) if late.any() else float("nan")
+    row["I_max_instant"] = float(np.nanmax(Ii[late])) if late.any() else float("nan")
+    steady = per[~per["transient"].astype(bool)]
+    row["k"] = float(steady["k"].median()) if steady["k"].notna().any() else float("nan")
+    row["k_prime"] = float(steady["k_prime"].median()) if steady["k_prime"].notna().any() else float("nan")
+    row["rms_x_model"] = float(steady["rms_x"].median()) if steady["rms_x"].notna().any() else float("nan")
+    row["X"] = float(scaling.collapse_variable(row["total_mass"], row["g"], row["fmax"], nu))
+    row["wall_time_s"] = float(run["info"].get("wall_time_s", float("nan")))
+    row["unconverged_steps"] = int(run["info"].get("unconverged_steps", 0))
+    return row, per
+
+
+@dataclass
+class Results:
+    runs: pd.DataFrame
+    periods: pd.DataFrame
+    points: pd.DataFrame
+    missing: list
+    run_dirs: dict = field(default_factory=dict)
+    _ts: dict = field(default_factory=dict)
+
+    def ts(self, key) -> pd.DataFrame:
+        if key not in self._ts:
+            self._ts[key] = pd.read_csv(self.run_dirs[key] / "timeseries.csv")
+        return self._ts[key]
+
+    def select(self, **kw) -> pd.DataFrame:
+        """Rows of the runs table at these parameter values (floats compared to 1e-9)."""
+        m = np.ones(len(self.runs), bool)
+        for k, v in kw.items():
+            m &= np.isclose(self.runs[k].to_numpy(float), float(v), rtol=1e-9, atol=0)
+        return self.runs[m]
+
+
+POINT_COLUMNS = ["dx_max", "v_max", "v_max_active", "dt_r", "compaction", "eta", "rho0", "phi0",
+                 "dphi_initial", "I_max", "f1", "f2", "f3", "k", "k_prime", "jammed_fraction"]
+
+
+def collect(specs, runs_dir) -> Results:
+    """Analyse every finished run of `specs` (RunSpec list) found under runs_dir."""
+    rows, pers, missing, dirs = [], [], [], {}
+    for s in specs:
+        d = Path(runs_dir) / s.key
+        if not (d / "DONE").exists():
+            missing.append(s.key)
+            continue
+        run = read_run(d)
+        row, per = analyse_run(run, s.key, s.sweeps)
+        rows.append(row)
+        pers.append(per)
+        dirs[s.key] = d
+    runs = pd.DataFrame(rows)
+    periods = pd.concat(pers, ignore_index=True) if pers else pd.DataFrame()
+    return Results(runs, periods, points_table(runs), missing, dirs)
+
+
+def points_table(runs: pd.DataFrame) -> pd.DataFrame:
+    if runs.empty:
+        return pd.DataFrame()
+    out = []
+    for (nu, fmax, g), grp in runs.groupby(["nu", "fmax", "g"], sort=True):
+        r = {"nu": nu, "fmax": fmax, "g": g, "n_seeds": len(grp),
+             "sweeps": ";".join(sorted({s for x in grp["sweeps"] for s in x.split(";") if s})),
+             "X": float(grp["X"].mean())}
+        for c in POINT_COLUMNS:
+            mi = analysis.mean_interval(grp[c])
+            r[c] = mi["mean"]
+            r[c + "_lo"], r[c + "_hi"] = mi["lo"], mi["hi"]
+            r[c + "_sem"] = float(grp[c].std(ddof=1) / np.sqrt(grp[c].notna().sum())) if grp[c].notna().sum() > 1 else float("nan")
+        out.append(r)
+    return pd.DataFrame(out)
+
+
+def _iv(d, value="mean", lo="lo", hi="hi", **extra):
+    return {"value": d[value], "interval": [d[lo], d[hi]], **extra}
+
+
+def _fit_entry(fit, paper=None, **extra):
+    lo, hi = fit["exponent_ci"]
+    return {"value": fit["exponent"], "interval": [lo, hi], "n": fit["n"], "r2": fit["r2"], **extra}
+
+
+def summary(res: Results, study_analysis: dict) -> dict:
+    """The headline numbers with their 95 % intervals (summary.json)."""
+    runs = res.runs
+    base = study_analysis.get("baseline", {"nu": 5.0, "fmax": 2.0e4, "g": 9.81})
+    lo_nu, hi_nu = study_analysis.get("nu_fit_range", [0.0, np.inf])
+    out = {}
+    in_sweep = lambda name: runs[runs["sweeps"].str.split(";").apply(lambda s: name in s)]
+    nu_runs = in_sweep("nu")
+    nu_fit = nu_runs[(nu_runs["nu"] >= lo_nu - 1e-9) & (nu_runs["nu"] <= hi_nu + 1e-9)]
+    rng = {"nu_range_hz": [float(nu_fit["nu"].min()), float(nu_fit["nu"].max())]} if len(nu_fit) else {}
+    out["dx_max_exponent_nu"] = _fit_entry(scaling.power_law(nu_fit["nu"], nu_fit["dx_max"]), **rng)
+    out["v_max_exponent_nu"] = _fit_entry(scaling.power_law(nu_fit["nu"], nu_fit["v_max"]), **rng)
+    fr = in_sweep("fmax")
+    out["dx_max_exponent_fmax"] = _fit_entry(scaling.power_law(fr["fmax"], fr["dx_max"]))
+    out["f2_exponent_fmax"] = _fit_entry(scaling.power_law(fr["fmax"], fr["f2"]))
+    out["f3_exponent_fmax"] = _fit_entry(scaling.power_law(fr["fmax"], fr["f3"]))
+    gr = in_sweep("g")
+    out["dx_max_exponent_g"] = _fit_entry(scaling.power_law(gr["g"], gr["dx_max"]))
+    out["f3_exponent_g"] = _fit_entry(scaling.power_law(gr["g"], gr["f3"]))
+    coll = pd.concat([nu_fit, fr, gr]).drop_duplicates("key")
+    c = scaling.collapse_constant(coll["X"], coll["dx_max"])
+    out["C"] = {"value": c["C"], "interval": list(c["C_ci"]), "n": c["n"],
+                "slope": c["slope"], "slope_interval": list(c.get("slope_ci", (np.nan, np.nan)))}
+    pts = res.points
+    nu_pts = pts[pts["sweeps"].str.split(";").apply(lambda s: "nu" in s)] if len(pts) else pts
+    eta_fit = scaling.fit_eta(nu_pts["nu"], nu_pts["eta"],
+                              sigma=nu_pts["eta_sem"] if nu_pts["eta_sem"].notna().all() else None)
+    f1_, f2_ = eta_fit["form1"], eta_fit["form2"]
+    out["nu_c"] = {"value": f1_["nu_c"], "interval": list(f1_["nu_c_ci"]), "form": 1,
+                   "drho_max_over_rho0": f1_["a"]}
+    out["nu_c_form2"] = {"value": f2_["nu_c"], "interval": list(f2_["nu_c_ci"]), "form": 2,
+                         "drho_max_over_rho0": f2_["a"],
+                         "drho_max_over_rho0_interval": list(f2_["a_ci"])}
+    b = res.select(**base)
+    for name, col in (("eta_5hz", "eta"), ("I_max", "I_max"), ("I_max_instant", "I_max_instant"),
+                      ("phi_initial", "phi0"), ("rho0", "rho0"), ("dphi_initial", "dphi_initial"),
+                      ("k", "k"), ("k_prime", "k_prime"), ("f1", "f1"), ("f2", "f2"), ("f3", "f3"),
+                      ("dx_max_5hz", "dx_max"), ("v_max_5hz", "v_max"), ("dt_r_5hz", "dt_r"),
+                      ("compaction_per_period_5hz", "compaction"),
+                      ("jammed_fraction_5hz", "jammed_fraction")):
+        out[name] = _iv(analysis.mean_interval(b[col]), n=int(b[col].notna().sum()))
+    if len(b):
+        out["I_max"]["max_over_runs"] = float(b["I_max"].max())
+    # k, k' over periods at the baseline: spread between periods (the paper: nearly constant)
+    bp = res.periods[res.periods["key"].isin(b["key"]) & ~res.periods["transient"].astype(bool)] \
+        if len(res.periods) else res.periods
+    if len(bp):
+        out["k"]["cv_over_periods"] = float(bp["k"].std() / abs(bp["k"].mean()))
+        out["k_prime"]["cv_over_periods"] = float(bp["k_prime"].std() / abs(bp["k_prime"].mean()))
+    out["parameters"] = {"baseline": base, "nu_fit_range": [lo_nu, hi_nu],
+                         "n_runs": int(len(runs)), "missing_runs": res.missing}
+    return out

@@ -1,0 +1,180 @@
+"""Run a study: prepare its packings, then its runs, in a local process pool or on a Dask cluster.
+
+    OUT/study.json            the expanded study (what was asked)
+    OUT/samples/<seed,g>.json the prepared packings every engine starts from
+    OUT/runs/<key>/           one run directory per run (DONE last)
+
+A run whose folder holds DONE is skipped, and an unfinished one resumes (from its checkpoint
+when it has one), so a killed study started again loses only the runs that were going on and
+ends with the same results. A failed task is reported with its key and the others go on.
+Tasks are plain module-level functions of plain data, so they pickle to any worker; on a Dask
+cluster every worker must see OUT at the same path (a shared file system).
+"""
+from __future__ import annotations
+
+import importlib
+import multiprocessing
+import sys
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+from incore.box import PrepConfig, load_sample
+from incore.rundir import write_json
+
+from . import samples as samples_mod
+from .study import RunSpec, Study
+
+EXECUTORS = {"incore": "incore.rundir:execute", "yade": "studies.yade_engine:execute_yade"}
+
+
+def sample_name(seed: int, g: float) -> str:
+    return f"seed{seed}-g{g:g}.json"
+
+
+def prepare_task(seed: int, g: float, path: str) -> dict:
+    """Prepare (or take from the cache) the packing of (seed, g) and write it to `path`."""
+    t0 = time.perf_counter()
+    try:
+        if not Path(path).exists():
+            sample = samples_mod.prepared_sample(seed, PrepConfig(g=g))
+            write_json(Path(path), sample)
+        return {"key": Path(path).stem, "ok": True, "wall_time_s": time.perf_counter() - t0}
+    except Exception as e:  # reported with its key; the study goes on
+        return {"key": Path(path).stem, "ok": False, "error": f"{type(e).__name__}: {e}",
+                "trace": traceback.format_exc()}
+
+
+def run_task(spec: dict, sample_path: str, run_dir: str) -> dict:
+    """One run of the study with its engine; returns {key, ok, wall_time_s | error}."""
+    t0 = time.perf_counter()
+    try:
+        mod, fn = EXECUTORS[spec["engine"]].split(":")
+        execute = getattr(importlib.import_module(mod), fn)
+        sample = load_sample(sample_path)
+        info = execute(sample, RunSpec(**spec).run_params(), Path(run_dir), sample_path=sample_path)
+        return {"key": spec["key"], "ok": True, "wall_time_s": time.perf_counter() - t0,
+                "info": info}
+    except Exception as e:
+        return {"key": spec["key"], "ok": False, "error": f"{type(e).__name__}: {e}",
+                "trace": traceback.format_exc()}
+
+
+class Progress:
+    """A tqdm bar with ETA on a terminal; otherwise one line per finished task (for logs)."""
+
+    def __init__(self, total, desc, unit, quiet=False):
+        self.total, self.desc, self.unit, self.quiet = total, desc, unit, quiet
+        self.done, self.n, self.t0 = 0.0, 0, time.perf_counter()
+        self.bar = None
+        if not quiet and sys.stderr.isatty():
+            from tqdm import tqdm
+            self.bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr,
+                            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} "
+                                       "{unit} [{elapsed}<{remaining}]")
+
+    def update(self, amount, label):
+        self.done += amount
+        self.n += 1
+        if self.bar is not None:
+            self.bar.update(amount)
+        elif not self.quiet:
+            el = time.perf_counter() - self.t0
+            eta = el / self.done * (self.total - self.done) if self.done > 0 else float("nan")
+            print(f"{self.desc}: {self.done:.1f}/{self.total:.1f} {self.unit} "
+                  f"({self.n} done, {el:.0f} s elapsed, ETA {eta:.0f} s) {label}",
+                  file=sys.stderr, flush=True)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _pool(jobs, scheduler):
+    """An executor with submit() and an as_completed function: Dask client or process pool."""
+    if scheduler:
+        try:
+            from distributed import Client, as_completed as das_completed
+        except ImportError:
+            raise RuntimeError("--scheduler needs dask.distributed: pip install 'distributed'") from None
+        client = Client(scheduler, timeout=10)
+        return client, das_completed, client.close
+    if jobs <= 1:
+        return None, None, lambda: None
+    ex = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+    return ex, as_completed, ex.shutdown
+
+
+def _map(tasks, jobs, scheduler, progress, on_result):
+    """Run [(fn, args, weight, label)]; on_result(result) for each, as they finish."""
+    ex, completed, close = _pool(jobs, scheduler)
+    try:
+        if ex is None:
+            for fn, args, w, label in tasks:
+                r = fn(*args)
+                on_result(r)
+                progress.update(w, label)
+            return
+        futs = {}
+        for fn, args, w, label in tasks:
+            kw = {"pure": False, "key": f"vibro-{label}-{time.time_ns()}"} if scheduler else {}
+            futs[ex.submit(fn, *args, **kw)] = (w, label)
+        for fut in completed(list(futs)):
+            w, label = futs[fut]
+            try:
+                r = fut.result()
+            except Exception as e:   # a worker that died
+                r = {"key": label, "ok": False, "error": f"{type(e).__name__}: {e}"}
+            on_result(r)
+            progress.update(w, label)
+    finally:
+        close()
+
+
+def run_study(study: Study, out, jobs: int = 1, scheduler: str | None = None,
+              quiet: bool = False) -> dict:
+    """Prepare and run every run of `study` under OUT; returns {'failed': [...], 'ran': n,
+    'skipped': n, 'wall_time_s': s}. Finished runs (DONE) are skipped."""
+    out = Path(out).absolute()
+    t0 = time.perf_counter()
+    specs = study.runs()
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    (out / "samples").mkdir(parents=True, exist_ok=True)
+    write_json(out / "study.json", {**study.record(), "runs": [s.key for s in specs]})
+    failed = []
+
+    def collect(r):
+        if not r["ok"]:
+            failed.append(r)
+            print(f"vibro: {r['key']} failed: {r['error']}", file=sys.stderr, flush=True)
+
+    todo = [s for s in specs if not (out / "runs" / s.key / "DONE").exists()]
+    need = sorted({(s.seed, s.params["g"]) for s in todo})
+    preps = [(prepare_task, (seed, g, str(out / "samples" / sample_name(seed, g))), 1.0,
+              sample_name(seed, g)[:-5])
+             for seed, g in need if not (out / "samples" / sample_name(seed, g)).exists()]
+    if preps:
+        bar = Progress(len(preps), "prepare", "packings", quiet)
+        _map(preps, jobs, scheduler, bar, collect)
+        bar.close()
+    bad_samples = {f["key"] for f in failed}
+    runnable = [s for s in todo if sample_name(s.seed, s.params["g"])[:-5] not in bad_samples]
+    for s in todo:
+        if s not in runnable:
+            failed.append({"key": s.key, "ok": False, "error": "its packing could not be prepared"})
+    runnable.sort(key=lambda s: -s.params["duration"])     # longest first: shorter makespan
+    tasks = [(run_task, (spec_record(s), str(out / "samples" / sample_name(s.seed, s.params["g"])),
+                         str(out / "runs" / s.key)), s.params["duration"], s.key)
+             for s in runnable]
+    if tasks:
+        bar = Progress(sum(t[2] for t in tasks), "runs", "sim-s", quiet)
+        _map(tasks, jobs, scheduler, bar, collect)
+        bar.close()
+    return {"failed": failed, "ran": len(runnable), "skipped": len(specs) - len(todo),
+            "total": len(specs), "wall_time_s": time.perf_counter() - t0}
+
+
+def spec_record(s: RunSpec) -> dict:
+    return {"key": s.key, "engine": s.engine, "seed": s.seed, "params": s.params,
+            "sweeps": tuple(s.sweeps)}

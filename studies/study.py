@@ -1,0 +1,179 @@
+"""Studies as data: a TOML file expanded into runs, each identified by a key (YADE's sweep tables).
+
+A study file has `name`, `engine`, `seeds`, `min_periods`, `min_duration`, a `[base]` table of
+RunParams fields, `[[sweep]]` tables (name, parameter, values), an optional `[analysis]` table
+and an optional `[quick]` table that replaces `seeds` and the values of named sweeps. Every
+(sweep point, seed) is one run; the duration is max(min_duration, min_periods / ν) unless the
+base or a sweep sets `duration`. A run's key is readable and unique:
+``nu5-fmax20000-g9.81-s0-<8 hex of the resolved parameters>``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+from incore.box import RunParams
+
+ENGINES = ("incore", "yade")
+BUILTIN = ("paper",)
+
+
+class StudyError(ValueError):
+    """A study file that cannot be used (message is one line)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    key: str
+    engine: str
+    seed: int
+    params: dict                  # every RunParams field, resolved
+    sweeps: tuple = ()            # names of the sweeps this point belongs to
+
+    def run_params(self) -> RunParams:
+        return RunParams(**self.params)
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    engine: str
+    seeds: tuple
+    base: dict
+    sweeps: tuple                 # ((name, parameter, values), ...)
+    min_periods: float = 4.0
+    min_duration: float = 1.0
+    analysis: dict = field(default_factory=dict)
+    description: str = ""
+    source: str = ""
+
+    def runs(self) -> list:
+        """The runs of the study, one per distinct (parameters, seed), in a stable order."""
+        specs = {}
+        for sname, param, values in self.sweeps:
+            for val in values:
+                point = dict(self.base)
+                point[param] = val
+                if "duration" not in point:
+                    nu = float(point.get("nu", RunParams.nu))
+                    point["duration"] = max(self.min_duration, self.min_periods / nu)
+                for seed in self.seeds:
+                    values_ = dict(point, seed=int(seed))
+                    try:
+                        rp = RunParams(**values_).validate()
+                    except (TypeError, ValueError) as e:
+                        raise StudyError(f"study {self.name}: sweep {sname} value {val}: {e}") from None
+                    params = dataclasses.asdict(rp)
+                    key = run_key(self.engine, params)
+                    if key in specs:
+                        old = specs[key]
+                        specs[key] = dataclasses.replace(old, sweeps=old.sweeps + (sname,))
+                    else:
+                        specs[key] = RunSpec(key, self.engine, int(seed), params, (sname,))
+        return list(specs.values())
+
+    def record(self) -> dict:
+        return {"name": self.name, "engine": self.engine, "seeds": list(self.seeds),
+                "base": self.base, "sweeps": [list(s) for s in self.sweeps],
+                "min_periods": self.min_periods, "min_duration": self.min_duration,
+                "analysis": self.analysis, "description": self.description,
+                "source": self.source}
+
+
+def run_key(engine: str, params: dict) -> str:
+    h = hashlib.sha256(json.dumps([engine, params], sort_keys=True).encode()).hexdigest()[:8]
+    pre = "" if engine == "incore" else f"{engine}-"
+    return (f"{pre}nu{params['nu']:g}-fmax{params['fmax']:g}-g{params['g']:g}-s{params['seed']}-{h}")
+
+
+def _need(cond, msg):
+    if not cond:
+        raise StudyError(msg)
+
+
+def parse(data: dict, quick: bool = False, source: str = "") -> Study:
+    """A Study from the parsed TOML tables (StudyError on anything malformed)."""
+    where = source or "study"
+    known = {f.name for f in dataclasses.fields(RunParams)}
+    name = data.get("name", Path(source).stem if source else "study")
+    _need(isinstance(name, str) and name, f"{where}: name must be a non-empty string")
+    engine = data.get("engine", "incore")
+    _need(engine in ENGINES, f"{where}: engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    base = data.get("base", {})
+    _need(isinstance(base, dict), f"{where}: [base] must be a table")
+    for k, v in base.items():
+        _need(k in known, f"{where}: [base] has an unknown parameter {k!r}")
+        _need(isinstance(v, (int, float)) and not isinstance(v, bool),
+              f"{where}: [base] {k} must be a number")
+    seeds = data.get("seeds", [0])
+    sweeps_in = data.get("sweep", [])
+    _need(isinstance(sweeps_in, list) and sweeps_in, f"{where}: needs at least one [[sweep]]")
+    q = data.get("quick", {}) if quick else {}
+    _need(isinstance(q, dict), f"{where}: [quick] must be a table")
+    seeds = q.get("seeds", seeds)
+    _need(isinstance(seeds, list) and seeds and all(isinstance(s, int) and not isinstance(s, bool)
+                                                   and s >= 0 for s in seeds),
+          f"{where}: seeds must be a non-empty list of integers >= 0")
+    sweeps = []
+    for i, sw in enumerate(sweeps_in):
+        _need(isinstance(sw, dict), f"{where}: sweep {i} must be a table")
+        sname = sw.get("name", sw.get("parameter"))
+        param = sw.get("parameter")
+        _need(param in known, f"{where}: sweep {sname!r} varies an unknown parameter {param!r}")
+        values = q.get(sname, sw.get("values"))
+        _need(isinstance(values, list) and values and
+              all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                  for v in values),
+              f"{where}: sweep {sname!r} needs a non-empty list of numbers")
+        sweeps.append((str(sname), str(param), tuple(float(v) for v in values)))
+    for k in q:
+        _need(k == "seeds" or any(k == s[0] for s in sweeps),
+              f"{where}: [quick] names no sweep {k!r}")
+    mp = data.get("min_periods", 4)
+    md = data.get("min_duration", 1.0)
+    _need(isinstance(mp, (int, float)) and mp > 0, f"{where}: min_periods must be > 0")
+    _need(isinstance(md, (int, float)) and md > 0, f"{where}: min_duration must be > 0")
+    analysis = data.get("analysis", {})
+    _need(isinstance(analysis, dict), f"{where}: [analysis] must be a table")
+    st = Study(name=name + ("-quick" if quick else ""), engine=engine,
+               seeds=tuple(int(s) for s in seeds), base=dict(base), sweeps=tuple(sweeps),
+               min_periods=float(mp), min_duration=float(md), analysis=analysis,
+               description=str(data.get("description", "")), source=source)
+    st.runs()   # validates every run's parameters
+    return st
+
+
+def load(name_or_path: str, quick: bool = False) -> Study:
+    """A built-in study by name ('paper') or a study TOML file."""
+    if name_or_path in BUILTIN:
+        text = resources.files("studies").joinpath(f"data/{name_or_path}.toml").read_text()
+        source = f"built-in:{name_or_path}"
+    else:
+        p = Path(name_or_path)
+        if p.suffix != ".toml" and not p.exists():
+            raise StudyError(f"unknown study {name_or_path!r}: give one of "
+                             f"{', '.join(BUILTIN)} or a .toml file")
+        try:
+            text = p.read_text()
+        except FileNotFoundError:
+            raise StudyError(f"study file not found: {p}") from None
+        except IsADirectoryError:
+            raise StudyError(f"study path is a directory: {p}") from None
+        except UnicodeDecodeError:
+            raise StudyError(f"study file {p} is not text") from None
+        source = str(p)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise StudyError(f"study file {source} is not valid TOML ({e})") from None
+    return parse(data, quick=quick, source=source)
