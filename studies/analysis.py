@@ -22,6 +22,7 @@ Conventions (the paper's symbols, x outward as in the run directory):
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -195,11 +196,13 @@ def ensemble_mean(tables, columns, t_grid=None) -> pd.DataFrame:
     t_grid = np.asarray(t_grid, float)
     out = {"t": t_grid}
     n = len(tables)
-    for c in columns:
+    for c in columns:   # NaN (e.g. the forces at t = 0) stay NaN, without warnings
         stack = np.vstack([np.interp(t_grid, tb["t"].to_numpy(float), tb[c].to_numpy(float))
                            for tb in tables])
-        out[f"{c}_mean"] = np.nanmean(stack, axis=0)
-        sd = np.nanstd(stack, axis=0, ddof=1) if n > 1 else np.zeros(len(t_grid))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out[f"{c}_mean"] = np.nanmean(stack, axis=0)
+            sd = np.nanstd(stack, axis=0, ddof=1) if n > 1 else np.zeros(len(t_grid))
         out[f"{c}_std"] = sd
         out[f"{c}_sem"] = sd / math.sqrt(n)
     out["n"] = np.full(len(t_grid), n)

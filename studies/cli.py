@@ -277,7 +277,7 @@ def cmd_study(args):
     fin = report.finish(st, out, info)
     s = fin["summary"]
     print(f"wrote {out}: {info['ran']} runs made, {info['skipped']} already done, "
-          f"{len(info['failed'])} failed; {info['wall_time_s']:.1f} s; "
+          f"{len(info['failed'])} failed; {fin['wall_time_s']:.1f} s; "
           f"Δx_max ∝ ν^{s['dx_max_exponent_nu']['value']:.2f}, C = {s['C']['value']:.3g}; "
           f"report: {out / 'report.md'}")
     return 1 if info["failed"] else 0

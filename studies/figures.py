@@ -194,18 +194,20 @@ def plot_drho(res, ax, base):
 
 
 def plot_xj(res, ax, base, freqs):
-    """Fig 14: jamming position x_j per period for several frequencies (mean over seeds)."""
+    """Fig 14: jamming position x_j per period for several frequencies, from each run's first
+    steady period (the packings' widths after the initial contraction differ by millimetres)."""
     per = res.periods[~res.periods["transient"].astype(bool)]
     for i, nu in enumerate(freqs):
         keys = res.select(**{**base, "nu": nu})["key"]
         pp = per[per["key"].isin(keys)].dropna(subset=["x_j"])
         if pp.empty:
             continue
-        m = pp.groupby("period").agg(t=("t_a", "mean"), x=("x_j", "mean"), s=("x_j", "std"))
+        pp = pp.assign(rel=pp["x_j"] - pp.groupby("key")["x_j"].transform("first"))
+        m = pp.groupby("period").agg(t=("t_a", "mean"), x=("rel", "mean"), s=("rel", "sem"))
         ax.errorbar(m["t"], 1e3 * m["x"], yerr=1e3 * m["s"].fillna(0), fmt="o-", ms=3,
                     color=f"C{i}", label=f"{nu:g} Hz", capsize=2)
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("x_j [mm]")
+    ax.set_ylabel("x_j − x_j(first steady period) [mm], mean ± s.e.")
     ax.legend(fontsize=8)
     return ax
 

@@ -36,8 +36,12 @@ def active_coefficients(f1, f3, k, dx):
 
 
 def fg_active(x, x_j, f1, f3, k, dx):
-    """α + β e^{k(x − x_j)} [N]; linear between (x_j, f1) and (x_j + Δ, f3) when kΔ → 0."""
-    s = np.asarray(x, float) - x_j
+    """α + β e^{k(x − x_j)} [N]; linear between (x_j, f1) and (x_j + Δ, f3) when kΔ → 0.
+
+    Outside [x_j, x_j + Δ] the branch is held at its end values f1, f3: the exponential is a
+    fit of the data in that interval, and continued beyond x_j + Δ (where f_g grows with x)
+    it would push a model wall that overshoots off to infinity."""
+    s = np.clip(np.asarray(x, float) - x_j, 0.0, dx)
     if abs(k * dx) < 1e-9:
         return f1 + (f3 - f1) * s / dx
     return f1 + (f3 - f1) * np.expm1(k * s) / math.expm1(k * dx)
@@ -48,7 +52,7 @@ def fg_passive(x, x_b, f3, kp):
     return f3 * (1.0 + kp * (x_b - np.asarray(x, float)))
 
 
-def fit_k(x, fg, x_j, f1, f3, dx, bound=60.0):
+def fit_k(x, fg, x_j, f1, f3, dx, bound=20.0):
     """k [1/m] minimising Σ (f_g − fg_active)² over the active samples, |k Δ| ≤ bound."""
     x = np.asarray(x, float)
     fg = np.asarray(fg, float)

@@ -58,8 +58,9 @@ ROWS = [   # (summary key, quantity, paper value, what it is measured on)
     ("nu_c", "ν_c, form 1 [Hz]", "≈ 6", "η(ν) of the ν sweep"),
     ("nu_c_form2", "ν_c, form 2 [Hz]", "≈ 6", "η(ν) of the ν sweep"),
     ("eta_5hz", "η at 5 Hz, 2e4 N [1/s]", "≈ 0.009", "baseline, whole periods after ρ0"),
-    ("I_max", "max inertia number I (p = run mean)", "< 0.02", "baseline, t > 0.1 s"),
-    ("I_max_instant", "max I with p = p(t)", "–", "baseline, t > 0.1 s"),
+    ("I_max", "max inertia number I of the ensemble mean", "< 0.02", "baseline, t > 0.1 s, p = run mean"),
+    ("I_max_per_run", "max I of each run, mean over runs", "–", "baseline, t > 0.1 s, p = run mean"),
+    ("I_max_instant", "max I of each run with p = p(t)", "–", "baseline, t > 0.1 s"),
     ("phi_initial", "initial solid fraction", "0.75", "control volume, t = 0"),
     ("rho0", "ρ0 at the end of the first period", "0.77", "baseline"),
     ("dphi_initial", "initial compaction ρ0 − φ(0)", "≈ 0.03 (3 %)", "baseline"),
@@ -160,4 +161,5 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
     write_json(out / "summary.json", _clean(doc))
     text = report_md(study, _clean(summ), res, figs, info, params_note(res))
     atomic_write(out / "report.md", lambda fh: fh.write(text))
-    return {"summary": summ, "figures": figs, "results": res, "analysis_s": info["analysis_s"]}
+    return {"summary": summ, "figures": figs, "results": res, "analysis_s": info["analysis_s"],
+            "wall_time_s": info.get("wall_time_s")}

@@ -130,6 +130,16 @@ def points_table(runs: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
+def ensemble_inertia_max(res, runs) -> float:
+    """max over t ≥ t_skip of I(t) computed from the ensemble-mean x, v and p of `runs` (the
+    paper's figs 2 and 8 are ensemble means over seven packings)."""
+    ens = analysis.ensemble_mean([res.ts(k) for k in runs["key"]], ["x", "v", "p"])
+    e = pd.DataFrame({"t": ens["t"], "x": ens["x_mean"], "v": ens["v_mean"], "p": ens["p_mean"]})
+    I = analysis.inertia_number(e, float(runs["total_mass"].iloc[0]), float(runs["box_width"].iloc[0]))
+    late = e["t"] >= analysis.T_SKIP
+    return float(np.nanmax(I[late])) if late.any() else float("nan")
+
+
 def _iv(d, value="mean", lo="lo", hi="hi", **extra):
     return {"value": d[value], "interval": [d[lo], d[hi]], **extra}
 
@@ -180,8 +190,11 @@ def summary(res: Results, study_analysis: dict) -> dict:
                       ("compaction_per_period_5hz", "compaction"),
                       ("jammed_fraction_5hz", "jammed_fraction")):
         out[name] = _iv(analysis.mean_interval(b[col]), n=int(b[col].notna().sum()))
+    out["I_max_per_run"] = out.pop("I_max")
     if len(b):
-        out["I_max"]["max_over_runs"] = float(b["I_max"].max())
+        out["I_max_per_run"]["max_over_runs"] = float(b["I_max"].max())
+        out["I_max"] = {"value": ensemble_inertia_max(res, b), "interval": [None, None],
+                        "n": int(len(b)), "of": "ensemble-mean x(t), v(t), p(t) of the baseline"}
     # k, k' over periods at the baseline: spread between periods (the paper: nearly constant)
     bp = res.periods[res.periods["key"].isin(b["key"]) & ~res.periods["transient"].astype(bool)] \
         if len(res.periods) else res.periods
