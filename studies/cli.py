@@ -264,15 +264,12 @@ def cmd_study(args):
     if args.jobs is not None and args.jobs < 1:
         raise UsageError("--jobs must be at least 1")
     jobs = args.jobs or os.cpu_count() or 1
-    if args.scheduler:
+    if args.scheduler:   # reach the cluster before anything is written
         try:
-            import distributed  # noqa: F401
-        except ImportError:
-            raise UsageError("--scheduler needs dask.distributed: pip install distributed") from None
-    try:
-        info = runner.run_study(st, out, jobs=jobs, scheduler=args.scheduler, quiet=args.quiet)
-    except OSError as e:   # e.g. the scheduler cannot be reached
-        raise UsageError(f"cannot run the study: {e}") from None
+            runner.check_scheduler(args.scheduler)
+        except RuntimeError as e:
+            raise UsageError(str(e)) from None
+    info = runner.run_study(st, out, jobs=jobs, scheduler=args.scheduler, quiet=args.quiet)
     info.update(jobs=jobs, scheduler=args.scheduler)
     fin = report.finish(st, out, info)
     s = fin["summary"]

@@ -77,12 +77,15 @@ def fit_kp(x, fg, x_b, f3):
     return float(np.dot(s, fg[ok] - f3) / np.dot(s, s))
 
 
-def simulate(m, force, x_j, t_a, t_end, f1, f3, k, dx, kp, max_step=None):
+def simulate(m, force, x_j, t_a, t_end, f1, f3, k, dx, kp, max_step=None, start="active"):
     """Integrate m ẍ = f_g(x) − f(t) from the unjamming instant (x = x_j, v = 0 at t_a).
 
     force: callable f(t) [N]. Active branch until v returns to 0 (event b), then the passive
     branch until v comes back up to 0 (event c); jammed (x constant, v = 0) afterwards up to
-    t_end. Returns a DataFrame t, x, v, f_g, state ('active', 'passive', 'jammed')."""
+    t_end. start="passive" begins at (b) instead: x = x_j is then taken as x_b at t_a.
+    Returns a DataFrame t, x, v, f_g, state ('active', 'passive', 'jammed')."""
+    if start not in ("active", "passive"):
+        raise ValueError(f"start must be 'active' or 'passive', got {start!r}")
     span = t_end - t_a
     max_step = max_step or span / 400.0
     pieces = []
@@ -99,15 +102,20 @@ def simulate(m, force, x_j, t_a, t_end, f1, f3, k, dx, kp, max_step=None):
     # active: v starts at 0 and grows; stop when it crosses 0 downward
     ev_b = lambda t, y: stop(t, y)
     ev_b.terminal, ev_b.direction = True, -1
-    y0 = [x_j, 0.0]
-    if (f1 - force(t_a)) <= 0:            # the model cannot unjam here: nudge it forward
-        y0 = [x_j, 1e-9]
-    sa = solve_ivp(rhs_active, (t_a, t_end), y0, events=ev_b, max_step=max_step,
-                   rtol=1e-8, atol=1e-12, dense_output=False)
-    pieces.append(pd.DataFrame({"t": sa.t, "x": sa.y[0], "v": sa.y[1],
-                                "f_g": fg_active(sa.y[0], x_j, f1, f3, k, dx), "state": "active"}))
-    if sa.status == 1 and sa.t[-1] < t_end:
+    if start == "active":
+        y0 = [x_j, 0.0]
+        if (f1 - force(t_a)) <= 0:            # the model cannot unjam here: nudge it forward
+            y0 = [x_j, 1e-9]
+        sa = solve_ivp(rhs_active, (t_a, t_end), y0, events=ev_b, max_step=max_step,
+                       rtol=1e-8, atol=1e-12)
+        pieces.append(pd.DataFrame({"t": sa.t, "x": sa.y[0], "v": sa.y[1],
+                                    "f_g": fg_active(sa.y[0], x_j, f1, f3, k, dx),
+                                    "state": "active"}))
+        go_on = sa.status == 1 and sa.t[-1] < t_end
         tb, xb = float(sa.t[-1]), float(sa.y[0][-1])
+    else:
+        go_on, tb, xb = True, t_a, x_j
+    if go_on:
         ev_c = lambda t, y: stop(t, y)
         ev_c.terminal, ev_c.direction = True, +1
         sp = solve_ivp(rhs_passive, (tb, t_end), [xb, -1e-12], events=ev_c, max_step=max_step,

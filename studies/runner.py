@@ -91,6 +91,19 @@ class Progress:
             self.bar.close()
 
 
+def check_scheduler(address: str, timeout: float = 10.0):
+    """RuntimeError (one line) unless a dask.distributed scheduler answers at `address`."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise RuntimeError("--scheduler needs dask.distributed: pip install distributed") from None
+    try:
+        Client(address, timeout=timeout).close()
+    except (OSError, ValueError, TypeError) as e:
+        msg = " ".join(str(e).split())
+        raise RuntimeError(f"cannot reach the dask scheduler at {address}: {msg}") from None
+
+
 def _pool(jobs, scheduler):
     """An executor with submit() and an as_completed function: Dask client or process pool."""
     if scheduler:

@@ -1,0 +1,243 @@
+"""Studies: definitions and keys, the quick paper study end to end (the paper's trends), a
+study killed with SIGKILL and resumed, and a study on a real dask.distributed LocalCluster."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from studies import study as study_mod
+
+ROOT = Path(__file__).resolve().parents[1]
+FIGS = [2, 3, 4, 5, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21]
+
+SMALL = """
+name = "small"
+engine = "incore"
+seeds = [0, 1, 2]
+min_periods = 2
+min_duration = 0.4
+[base]
+fmax = 2.0e4
+[[sweep]]
+name = "nu"
+parameter = "nu"
+values = [5.0, 10.0]
+"""
+
+
+def vibro(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "studies.cli", *map(str, args)],
+                          capture_output=True, text=True, cwd=kw.pop("cwd", ROOT), **kw)
+
+
+# ----------------------------------------------------------------------------- definitions
+def test_paper_study_has_the_issue_shape():
+    st = study_mod.load("paper")
+    runs = st.runs()
+    assert st.seeds == tuple(range(7))
+    sweeps = {s[0]: s[2] for s in st.sweeps}
+    assert len(sweeps["nu"]) >= 10 and min(sweeps["nu"]) == 1.0 and max(sweeps["nu"]) == 60.0
+    assert sweeps["fmax"] == (5e3, 1e4, 1.5e4, 2e4) and len(sweeps["g"]) == 4
+    for r in runs:
+        p = r.params
+        assert p["duration"] >= max(1.0, 4.0 / p["nu"]) - 1e-12
+    n_points = len(sweeps["nu"]) + 3 + 3          # the baseline point is shared by the 3 sweeps
+    assert len(runs) == 7 * n_points
+    keys = [r.key for r in runs]
+    assert len(set(keys)) == len(keys)
+    base = [r for r in runs if r.params["nu"] == 5 and r.params["fmax"] == 2e4 and r.params["g"] == 9.81]
+    assert len(base) == 7 and all(set(r.sweeps) == {"nu", "fmax", "g"} for r in base)
+
+
+def test_quick_study_keeps_the_shape_with_fewer_runs():
+    full, quick = study_mod.load("paper"), study_mod.load("paper", quick=True)
+    assert [s[0] for s in quick.sweeps] == [s[0] for s in full.sweeps]
+    assert len(quick.seeds) < len(full.seeds) and len(quick.runs()) < len(full.runs()) / 3
+    assert quick.name == "paper-quick"
+
+
+def test_keys_depend_on_parameters_and_seed_only():
+    a = study_mod.parse(study_mod.tomllib.loads(SMALL)).runs()
+    b = study_mod.parse(study_mod.tomllib.loads(SMALL)).runs()
+    assert [r.key for r in a] == [r.key for r in b]
+    assert a[0].key.startswith("nu5-fmax20000-g9.81-s0-")
+    changed = study_mod.parse(study_mod.tomllib.loads(SMALL.replace("fmax = 2.0e4", "fmax = 1.0e4"))).runs()
+    assert not {r.key for r in a} & {r.key for r in changed}
+
+
+@pytest.mark.parametrize("text, msg", [
+    ("name='x'\n[[sweep]]\nparameter='nus'\nvalues=[1.0]", "unknown parameter 'nus'"),
+    ("name='x'\n[[sweep]]\nparameter='nu'\nvalues=[]", "non-empty list"),
+    ("name='x'\n[[sweep]]\nparameter='nu'\nvalues=[-1.0]", "nu must be"),
+    ("name='x'\nseeds=[-1]\n[[sweep]]\nparameter='nu'\nvalues=[1.0]", "seeds"),
+    ("name='x'\n[base]\nmu=1\n[[sweep]]\nparameter='nu'\nvalues=[1.0]", "unknown parameter 'mu'"),
+    ("name='x'\nengine='lmgc'\n[[sweep]]\nparameter='nu'\nvalues=[1.0]", "engine"),
+    ("name='x'", "at least one [[sweep]]"),
+])
+def test_bad_study_files_are_refused(text, msg):
+    with pytest.raises(study_mod.StudyError, match=msg.replace("[", r"\[").replace("]", r"\]")):
+        study_mod.parse(study_mod.tomllib.loads(text))
+
+
+def test_quick_table_must_name_sweeps():
+    text = SMALL + "\n[quick]\nfrequency = [1.0]\n"
+    with pytest.raises(study_mod.StudyError, match="names no sweep 'frequency'"):
+        study_mod.parse(study_mod.tomllib.loads(text), quick=True)
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["nosuch"], "unknown study 'nosuch'"),
+    (["missing.toml"], "study file not found"),
+    (["paper", "--jobs", "0"], "--jobs must be at least 1"),
+    (["paper", "--jobs", "x"], "not an integer"),
+])
+def test_study_cli_refuses_bad_input_in_one_line(tmp_path, args, msg):
+    res = vibro("study", *args, "--out", tmp_path / "o", cwd=tmp_path)
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("vibro: error:") and msg in lines[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_study_cli_refuses_a_foreign_folder(tmp_path):
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "notes.txt").write_text("mine")
+    res = vibro("study", "paper", "--quick", "--out", tmp_path / "o")
+    assert res.returncode == 2 and "holds no study" in res.stderr
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["notes.txt"]
+
+
+def test_bad_toml_is_one_line(tmp_path):
+    (tmp_path / "s.toml").write_text("name = [")
+    res = vibro("study", tmp_path / "s.toml", "--out", tmp_path / "o")
+    assert res.returncode == 2 and "not valid TOML" in res.stderr and len(res.stderr.splitlines()) == 1
+
+
+# ----------------------------------------------------------------------------- the quick study
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("quick") / "paper"
+    t0 = time.perf_counter()
+    res = vibro("study", "paper", "--quick", "--jobs", "2", "--out", out)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return out, json.loads((out / "summary.json").read_text()), time.perf_counter() - t0
+
+
+@pytest.mark.slow
+def test_quick_study_reproduces_the_paper_trends(quick):
+    out, s, _ = quick
+    e = s["dx_max_exponent_nu"]["value"]
+    assert -2.4 <= e <= -1.6, e
+    assert s["I_max"]["value"] < 0.05
+    runs = pd.read_csv(out / "tables" / "runs.csv")
+    assert len(runs) == len(study_mod.load("paper", quick=True).runs())
+    # net compaction: the jamming position goes down period after period, phi goes up
+    assert (runs["compaction"] > 0).mean() > 0.8
+    assert runs["compaction"].mean() > 0
+    assert (runs["phi_end"] > runs["rho0"]).mean() > 0.6 and runs["eta"].median() > 0
+    per = pd.read_csv(out / "tables" / "periods.csv")
+    steady = per[~per["transient"]]
+    first_last = steady.groupby("key")["x_j"].agg(["first", "last"])
+    assert (first_last["last"] < first_last["first"]).mean() > 0.8
+    # every steady period of every run has a jammed phase
+    assert (steady["jammed_time"] > 0).all()
+
+
+@pytest.mark.slow
+def test_quick_study_writes_every_output(quick):
+    out, s, _ = quick
+    for n in FIGS:
+        found = list((out / "figures").glob(f"fig{n:02d}_*.png"))
+        assert len(found) == 1, f"figure {n}"
+        assert found[0].stat().st_size > 5000
+        assert found[0].with_suffix(".pdf").stat().st_size > 1000
+    for key in ["dx_max_exponent_nu", "v_max_exponent_nu", "dx_max_exponent_fmax",
+                "dx_max_exponent_g", "C", "nu_c", "eta_5hz", "I_max", "phi_initial", "rho0",
+                "k", "k_prime", "f1", "f2", "f3"]:
+        assert key in s and s[key]["value"] is not None, key
+    for key in ["dx_max_exponent_nu", "C", "eta_5hz", "rho0", "k"]:
+        lo, hi = s[key]["interval"]
+        assert lo <= s[key]["value"] <= hi, key
+    text = (out / "report.md").read_text()
+    assert "| quantity | paper | ours" in text and "Wall time of this invocation" in text
+    assert "figures/fig17_nu_scaling.png" in text
+    for t in ("runs", "periods", "points"):
+        assert (out / "tables" / f"{t}.csv").stat().st_size > 100
+    assert not list(out.rglob(".*.tmp"))
+
+
+@pytest.mark.slow
+def test_quick_study_second_invocation_skips_everything(quick):
+    out, s, _ = quick
+    before = (out / "tables" / "runs.csv").read_text()
+    res = vibro("study", "paper", "--quick", "--out", out, "--quiet")
+    assert res.returncode == 0
+    assert "0 runs made" in res.stdout
+    assert (out / "tables" / "runs.csv").read_text() == before
+
+
+# ----------------------------------------------------------------------------- resume, dask
+def _timeseries(out):
+    return {d.name: (d / "timeseries.csv").read_bytes() for d in sorted((out / "runs").iterdir())}
+
+
+@pytest.fixture(scope="module")
+def small_reference(tmp_path_factory):
+    d = tmp_path_factory.mktemp("small")
+    (d / "small.toml").write_text(SMALL)
+    res = vibro("study", d / "small.toml", "--jobs", "1", "--out", d / "ref", "--quiet")
+    assert res.returncode == 0, res.stderr[-3000:]
+    return d
+
+
+@pytest.mark.slow
+def test_killed_study_resumes_to_the_same_results(small_reference):
+    d = small_reference
+    out = d / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "studies.cli", "study", d / "small.toml",
+                             "--jobs", "1", "--out", out, "--quiet"], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and not list(out.glob("runs/*/DONE")):
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = len(list(out.glob("runs/*/DONE")))
+    assert 1 <= done < 6, done          # killed part way
+    assert not (out / "summary.json").exists()
+    res = vibro("study", d / "small.toml", "--jobs", "1", "--out", out, "--quiet")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert f"{6 - done} runs made, {done} already done" in res.stdout
+    assert _timeseries(out) == _timeseries(d / "ref")
+    cols = lambda p: pd.read_csv(p).drop(columns=["wall_time_s"])
+    pd.testing.assert_frame_equal(cols(out / "tables" / "runs.csv"), cols(d / "ref" / "tables" / "runs.csv"))
+
+
+@pytest.mark.slow
+def test_study_on_a_dask_local_cluster(small_reference):
+    distributed = pytest.importorskip("distributed")
+    d = small_reference
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        res = vibro("study", d / "small.toml", "--scheduler", cluster.scheduler_address,
+                    "--out", d / "dask", "--quiet")
+        assert res.returncode == 0, res.stderr[-3000:]
+        assert "6 runs made" in res.stdout
+    assert _timeseries(d / "dask") == _timeseries(d / "ref")
+    s = json.loads((d / "dask" / "summary.json").read_text())
+    assert s["runs"] == 6
+
+
+def test_unreachable_scheduler_is_one_line(tmp_path):
+    (tmp_path / "s.toml").write_text(SMALL)
+    res = vibro("study", tmp_path / "s.toml", "--scheduler", "tcp://127.0.0.1:9", "--out",
+                tmp_path / "o", timeout=120)
+    assert res.returncode == 2, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1 and "scheduler" in res.stderr
