@@ -1,4 +1,5 @@
-"""The `vibro` command line: prepare a packing, run the driven box, benchmark the solver.
+"""The `vibro` command line: prepare a packing, run the driven box, benchmark the solver, look
+at a run (ParaView series, animation, still picture).
 
 Bad input gets one line on stderr ("vibro: error: ...") and exit code 2, before anything is
 written.
@@ -22,6 +23,10 @@ except ModuleNotFoundError:  # Python 3.10
 from incore import __version__
 from incore.box import PrepConfig, RunParams, SampleError, load_sample, prepare, validate_sample
 from incore.rundir import RunDirError, check_out, check_parent, execute, write_json
+
+from .snapshots import OutputError, SnapshotError
+
+VIEW_ERRORS = (SnapshotError, OutputError)   # bad run dir or output: one line, exit 2
 
 
 class UsageError(Exception):
@@ -49,6 +54,25 @@ def finite(kind):
         return val
     conv.__name__ = "number"
     return conv
+
+
+def positive_count(text):
+    try:
+        val = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if val < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1: {text!r}")
+    return val
+
+
+def field_name(text):
+    from .pictures import FIELDS
+    if text == "none":
+        return None
+    if text not in FIELDS:
+        raise argparse.ArgumentTypeError(f"unknown field {text!r} (choose {', '.join(FIELDS)} or none)")
+    return text
 
 
 def count(text):
@@ -112,6 +136,37 @@ def build_parser() -> Parser:
     pb.add_argument("--json", action="store_true", help="print one JSON object")
     pb.add_argument("--duration", type=finite("pos"), default=1.0, help="simulated time [s] (1)")
     pb.add_argument("--sample", help="sample.json (default: the packaged paper box, seed 0)")
+
+    fields = "speed, size, rotation, displacement or none"
+    pe = sub.add_parser("export", help="write a run's snapshots for ParaView",
+                        description="Write RUN_DIR's snapshots as a ParaView time series: run.pvd "
+                        "(grains, contacts and walls per time step) and grains.pvd, contacts.pvd, "
+                        "walls.pvd, over one .vtu file per part and snapshot. A previous export in "
+                        "the output folder is replaced whole.")
+    pe.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (with snapshots.npz)")
+    pe.add_argument("--vtk", action="store_true", help="VTK XML files for ParaView (the only format)")
+    pe.add_argument("--every", type=positive_count, default=1, help="every N-th snapshot (1: all)")
+    pe.add_argument("--out", help="output folder (default RUN_DIR/vtk)")
+
+    pa = sub.add_parser("animate", help="an animation of a run (GIF, or MP4 with ffmpeg)",
+                        description="One frame per snapshot: the grains coloured by a field, force "
+                        "chains of width ∝ normal force, wall D where it is; beside it f(t), f_g(t) "
+                        "and x(t) with a cursor. Colour and force scales are fixed over the run.")
+    pa.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (with snapshots.npz)")
+    pa.add_argument("--out", help="FILE.gif or FILE.mp4 (needs ffmpeg); default RUN_DIR/animation.gif")
+    pa.add_argument("--field", type=field_name, default="speed", help=f"grain colour: {fields} (speed)")
+    pa.add_argument("--every", type=positive_count, default=1, help="every N-th snapshot (1: all)")
+    pa.add_argument("--fps", type=finite("pos"), default=10.0, help="frames per second (10)")
+    pa.add_argument("--no-forces", dest="forces", action="store_false", help="no force chains")
+
+    ps = sub.add_parser("show", help="a picture of the packing and force network at one instant",
+                        description="The snapshot nearest to T: grains coloured by a field, force "
+                        "chains of width ∝ normal force, the walls.")
+    ps.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (with snapshots.npz)")
+    ps.add_argument("--t", type=finite("nonneg"), required=True, help="time T [s] (the nearest snapshot is drawn)")
+    ps.add_argument("--out", help="FILE.png (or .pdf, .svg); default RUN_DIR/still_tT.png")
+    ps.add_argument("--field", type=field_name, default="speed", help=f"grain colour: {fields} (speed)")
+    ps.add_argument("--no-forces", dest="forces", action="store_false", help="no force chains")
     return p
 
 
@@ -261,6 +316,27 @@ def cmd_bench(args):
             print(f"{k:28s} {v}")
 
 
+def cmd_export(args):
+    from .vtkexport import export_vtk
+    if not args.vtk:
+        raise UsageError("choose an output format: --vtk")
+    pvd = export_vtk(args.run_dir, args.out, every=args.every)
+    print(f"wrote {pvd} (open it in ParaView)")
+
+
+def cmd_animate(args):
+    from .pictures import animate
+    out = animate(args.run_dir, args.out, field=args.field, every=args.every, fps=args.fps,
+                  forces=args.forces)
+    print(f"wrote {out}")
+
+
+def cmd_show(args):
+    from .pictures import show
+    out = show(args.run_dir, args.t, args.out, color_by=args.field, forces=args.forces)
+    print(f"wrote {out}")
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     try:
@@ -268,8 +344,9 @@ def main(argv=None) -> int:
         if args.command is None:
             parser.print_help()
             return 2
-        {"prepare": cmd_prepare, "run": cmd_run, "bench": cmd_bench}[args.command](args)
-    except UsageError as e:
+        {"prepare": cmd_prepare, "run": cmd_run, "bench": cmd_bench, "export": cmd_export,
+         "animate": cmd_animate, "show": cmd_show}[args.command](args)
+    except (UsageError, *VIEW_ERRORS) as e:
         print(f"vibro: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,0 +1,270 @@
+"""Pictures of a run: the packing and its force network, one still or an animation.
+
+`draw_packing(ax, frames, i, ...) -> ax` draws snapshot i on the given axes (the study figures
+use it); `show` and `animate` are the entry points that write files, through a temporary name
+and a rename, so a file is either whole or absent. No plt.show() anywhere: the Agg canvas only.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from matplotlib.collections import LineCollection, PolyCollection
+from matplotlib.colors import Normalize, ListedColormap
+from matplotlib.figure import Figure
+
+from .snapshots import (OutputError, check_time, displacement, load_frames, load_series,
+                        wall_polygons, world_polygons)
+
+# field -> (colour bar label, colormap); the values are grain_values'
+FIELDS = {
+    "speed": ("grain speed [mm/s]", "viridis"),
+    "size": ("size class", None),
+    "rotation": ("rotation since t = 0 [°]", "coolwarm"),
+    "displacement": ("displacement since t = 0 [mm]", "magma"),
+}
+SIZE_COLOURS = ("#9ecae1", "#4292c6", "#08519c")   # 2.5, 3.75, 5 cm
+GRAIN_GREY = "#c8c8c8"
+WALL_COLOUR = "#555555"
+FORCE_COLOUR = "#d62728"
+MAX_WIDTH = 4.0        # pt, line width of a chain carrying force_scale
+STILL_SIZE = (6.4, 4.2)   # in, at 150 dpi: 960 × 630 px
+MOVIE_SIZE = (10.0, 4.4)  # in, at 100 dpi: 1000 × 440 px (even, as H.264 wants)
+
+
+def grain_values(frames, i, field) -> np.ndarray:
+    """(N,) value of `field` per grain at snapshot i, in the unit of its label."""
+    if field == "speed":
+        return 1e3 * np.hypot(frames.v[i, :, 0], frames.v[i, :, 1])
+    if field == "size":
+        return frames.size_class.astype(float)
+    d = displacement(frames, i)
+    if field == "rotation":
+        return np.degrees(d[:, 2])
+    if field == "displacement":
+        return 1e3 * np.hypot(d[:, 0], d[:, 1])
+    raise OutputError(f"unknown field {field!r} (choose {', '.join(FIELDS)} or none)")
+
+
+def field_limits(frames, field, indices, percentile=99.0) -> tuple:
+    """(vmin, vmax) of `field` over the snapshots `indices`, for a colour scale fixed in time:
+    up to the `percentile` of the values (symmetric about 0 for rotation), so that the few
+    grains of an impact do not leave every other grain at the bottom of the scale."""
+    if field == "size":
+        return (-0.5, len(frames.classes) - 0.5)
+    vals = np.concatenate([grain_values(frames, i, field) for i in indices])
+    if field == "rotation":
+        m = max(float(np.percentile(np.abs(vals), percentile)), 1e-9)
+        return (-m, m)
+    return (0.0, max(float(np.percentile(vals, percentile)), 1e-9))
+
+
+def chains(frames, i) -> tuple:
+    """The force network of snapshot i, one line per body pair with fn > 0.
+
+    Returns (segments (P, 2, 2) [m], fn (P,) [N]): the normal forces of a pair's contact points
+    summed; the line joins the two grains' centres, or a grain's centre and the fn-weighted mean
+    of its contact points with a wall."""
+    c = frames.contacts(i)
+    on = c["fn"] > 0
+    if not on.any():
+        return np.zeros((0, 2, 2)), np.zeros(0)
+    a, b, fn = c["a"][on], c["b"][on], c["fn"][on]
+    px, py = c["px"][on], c["py"][on]
+    pairs, inv = np.unique(np.column_stack([a, b]), axis=0, return_inverse=True)
+    inv = inv.ravel()
+    f = np.bincount(inv, fn, len(pairs))
+    mx = np.bincount(inv, fn * px, len(pairs)) / f
+    my = np.bincount(inv, fn * py, len(pairs)) / f
+    q = frames.q[i, :, :2]
+    n = frames.n_grains
+    wall = pairs[:, 0] >= n
+    start = np.where(wall[:, None], np.column_stack([mx, my]), q[np.minimum(pairs[:, 0], n - 1)])
+    return np.stack([start, q[pairs[:, 1]]], axis=1), f
+
+
+def draw_packing(ax, frames, i, color_by="speed", forces=True, force_scale=None, clim=None,
+                 colorbar=False, walls=True):
+    """Snapshot i on `ax`: grains as polygons coloured by `color_by` ("speed", "size",
+    "rotation", "displacement" or None: grey), the force network as lines between centres with
+    width MAX_WIDTH · fn / force_scale [pt] (force_scale in N; default the largest pair force of
+    this snapshot — pass one value for frames to be comparable), the walls in grey.
+
+    clim: (vmin, vmax) of the colour scale (default this snapshot's range). The collections
+    carry gid "grains", "forces", "walls". Returns ax."""
+    if color_by is not None and color_by not in FIELDS:
+        raise OutputError(f"unknown field {color_by!r} (choose {', '.join(FIELDS)} or none)")
+    polys = world_polygons(frames, i)
+    pc = PolyCollection(polys, edgecolors="#333333", linewidths=0.4, gid="grains", zorder=1)
+    if color_by is None:
+        pc.set_facecolor(GRAIN_GREY)
+    else:
+        vals = grain_values(frames, i, color_by)
+        label, cmap = FIELDS[color_by]
+        if color_by == "size":
+            cmap = ListedColormap(SIZE_COLOURS[: len(frames.classes)])
+        lo, hi = clim if clim is not None else field_limits(frames, color_by, [i])
+        pc.set_array(vals)
+        pc.set_cmap(cmap)
+        pc.set_norm(Normalize(lo, hi))
+    ax.add_collection(pc)
+    if colorbar and color_by is not None:
+        cb = ax.figure.colorbar(pc, ax=ax, shrink=0.8, pad=0.02,
+                                extend="neither" if color_by == "size" else "max")
+        cb.set_label(FIELDS[color_by][0])
+        if color_by == "size":
+            cb.set_ticks(range(len(frames.classes)))
+            cb.set_ticklabels([f"{100 * d:g} cm" for d in frames.classes])
+    if forces:
+        seg, fn = chains(frames, i)
+        scale = force_scale if force_scale is not None else (fn.max() if len(fn) else 1.0)
+        if not (np.isfinite(scale) and scale > 0):
+            raise OutputError(f"force_scale must be a positive force in N, got {force_scale!r}")
+        ax.add_collection(LineCollection(seg, linewidths=MAX_WIDTH * fn / scale,
+                                         colors=FORCE_COLOUR, capstyle="round", gid="forces",
+                                         zorder=2))
+    rects = wall_polygons(frames, i)
+    if walls:
+        ax.add_collection(PolyCollection(list(rects.values()), facecolors=WALL_COLOUR,
+                                         edgecolors="none", gid="walls", zorder=3))
+    allpts = np.concatenate(list(rects.values()))
+    ax.set_xlim(allpts[:, 0].min(), max(frames.box["width"], allpts[:, 0].max()) + 0.01)
+    ax.set_ylim(allpts[:, 1].min(), allpts[:, 1].max())
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    return ax
+
+
+def largest_chain(frames, indices) -> float:
+    """Largest pair normal force [N] over the snapshots `indices` (1 if there is none)."""
+    m = max((chains(frames, i)[1].max(initial=0.0) for i in indices), default=0.0)
+    return float(m) if m > 0 else 1.0
+
+
+def _tmp_sibling(out: Path) -> Path:
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=out.suffix)
+    os.close(fd)
+    return Path(tmp)
+
+
+def _check_out(out: Path, suffixes):
+    if out.suffix.lower() not in suffixes:
+        raise OutputError(f"output file must end in {' or '.join(suffixes)}: {out}")
+    if not out.parent.is_dir():
+        raise OutputError(f"folder of the output file does not exist: {out.parent}")
+    if out.is_dir():
+        raise OutputError(f"output path is a directory: {out}")
+
+
+def _commit(tmp: Path, out: Path):
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, out)
+
+
+def show(run_dir, t, out=None, color_by="speed", forces=True, dpi=150) -> Path:
+    """One PNG (or .pdf, .svg) of the packing and force network at the snapshot nearest to t
+    [s]; out defaults to RUN_DIR/still_t{t}.png. Returns the path written."""
+    frames = load_frames(run_dir)
+    i = check_time(frames, t)
+    out = Path(out) if out is not None else Path(run_dir) / f"still_t{frames.t[i]:.3f}.png"
+    _check_out(out, (".png", ".pdf", ".svg"))
+    if color_by is not None and color_by not in FIELDS:
+        raise OutputError(f"unknown field {color_by!r} (choose {', '.join(FIELDS)} or none)")
+    fig = Figure(figsize=STILL_SIZE, dpi=dpi)
+    ax = fig.add_subplot()
+    draw_packing(ax, frames, i, color_by=color_by, forces=forces, colorbar=True)
+    ax.set_title(f"t = {frames.t[i]:.3f} s  (snapshot {i}), wall D at x = {frames.wall_x[i]:.4f} m"
+                 + ("; line width ∝ fn" if forces else ""), fontsize=9)
+    fig.tight_layout()
+    tmp = _tmp_sibling(out)
+    try:
+        fig.savefig(tmp, dpi=dpi)
+        _commit(tmp, out)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return out
+
+
+def ffmpeg_available() -> bool:
+    return shutil.which("ffmpeg") is not None
+
+
+def animate(run_dir, out=None, field="speed", every=1, fps=10, forces=True, dpi=100) -> Path:
+    """An animation of the run, one frame per `every`-th snapshot: the packing coloured by
+    `field` (colour scale and force scale fixed over the whole animation), force chains of width
+    ∝ fn, wall D where it is; beside it f(t) and f_g(t) [kN] and x(t) [mm] with a cursor at the
+    frame's time. out: .gif (Pillow) or .mp4 (needs ffmpeg); default RUN_DIR/animation.gif.
+    Frames are MOVIE_SIZE × dpi pixels. Returns the path written."""
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+        raise OutputError(f"every must be an integer >= 1, got {every!r}")
+    if not (np.isfinite(fps) and fps > 0):
+        raise OutputError(f"fps must be a positive number, got {fps!r}")
+    if field is not None and field not in FIELDS:
+        raise OutputError(f"unknown field {field!r} (choose {', '.join(FIELDS)} or none)")
+    out = Path(out) if out is not None else Path(run_dir) / "animation.gif"
+    _check_out(out, (".gif", ".mp4"))
+    mp4 = out.suffix.lower() == ".mp4"
+    if mp4 and not ffmpeg_available():
+        raise OutputError("writing .mp4 needs ffmpeg, which is not installed here (write a .gif)")
+    frames = load_frames(run_dir)
+    series = load_series(run_dir)
+    from matplotlib.animation import FFMpegWriter, PillowWriter
+
+    idx = list(range(0, len(frames), every))
+    clim = field_limits(frames, field, idx) if field is not None else None
+    fscale = largest_chain(frames, idx)
+    fig = Figure(figsize=MOVIE_SIZE, dpi=dpi)
+    gs = fig.add_gridspec(2, 2, width_ratios=(2.4, 1), hspace=0.3, wspace=0.22,
+                          left=0.075, right=0.98, bottom=0.11, top=0.93)
+    ax = fig.add_subplot(gs[:, 0])
+    axf = fig.add_subplot(gs[0, 1])
+    axx = fig.add_subplot(gs[1, 1], sharex=axf)
+    ts = series["t"]
+    axf.plot(ts, series["f"] / 1e3, color="k", lw=1.0, label="f (applied)")
+    axf.plot(ts, series["f_g"] / 1e3, color=FORCE_COLOUR, lw=0.8, label="f_g (grains)")
+    axf.set_ylabel("force on D [kN]")
+    axf.legend(fontsize=7, loc="upper right")
+    axx.plot(ts, 1e3 * series["x"], color="#1f77b4", lw=1.0)
+    axx.set_ylabel("x of D [mm]")
+    axx.set_xlabel("t [s]")
+    if field is not None:
+        from matplotlib.cm import ScalarMappable
+        cmap = ListedColormap(SIZE_COLOURS[: len(frames.classes)]) if field == "size" else FIELDS[field][1]
+        cb = fig.colorbar(ScalarMappable(Normalize(*clim), cmap), ax=ax, shrink=0.9, pad=0.015,
+                          extend="neither" if field == "size" else "max")
+        cb.set_label(FIELDS[field][0], fontsize=8)
+        if field == "size":
+            cb.set_ticks(range(len(frames.classes)))
+            cb.set_ticklabels([f"{100 * d:g} cm" for d in frames.classes])
+    cursors = [a.axvline(frames.t[0], color="0.4", lw=0.8, ls="--") for a in (axf, axx)]
+    dot_f = axf.plot([], [], "o", color=FORCE_COLOUR, ms=4)[0]
+    dot_x = axx.plot([], [], "o", color="#1f77b4", ms=4)[0]
+
+    def draw(i):
+        ax.clear()
+        draw_packing(ax, frames, i, color_by=field, forces=forces, force_scale=fscale, clim=clim)
+        ax.set_title(f"t = {frames.t[i]:.3f} s" + (f", colour: {FIELDS[field][0]}" if field else ""),
+                     fontsize=9)
+        for c in cursors:
+            c.set_xdata([frames.t[i], frames.t[i]])
+        k = int(np.argmin(np.abs(ts - frames.t[i])))
+        dot_f.set_data([ts[k]], [series["f_g"][k] / 1e3])
+        dot_x.set_data([ts[k]], [1e3 * series["x"][k]])
+
+    writer = FFMpegWriter(fps=fps) if mp4 else PillowWriter(fps=fps)
+    tmp = _tmp_sibling(out)
+    try:
+        with writer.saving(fig, str(tmp), dpi):
+            for i in idx:
+                draw(i)
+                writer.grab_frame()
+        _commit(tmp, out)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return out
