@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.collections import LineCollection, PolyCollection
-from matplotlib.colors import Normalize, ListedColormap
+from matplotlib.colors import ListedColormap, LogNorm, Normalize
 from matplotlib.figure import Figure
 
 from .snapshots import (OutputError, check_time, displacement, load_frames, load_series,
@@ -21,7 +21,7 @@ from .snapshots import (OutputError, check_time, displacement, load_frames, load
 
 # field -> (colour bar label, colormap); the values are grain_values'
 FIELDS = {
-    "speed": ("grain speed [mm/s]", "viridis"),
+    "speed": ("grain speed [mm/s]", "viridis"),      # log scale over SPEED_DECADES decades
     "size": ("size class", None),
     "rotation": ("rotation since t = 0 [°]", "coolwarm"),
     "displacement": ("displacement since t = 0 [mm]", "magma"),
@@ -30,6 +30,7 @@ SIZE_COLOURS = ("#9ecae1", "#4292c6", "#08519c")   # 2.5, 3.75, 5 cm
 GRAIN_GREY = "#c8c8c8"
 WALL_COLOUR = "#555555"
 FORCE_COLOUR = "#d62728"
+SPEED_DECADES = 3      # speeds span decades between an impact and a packing at rest
 MAX_WIDTH = 4.0        # pt, line width of a chain carrying force_scale
 STILL_SIZE = (6.4, 4.2)   # in, at 150 dpi: 960 × 630 px
 MOVIE_SIZE = (10.0, 4.4)  # in, at 100 dpi: 1000 × 440 px (even, as H.264 wants)
@@ -59,7 +60,13 @@ def field_limits(frames, field, indices, percentile=99.0) -> tuple:
     if field == "rotation":
         m = max(float(np.percentile(np.abs(vals), percentile)), 1e-9)
         return (-m, m)
-    return (0.0, max(float(np.percentile(vals, percentile)), 1e-9))
+    hi = max(float(np.percentile(vals, percentile)), 1e-9)
+    return (hi * 10.0 ** -SPEED_DECADES, hi) if field == "speed" else (0.0, hi)
+
+
+def field_norm(field, clim):
+    """The colour normalisation of a field: logarithmic for speed, linear otherwise."""
+    return LogNorm(*clim, clip=True) if field == "speed" else Normalize(*clim)
 
 
 def chains(frames, i) -> tuple:
@@ -91,7 +98,8 @@ def draw_packing(ax, frames, i, color_by="speed", forces=True, force_scale=None,
     """Snapshot i on `ax`: grains as polygons coloured by `color_by` ("speed", "size",
     "rotation", "displacement" or None: grey), the force network as lines between centres with
     width MAX_WIDTH · fn / force_scale [pt] (force_scale in N; default the largest pair force of
-    this snapshot — pass one value for frames to be comparable), the walls in grey.
+    this snapshot — pass one value for frames to be comparable), the walls in grey and a dotted
+    line where wall D's face was at the start of the drive.
 
     clim: (vmin, vmax) of the colour scale (default this snapshot's range). The collections
     carry gid "grains", "forces", "walls". Returns ax."""
@@ -109,7 +117,7 @@ def draw_packing(ax, frames, i, color_by="speed", forces=True, force_scale=None,
         lo, hi = clim if clim is not None else field_limits(frames, color_by, [i])
         pc.set_array(vals)
         pc.set_cmap(cmap)
-        pc.set_norm(Normalize(lo, hi))
+        pc.set_norm(field_norm(color_by, (lo, hi)))
     ax.add_collection(pc)
     if colorbar and color_by is not None:
         cb = ax.figure.colorbar(pc, ax=ax, shrink=0.8, pad=0.02,
@@ -130,6 +138,9 @@ def draw_packing(ax, frames, i, color_by="speed", forces=True, force_scale=None,
     if walls:
         ax.add_collection(PolyCollection(list(rects.values()), facecolors=WALL_COLOUR,
                                          edgecolors="none", gid="walls", zorder=3))
+    x_start = next((w["point"][0] for w in frames.walls if w["name"] == "right"), None)
+    if x_start is not None:   # where wall D's face was at the start of the drive
+        ax.axvline(x_start, color=WALL_COLOUR, lw=0.6, ls=":", zorder=0)
     allpts = np.concatenate(list(rects.values()))
     ax.set_xlim(allpts[:, 0].min(), max(frames.box["width"], allpts[:, 0].max()) + 0.01)
     ax.set_ylim(allpts[:, 1].min(), allpts[:, 1].max())
@@ -235,7 +246,7 @@ def animate(run_dir, out=None, field="speed", every=1, fps=10, forces=True, dpi=
     if field is not None:
         from matplotlib.cm import ScalarMappable
         cmap = ListedColormap(SIZE_COLOURS[: len(frames.classes)]) if field == "size" else FIELDS[field][1]
-        cb = fig.colorbar(ScalarMappable(Normalize(*clim), cmap), ax=ax, shrink=0.9, pad=0.015,
+        cb = fig.colorbar(ScalarMappable(field_norm(field, clim), cmap), ax=ax, shrink=0.9, pad=0.015,
                           extend="neither" if field == "size" else "max")
         cb.set_label(FIELDS[field][0], fontsize=8)
         if field == "size":
