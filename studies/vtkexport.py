@@ -41,10 +41,10 @@ PARTS = ("grains", "contacts", "walls")
 _VTK_TYPES = {"f": "Float64", "i": "Int64", "u": "Int64", "b": "UInt8"}
 
 
-def _array_xml(name, values) -> str:
+def _array_xml(name, values, typ=None) -> str:
     a = np.asarray(values)
     kind = a.dtype.kind
-    typ = _VTK_TYPES[kind]
+    typ = typ or _VTK_TYPES[kind]
     ncomp = 1 if a.ndim == 1 else a.shape[1]
     if kind == "f":
         text = " ".join(repr(float(x)) for x in a.ravel())
@@ -69,8 +69,7 @@ def vtu_text(points, cells, cell_type, cell_data) -> str:
            f'<Piece NumberOfPoints="{len(pts)}" NumberOfCells="{len(cells)}">\n',
            "<Points>\n", _array_xml("Points", pts), "</Points>\n",
            "<Cells>\n", _array_xml("connectivity", conn), _array_xml("offsets", offs),
-           '<DataArray type="UInt8" Name="types" format="ascii">'
-           + " ".join(map(str, types)) + "</DataArray>\n", "</Cells>\n", "<CellData>\n"]
+           _array_xml("types", types, "UInt8"), "</Cells>\n", "<CellData>\n"]
     for name, val in cell_data.items():
         val = np.asarray(val)
         if len(val) != len(cells):

@@ -216,6 +216,7 @@ def test_vtk_series_reads_back(run, frames, tmp_path):
             ends = m.points[m.cells[0].data][:, :, :2]
             g = ~c["wall"]
             np.testing.assert_array_equal(ends[g, 0], frames.q[i, c["a"][g], :2])
+            np.testing.assert_array_equal(ends[~g, 0], np.column_stack([c["px"], c["py"]])[~g])
             np.testing.assert_array_equal(ends[:, 1], frames.q[i, c["b"], :2])
         m, n, cd = _read_vtu(out / f"walls_{i:05d}.vtu")
         assert n == 4 and m.points[:, 0].max() == pytest.approx(frames.wall_x[i] + 0.02)
