@@ -145,18 +145,23 @@ def build_parser() -> Parser:
                         "the output folder is replaced whole.")
     pe.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (with snapshots.npz)")
     pe.add_argument("--vtk", action="store_true", help="VTK XML files for ParaView (the only format)")
-    pe.add_argument("--every", type=positive_count, default=1, help="every N-th snapshot (1: all)")
-    pe.add_argument("--out", help="output folder (default RUN_DIR/vtk)")
+    pe.add_argument("--every", metavar="N", type=positive_count, default=1,
+                    help="every N-th snapshot from the first (1: all)")
+    pe.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/vtk)")
 
     pa = sub.add_parser("animate", help="an animation of a run (GIF, or MP4 with ffmpeg)",
                         description="One frame per snapshot: the grains coloured by a field, force "
                         "chains of width ∝ normal force, wall D where it is; beside it f(t), f_g(t) "
-                        "and x(t) with a cursor. Colour and force scales are fixed over the run.")
+                        "and x(t) with a cursor. Colour and force scales are fixed over the frames (speed on a "
+                        "log scale of 3 decades).")
     pa.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (with snapshots.npz)")
-    pa.add_argument("--out", help="FILE.gif or FILE.mp4 (needs ffmpeg); default RUN_DIR/animation.gif")
-    pa.add_argument("--field", type=field_name, default="speed", help=f"grain colour: {fields} (speed)")
-    pa.add_argument("--every", type=positive_count, default=1, help="every N-th snapshot (1: all)")
-    pa.add_argument("--fps", type=finite("pos"), default=10.0, help="frames per second (10)")
+    pa.add_argument("--out", metavar="FILE", help="FILE.gif or FILE.mp4 (needs ffmpeg); "
+                    "default RUN_DIR/animation.gif")
+    pa.add_argument("--field", metavar="F", type=field_name, default="speed",
+                    help=f"grain colour: {fields} (speed)")
+    pa.add_argument("--every", metavar="N", type=positive_count, default=1,
+                    help="one frame per N-th snapshot from the first (1: all)")
+    pa.add_argument("--fps", metavar="X", type=finite("pos"), default=10.0, help="frames per second (10)")
     pa.add_argument("--no-forces", dest="forces", action="store_false", help="no force chains")
 
     ps = sub.add_parser("show", help="a picture of the packing and force network at one instant",
@@ -164,8 +169,8 @@ def build_parser() -> Parser:
                         "chains of width ∝ normal force, the walls.")
     ps.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (with snapshots.npz)")
     ps.add_argument("--t", type=finite("nonneg"), required=True, help="time T [s] (the nearest snapshot is drawn)")
-    ps.add_argument("--out", help="FILE.png (or .pdf, .svg); default RUN_DIR/still_tT.png")
-    ps.add_argument("--field", type=field_name, default="speed", help=f"grain colour: {fields} (speed)")
+    ps.add_argument("--out", metavar="FILE", help="FILE.png (or .pdf, .svg); default RUN_DIR/still_tT.png")
+    ps.add_argument("--field", metavar="F", type=field_name, default="speed", help=f"grain colour: {fields} (speed)")
     ps.add_argument("--no-forces", dest="forces", action="store_false", help="no force chains")
     return p
 
