@@ -200,6 +200,10 @@ def load_frames(run_dir) -> Frames:
     nb = n + len(sample["walls"])
     if nc and (arr["a"].min() < 0 or arr["b"].min() < 0 or max(arr["a"].max(), arr["b"].max()) >= nb):
         _fail(f"{npz}: contact body indices must lie in 0..{nb - 1}")
+    if nc and arr["b"].max() >= n:
+        _fail(f"{npz}: a contact with a wall must have the wall as body a (b < {n})")
+    if nc and not np.isin(arr["status"], (0, 1, 2)).all():
+        _fail(f"{npz}: contact status must be 0 (open), 1 (stick) or 2 (slide)")
     if np.any(np.diff(t) <= 0):
         _fail(f"{npz}: snapshot times must increase")
     diam = np.array([circumscribed_diameter(p) for p in polys])

@@ -146,6 +146,8 @@ def test_tiny_run_reading(tmp_path):
     ("empty", "holds no snapshots"),
     ("offset", "contact_offset"),
     ("body", "body indices"),
+    ("wall_b", "wall as body a"),
+    ("status", "status must be"),
 ])
 def test_damaged_run_dirs(tmp_path, damage, message):
     d = tmp_path / "r"
@@ -153,7 +155,9 @@ def test_damaged_run_dirs(tmp_path, damage, message):
         over = {"shape": {"q": np.zeros((2, 3, 3))},
                 "empty": {"t": np.zeros(0)},
                 "offset": {"contact_offset": np.array([0, 2, 1])},
-                "body": {"a": np.array([0, 0, 6])}}.get(damage)
+                "body": {"a": np.array([0, 0, 6])},
+                "wall_b": {"a": np.array([0, 0, 0]), "b": np.array([1, 1, 2])},
+                "status": {"status": np.array([1, 3, 1])}}.get(damage)
         write_tiny_run(d, over)
     if damage == "nosample":
         (d / "sample.json").unlink()
@@ -336,3 +340,17 @@ def test_cli_errors_one_line_nothing_written(run, tmp_path, capsys, monkeypatch,
     assert err.startswith("vibro: error: ") and err.count("\n") == 1 and message in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["empty"]
     assert sorted(p.name for p in run.iterdir()) == before
+
+
+def test_colour_scales(frames):
+    idx = range(len(frames))
+    lo, hi = pictures.field_limits(frames, "speed", idx)
+    speeds = np.concatenate([1e3 * np.hypot(*frames.v[i, :, :2].T) for i in idx])
+    assert hi == pytest.approx(np.percentile(speeds, 99)) and lo == pytest.approx(hi / 1e3)
+    lo, hi = pictures.field_limits(frames, "rotation", idx)
+    assert hi > 0 and lo == -hi
+    assert pictures.field_limits(frames, "size", idx) == (-0.5, 2.5)
+    ax = Figure().add_subplot()
+    pictures.draw_packing(ax, frames, 5, color_by="speed", clim=(0.01, 10.0))
+    norm = {c.get_gid(): c for c in ax.collections}["grains"].norm
+    assert isinstance(norm, pictures.LogNorm) and (norm.vmin, norm.vmax) == (0.01, 10.0)
