@@ -135,6 +135,58 @@ def plot_fg_vs(res, ax, base, var="x", n_periods=4):
     return ax
 
 
+def _frames_period(res, base):
+    from .snapshots import load_frames, nearest
+    row = _first(res, base)
+    p = _steady_period(res, row["key"])
+    fr = load_frames(res.run_dirs[row["key"]])
+    return fr, p, nearest
+
+
+def force_anisotropy(c) -> float:
+    """Σ fn nx² / Σ fn ny² of a snapshot's contacts: > 1 when the chains run horizontally."""
+    fn = np.asarray(c["fn"], float)
+    return float(np.sum(fn * c["nx"] ** 2) / max(np.sum(fn * c["ny"] ** 2), 1e-300))
+
+
+def plot_displacement_field(res, ax, base):
+    """Fig 6: grain displacements over one period (arrows from the centres at the period's
+    start to its end, scaled up), over the packing at the start."""
+    from .pictures import draw_packing
+    fr, p, nearest = _frames_period(res, base)
+    i0, i1 = nearest(fr, p["t_start"]), nearest(fr, p["t_end"])
+    draw_packing(ax, fr, i0, color_by=None, forces=False)
+    q0, q1 = fr.q[i0], fr.q[i1]
+    d = q1[:, :2] - q0[:, :2]
+    dref = float(np.percentile(np.hypot(d[:, 0], d[:, 1]), 90)) or 1.0
+    scale = 0.02 / dref          # the 90th-percentile displacement drawn 2 cm long
+    ax.quiver(q0[:, 0], q0[:, 1], d[:, 0] * scale, d[:, 1] * scale, angles="xy",
+              scale_units="xy", scale=1, color="C3", width=0.004, zorder=5)
+    spin = float(np.sum(np.cross(q0[:, :2] - q0[:, :2].mean(0), d)))
+    ax.set_title(f"t = {fr.t[i0]:.3f} → {fr.t[i1]:.3f} s; arrows ×{scale:.0f}; "
+                 f"{'clockwise' if spin < 0 else 'counter-clockwise'} net circulation", fontsize=8)
+    ax.set_aspect("equal")
+    ax.set_axis_off()
+    return ax
+
+
+def plot_force_networks(res, axs, base):
+    """Fig 7: normal force network (line width ∝ fn, one scale) in the passive/jammed state
+    (at the force maximum that ends the period) and in the active state (mid-extension)."""
+    from .pictures import draw_packing, largest_chain
+    fr, p, nearest = _frames_period(res, base)
+    i_pas = nearest(fr, p["t_end"])
+    i_act = nearest(fr, 0.5 * (p["t_a"] + p["t_b"]))
+    fs = largest_chain(fr, [i_pas, i_act])
+    for ax, i, name in ((axs[0], i_pas, "passive (jammed, f = fmax)"), (axs[1], i_act, "active")):
+        draw_packing(ax, fr, i, color_by=None, forces=True, force_scale=fs)
+        ax.set_title(f"{name}, t = {fr.t[i]:.3f} s; Σfn·nx²/Σfn·ny² = "
+                     f"{force_anisotropy(fr.contacts(i)):.2f}", fontsize=8)
+        ax.set_aspect("equal")
+        ax.set_axis_off()
+    return axs
+
+
 def plot_inertia(res, ax, base, n_periods=5):
     """Fig 8: inertia number I(t) over five periods (p = the run's mean pressure)."""
     row = _first(res, base)
@@ -364,6 +416,9 @@ def figure_plan(res, summ, cfg, extra=None):
         ("fig04_fg_t", one(plot_fg_t, base), (6, 4)),
         ("fig05_fg_x_v", two(lambda a: plot_fg_vs(res, a, base, "x"),
                              lambda a: plot_fg_vs(res, a, base, "v")), (10, 4)),
+        ("fig06_displacement_field", one(plot_displacement_field, base), (6, 5)),
+        ("fig07_force_networks", lambda fig: plot_force_networks(res, fig.subplots(1, 2), base),
+         (11, 5)),
         ("fig08_inertia", one(plot_inertia, base), (6, 4)),
         ("fig09_model_fg_x", one(plot_model, base, "fg_x"), (6, 4)),
         ("fig10_model_x_t", one(plot_model, base, "x_t"), (6, 4)),

@@ -14,7 +14,7 @@ import pytest
 from studies import study as study_mod
 
 ROOT = Path(__file__).resolve().parents[1]
-FIGS = [2, 3, 4, 5, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21]
+FIGS = [2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21]
 
 SMALL = """
 name = "small"
