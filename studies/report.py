@@ -68,12 +68,16 @@ ROWS = [   # (summary key, quantity, paper value, what it is measured on)
     ("v_max_5hz", "v_max at 5 Hz [m/s]", "–", "baseline"),
     ("dt_r_5hz", "δt_r at 5 Hz [s]", "same for all periods", "baseline"),
     ("compaction_per_period_5hz", "x_j − x'_j per period [m]", "> 0", "baseline"),
+    ("dphi_active_5hz", "Δφ during extension (a → b)", "> 0 (compaction)", "baseline, mean over periods"),
+    ("dphi_passive_5hz", "Δφ during contraction (b → c)", "< 0 (decompaction)", "baseline"),
     ("f1", "f1 (unjamming) [N]", "≈ 0 (fmin = 0)", "baseline"),
     ("f2", "f2 (jamming) [N]", "∝ fmax", "baseline"),
     ("f3", "f3 (active → passive) [N]", "∝ mg, indep. of fmax", "baseline"),
     ("f2_exponent_fmax", "exponent of f2 in fmax", "1", "fmax sweep"),
     ("f3_exponent_fmax", "exponent of f3 in fmax", "0", "fmax sweep"),
     ("f3_exponent_g", "exponent of f3 in g", "1", "g sweep"),
+    ("model_rms_over_dx", "model: rms of x(t) / Δx_max", "“fits correctly”", "baseline, median over periods"),
+    ("fg_minus_f_active", "rms of f_g − f in the active state [N]", "–", "baseline (vs f1, f3)"),
     ("k", "k (active branch) [1/m]", "nearly constant over periods", "baseline, median over periods"),
     ("k_prime", "k' (passive branch) [1/m]", "nearly constant over periods", "baseline"),
 ]
@@ -114,7 +118,8 @@ def report_md(study, summ, res, figs, run_info, params_note) -> str:
         if key.endswith("_nu") and "nu_range_hz" in e:
             extra = f"; ν {e['nu_range_hz'][0]:g}–{e['nu_range_hz'][1]:g} Hz, {e['n']} runs"
         L.append(f"| {q} | {paper} | {_ours(e)}{extra} | {on} |")
-    L += ["", "## Parameters used", "", params_note, "", "## Figures", ""]
+    L += ["", "## Reading the numbers", ""] + notes(summ) + ["", "## Parameters used", "",
+                                                               params_note, "", "## Figures", ""]
     for name, paths in figs.items():
         if isinstance(paths, str):
             L.append(f"- {name}: {paths}")
@@ -123,6 +128,32 @@ def report_md(study, summ, res, figs, run_info, params_note) -> str:
     L += ["", "Tables: `tables/runs.csv` (one row per run), `tables/periods.csv` (per period), "
           "`tables/points.csv` (per parameter point). Numbers: `summary.json`.", ""]
     return "\n".join(L)
+
+
+def notes(s) -> list:
+    """Short generated remarks on where ours and the paper's numbers meet or part."""
+    out = []
+    v = lambda k: (s.get(k) or {}).get("value")
+    e = v("dx_max_exponent_nu")
+    if e is not None and math.isfinite(e):
+        out.append(f"- Δx_max falls as ν^{e:.2f} over the fit range (paper −2). Above about 20 Hz it "
+                   "levels off near 20 µm: the creep of the jammed wall over half a period at the "
+                   "NLGS tolerance, not a physical amplitude; the fits leave those points out.")
+    c = v("C")
+    if c is not None and math.isfinite(c):
+        out.append(f"- C = {c:.3g} against the paper's 0.04: the same collapse (free slope "
+                   f"{s['C'].get('slope', float('nan')):.2f}) with a prefactor {0.04 / c:.1f}× "
+                   "smaller; box width, grain density and wall mass are not given by the paper, and C "
+                   "depends on them.")
+    r = v("model_rms_over_dx")
+    d = v("fg_minus_f_active")
+    if r is not None and math.isfinite(r):
+        out.append(f"- The phenomenological model misses our x(t) (rms {r:.3g} × Δx_max): with a "
+                   f"15 kg wall, f_g tracks f(t) within {d:.3g} N rms in the active state while f1, "
+                   "f3 are hundreds of N, so f_g is not a function of x alone here and any fixed "
+                   "f_g(x) between f1 and f3 over-drives the wall. The fitted branches (figs 9, 11) "
+                   "still describe f_g(x) and the passive stiffness.")
+    return out
 
 
 def params_note(res) -> str:

@@ -63,6 +63,12 @@ def analyse_run(run: dict, key: str, sweeps=()) -> tuple[dict, pd.DataFrame]:
     row["k"] = float(steady["k"].median()) if steady["k"].notna().any() else float("nan")
     row["k_prime"] = float(steady["k_prime"].median()) if steady["k_prime"].notna().any() else float("nan")
     row["rms_x_model"] = float(steady["rms_x"].median()) if steady["rms_x"].notna().any() else float("nan")
+    st = analysis.label_states(ts, per)
+    act = (st == "active").to_numpy()
+    d = ts["f_g"].to_numpy()[act] - ts["f"].to_numpy()[act]
+    row["fg_minus_f_active"] = float(np.sqrt(np.nanmean(d ** 2))) if act.any() else float("nan")
+    rel = steady["rms_x"] / steady["dx_max"]
+    row["model_rms_over_dx"] = float(rel.median()) if rel.notna().any() else float("nan")
     row["X"] = float(scaling.collapse_variable(row["total_mass"], row["g"], row["fmax"], nu))
     row["wall_time_s"] = float(run["info"].get("wall_time_s", float("nan")))
     row["unconverged_steps"] = int(run["info"].get("unconverged_steps", 0))
@@ -188,7 +194,10 @@ def summary(res: Results, study_analysis: dict) -> dict:
                       ("k", "k"), ("k_prime", "k_prime"), ("f1", "f1"), ("f2", "f2"), ("f3", "f3"),
                       ("dx_max_5hz", "dx_max"), ("v_max_5hz", "v_max"), ("dt_r_5hz", "dt_r"),
                       ("compaction_per_period_5hz", "compaction"),
-                      ("jammed_fraction_5hz", "jammed_fraction")):
+                      ("jammed_fraction_5hz", "jammed_fraction"),
+                      ("dphi_active_5hz", "dphi_active"), ("dphi_passive_5hz", "dphi_passive"),
+                      ("model_rms_over_dx", "model_rms_over_dx"),
+                      ("fg_minus_f_active", "fg_minus_f_active")):
         out[name] = _iv(analysis.mean_interval(b[col]), n=int(b[col].notna().sum()))
     out["I_max_per_run"] = out.pop("I_max")
     if len(b):

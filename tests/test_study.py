@@ -241,3 +241,28 @@ def test_unreachable_scheduler_is_one_line(tmp_path):
                 tmp_path / "o", timeout=120)
     assert res.returncode == 2, res.stderr
     assert len(res.stderr.strip().splitlines()) == 1 and "scheduler" in res.stderr
+
+
+def flaky_execute(sample, run, out, sample_path=None):
+    """incore's execute, except that every 10 Hz run fails."""
+    if run.nu == 10.0:
+        raise RuntimeError("boom at 10 Hz")
+    from incore.rundir import execute
+    return execute(sample, run, out, sample_path=sample_path)
+
+
+@pytest.mark.slow
+def test_a_failed_run_is_reported_and_the_others_go_on(tmp_path, monkeypatch, capsys):
+    from studies import report, runner
+    monkeypatch.setitem(runner.EXECUTORS, "incore", f"{__name__}:flaky_execute")
+    st = study_mod.parse(study_mod.tomllib.loads(SMALL.replace("seeds = [0, 1, 2]", "seeds = [0]")))
+    info = runner.run_study(st, tmp_path / "o", jobs=1, quiet=True)
+    bad = [r for r in st.runs() if r.params["nu"] == 10.0]
+    assert [f["key"] for f in info["failed"]] == [bad[0].key]
+    assert "boom at 10 Hz" in info["failed"][0]["error"]
+    assert f"{bad[0].key} failed: RuntimeError: boom at 10 Hz" in capsys.readouterr().err
+    good = [r for r in st.runs() if r.params["nu"] != 10.0]
+    assert all((tmp_path / "o" / "runs" / r.key / "DONE").exists() for r in good)
+    fin = report.finish(st, tmp_path / "o", info)
+    assert fin["results"].missing == [bad[0].key]
+    assert "Failed: `" + bad[0].key in (tmp_path / "o" / "report.md").read_text()
