@@ -111,9 +111,9 @@ def report_md(study, summ, res, figs, run_info, params_note) -> str:
         if e is None:
             continue
         extra = ""
-        if key == "C" and e.get("slope") is not None and math.isfinite(e["slope"]):
+        if key == "C" and e.get("slope") is not None:
             extra = f"; free slope {e['slope']:.2f}"
-        if key in ("k", "k_prime") and "cv_over_periods" in e:
+        if key in ("k", "k_prime") and e.get("cv_over_periods") is not None:
             extra = f"; spread over periods {100 * e['cv_over_periods']:.0f} %"
         if key.endswith("_nu") and "nu_range_hz" in e:
             extra = f"; ν {e['nu_range_hz'][0]:g}–{e['nu_range_hz'][1]:g} Hz, {e['n']} runs"
@@ -135,19 +135,20 @@ def notes(s) -> list:
     out = []
     v = lambda k: (s.get(k) or {}).get("value")
     e = v("dx_max_exponent_nu")
-    if e is not None and math.isfinite(e):
+    if e is not None:
         out.append(f"- Δx_max falls as ν^{e:.2f} over the fit range (paper −2). Above about 20 Hz it "
-                   "levels off near 20 µm: the creep of the jammed wall over half a period at the "
-                   "NLGS tolerance, not a physical amplitude; the fits leave those points out.")
+                   "levels off near 20 µm, the size of the jammed wall's creep over half a period "
+                   "(≈ 1 mm/s at the NLGS tolerance); the power-law fits leave those points out "
+                   "(README: a tighter tolerance lowers that plateau by about a third at 40 Hz).")
     c = v("C")
-    if c is not None and math.isfinite(c):
+    if c is not None and s["C"].get("slope") is not None:
         out.append(f"- C = {c:.3g} against the paper's 0.04: the same collapse (free slope "
-                   f"{s['C'].get('slope', float('nan')):.2f}) with a prefactor {0.04 / c:.1f}× "
-                   "smaller; box width, grain density and wall mass are not given by the paper, and C "
-                   "depends on them.")
+                   f"{s['C']['slope']:.2f}) with a prefactor {0.04 / c:.1f}× "
+                   "smaller. The paper does not give the box width, the grain density or the wall "
+                   "mass; C is compared with that caveat.")
     r = v("model_rms_over_dx")
     d = v("fg_minus_f_active")
-    if r is not None and math.isfinite(r):
+    if r is not None and d is not None:
         out.append(f"- The phenomenological model misses our x(t) (rms {r:.3g} × Δx_max): with a "
                    f"15 kg wall, f_g tracks f(t) within {d:.3g} N rms in the active state while f1, "
                    "f3 are hundreds of N, so f_g is not a function of x alone here and any fixed "
