@@ -162,7 +162,8 @@ def plot_displacement_field(res, ax, base):
     scale = 0.02 / dref          # the 90th-percentile displacement drawn 2 cm long
     ax.quiver(q0[:, 0], q0[:, 1], d[:, 0] * scale, d[:, 1] * scale, angles="xy",
               scale_units="xy", scale=1, color="C3", width=0.004, zorder=5)
-    spin = float(np.sum(np.cross(q0[:, :2] - q0[:, :2].mean(0), d)))
+    r = q0[:, :2] - q0[:, :2].mean(0)
+    spin = float(np.sum(r[:, 0] * d[:, 1] - r[:, 1] * d[:, 0]))   # Σ r × d (z component)
     ax.set_title(f"t = {fr.t[i0]:.3f} → {fr.t[i1]:.3f} s; arrows ×{scale:.0f}; "
                  f"{'clockwise' if spin < 0 else 'counter-clockwise'} net circulation", fontsize=8)
     ax.set_aspect("equal")
