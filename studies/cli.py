@@ -56,14 +56,21 @@ def finite(kind):
     return conv
 
 
-def positive_count(text):
-    try:
-        val = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if val < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1: {text!r}")
-    return val
+def integer(minimum):
+    """argparse type: an integer >= minimum."""
+    def conv(text):
+        try:
+            val = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if val < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}: {text!r}")
+        return val
+    conv.__name__ = "integer"
+    return conv
+
+
+count, positive_count = integer(0), integer(1)
 
 
 def field_name(text):
@@ -73,16 +80,6 @@ def field_name(text):
     if text not in FIELDS:
         raise argparse.ArgumentTypeError(f"unknown field {text!r} (choose {', '.join(FIELDS)} or none)")
     return text
-
-
-def count(text):
-    try:
-        val = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if val < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0: {text!r}")
-    return val
 
 
 # Options of `vibro run` that map onto RunParams fields: (flag, field, type, help)
@@ -139,7 +136,7 @@ def build_parser() -> Parser:
                         "OUT/summary.json, OUT/report.md. A killed study started again resumes.")
     ps.add_argument("name", metavar="NAME", help="built-in study (paper) or a study .toml file")
     ps.add_argument("--quick", action="store_true", help="the study's [quick] variant: fewer seeds and points")
-    ps.add_argument("--jobs", type=count, default=None,
+    ps.add_argument("--jobs", type=positive_count, default=None,
                     help="worker processes of the local pool (default: the number of cores)")
     ps.add_argument("--scheduler", metavar="ADDR",
                     help="address of a running dask.distributed scheduler (tcp://host:port): run "
@@ -320,8 +317,6 @@ def cmd_study(args):
         raise UsageError(str(e)) from None
     if out.exists() and any(out.iterdir()) and not (out / "study.json").exists():
         raise UsageError(f"output folder {out} is not empty and holds no study")
-    if args.jobs is not None and args.jobs < 1:
-        raise UsageError("--jobs must be at least 1")
     jobs = args.jobs or os.cpu_count() or 1
     if args.scheduler:   # reach the cluster before anything is written
         try:

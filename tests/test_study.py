@@ -94,7 +94,7 @@ def test_quick_table_must_name_sweeps():
 @pytest.mark.parametrize("args, msg", [
     (["nosuch"], "unknown study 'nosuch'"),
     (["missing.toml"], "study file not found"),
-    (["paper", "--jobs", "0"], "--jobs must be at least 1"),
+    (["paper", "--jobs", "0"], "must be >= 1"),
     (["paper", "--jobs", "x"], "not an integer"),
 ])
 def test_study_cli_refuses_bad_input_in_one_line(tmp_path, args, msg):
