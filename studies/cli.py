@@ -20,7 +20,7 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 from incore import __version__
-from incore.box import PrepConfig, RunParams, SampleError, load_sample, prepare, validate_sample
+from incore.box import PrepConfig, RunParams, SampleError, load_sample, prepare
 from incore.rundir import RunDirError, check_out, check_parent, execute, write_json
 
 from . import samples

@@ -441,6 +441,9 @@ def figure_plan(res, summ, cfg, extra=None):
         ("fig20_collapse", one(plot_collapse, s, fr), (6, 4)),
         ("fig21_eta_nu", one(plot_eta, s), (6, 4)),
     ]
+    keep = cfg.get("figures")      # a study may ask for some of the figures only
+    if keep:
+        plan = [p for p in plan if any(p[0].startswith(k) for k in keep)]
     return plan + list(extra or [])
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from incore.rundir import atomic_write, write_json
 
-from . import figures, results
+from . import crosscheck, figures, results
 
 
 def _clean(o):
@@ -90,9 +90,10 @@ def write_tables(res, out: Path):
         atomic_write(tdir / f"{name}.csv", lambda fh, df=df: df.to_csv(fh, index=False))
 
 
-def report_md(study, summ, res, figs, run_info, params_note) -> str:
+def report_md(study, summ, res, figs, run_info, params_note, extra_lines=()) -> str:
     L = [f"# Study `{study.name}`", "", study.description, "",
-         f"{len(res.runs)} runs analysed ({len(res.missing)} missing), engine {study.engine}, "
+         f"{len(res.runs)} runs analysed ({len(res.missing)} missing), "
+         f"engine{'s' if len(study.all_engines()) > 1 else ''} {', '.join(study.all_engines())}, "
          f"seeds {', '.join(map(str, study.seeds))}; every run at least {study.min_periods:g} "
          f"periods and {study.min_duration:g} s.", ""]
     wt = run_info.get("wall_time_s")
@@ -118,6 +119,7 @@ def report_md(study, summ, res, figs, run_info, params_note) -> str:
         if key.endswith("_nu") and "nu_range_hz" in e:
             extra = f"; ν {e['nu_range_hz'][0]:g}–{e['nu_range_hz'][1]:g} Hz, {e['n']} runs"
         L.append(f"| {q} | {paper} | {_ours(e)}{extra} | {on} |")
+    L += [""] + list(extra_lines)
     L += ["", "## Reading the numbers", ""] + notes(summ) + ["", "## Parameters used", "",
                                                                params_note, "", "## Figures", ""]
     for name, paths in figs.items():
@@ -176,11 +178,23 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
     out = Path(out)
     t0 = time.perf_counter()
     specs = study.runs()
-    res = results.collect(specs, out / "runs")
-    if res.runs.empty:
+    engines = study.all_engines()
+    res_all = results.collect(specs, out / "runs")
+    if res_all.runs.empty:
         raise RuntimeError("no finished run to analyse")
-    write_tables(res, out)
+    write_tables(res_all, out)
+    # the paper's numbers and figures come from the first engine; the others are compared
+    res = results.for_engine(res_all, engines[0]) if len(engines) > 1 else res_all
     summ = results.summary(res, study.analysis)
+    comp = None
+    if len(engines) > 1:
+        fr = study.analysis.get("nu_fit_range", [0.0, float("inf")])
+        comp = crosscheck.compare(res_all, engines, fr)
+        summ["comparison"] = comp
+        summ["by_engine"] = {e: results.summary(results.for_engine(res_all, e), study.analysis)
+                             for e in engines[1:]}
+        extra_figures = list(extra_figures or []) + crosscheck.figure_plan(res_all, engines,
+                                                                           study.analysis)
     figs = figures.write_figures(res, summ, study.analysis, out / "figures", extra_figures)
     info = dict(run_info or {})
     info["analysis_s"] = time.perf_counter() - t0
@@ -191,7 +205,8 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
            "wall_time_s": info.get("wall_time_s"), "analysis_s": info["analysis_s"],
            "figures": figs}
     write_json(out / "summary.json", _clean(doc))
-    text = report_md(study, _clean(summ), res, figs, info, params_note(res))
+    text = report_md(study, _clean(summ), res_all, figs, info, params_note(res),
+                     crosscheck.report_lines(_clean(comp)) if comp else [])
     atomic_write(out / "report.md", lambda fh: fh.write(text))
     return {"summary": summ, "figures": figs, "results": res, "analysis_s": info["analysis_s"],
             "wall_time_s": info.get("wall_time_s")}

@@ -55,10 +55,12 @@ def analyse_run(run: dict, key: str, sweeps=()) -> tuple[dict, pd.DataFrame]:
     row.update(analysis.run_summary(per))
     row.update(analysis.compaction(ts, nu))
     late = ts["t"] >= analysis.T_SKIP
-    I = analysis.inertia_number(ts, row["total_mass"], row["box_width"])
-    Ii = analysis.inertia_number(ts, row["total_mass"], row["box_width"], pressure="instant")
-    row["I_max"] = float(np.nanmax(I[late])) if late.any() else float("nan")
-    row["I_max_instant"] = float(np.nanmax(Ii[late])) if late.any() else float("nan")
+    row["I_max"] = row["I_max_instant"] = float("nan")
+    if "p" in ts and late.any() and ts["p"].notna().any():   # an engine may not record p
+        I = analysis.inertia_number(ts, row["total_mass"], row["box_width"])
+        Ii = analysis.inertia_number(ts, row["total_mass"], row["box_width"], pressure="instant")
+        row["I_max"] = float(np.nanmax(I[late]))
+        row["I_max_instant"] = float(np.nanmax(Ii[late]))
     steady = per[~per["transient"].astype(bool)]
     row["k"] = float(steady["k"].median()) if steady["k"].notna().any() else float("nan")
     row["k_prime"] = float(steady["k_prime"].median()) if steady["k_prime"].notna().any() else float("nan")
@@ -97,6 +99,15 @@ class Results:
         return self.runs[m]
 
 
+def for_engine(res: Results, engine: str) -> Results:
+    """The part of a study's results made by one engine."""
+    runs = res.runs[res.runs["engine"] == engine].reset_index(drop=True)
+    keys = set(runs["key"])
+    periods = res.periods[res.periods["key"].isin(keys)].reset_index(drop=True)
+    return Results(runs, periods, points_table(runs), [k for k in res.missing],
+                   {k: d for k, d in res.run_dirs.items() if k in keys}, res._ts)
+
+
 POINT_COLUMNS = ["dx_max", "v_max", "v_max_active", "dt_r", "compaction", "eta", "rho0", "phi0",
                  "dphi_initial", "I_max", "f1", "f2", "f3", "k", "k_prime", "jammed_fraction"]
 
@@ -123,8 +134,8 @@ def points_table(runs: pd.DataFrame) -> pd.DataFrame:
     if runs.empty:
         return pd.DataFrame()
     out = []
-    for (nu, fmax, g), grp in runs.groupby(["nu", "fmax", "g"], sort=True):
-        r = {"nu": nu, "fmax": fmax, "g": g, "n_seeds": len(grp),
+    for (engine, nu, fmax, g), grp in runs.groupby(["engine", "nu", "fmax", "g"], sort=True):
+        r = {"engine": engine, "nu": nu, "fmax": fmax, "g": g, "n_seeds": len(grp),
              "sweeps": ";".join(sorted({s for x in grp["sweeps"] for s in x.split(";") if s})),
              "X": float(grp["X"].mean())}
         for c in POINT_COLUMNS:
@@ -138,7 +149,9 @@ def points_table(runs: pd.DataFrame) -> pd.DataFrame:
 
 def ensemble_inertia_max(res, runs) -> float:
     """max over t ≥ t_skip of I(t) computed from the ensemble-mean x, v and p of `runs` (the
-    paper's figs 2 and 8 are ensemble means over seven packings)."""
+    paper's figs 2 and 8 are ensemble means over seven packings); NaN without a p column."""
+    if not all("p" in res.ts(k) for k in runs["key"]):
+        return float("nan")
     ens = analysis.ensemble_mean([res.ts(k) for k in runs["key"]], ["x", "v", "p"])
     e = pd.DataFrame({"t": ens["t"], "x": ens["x_mean"], "v": ens["v_mean"], "p": ens["p_mean"]})
     I = analysis.inertia_number(e, float(runs["total_mass"].iloc[0]), float(runs["box_width"].iloc[0]))

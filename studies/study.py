@@ -1,6 +1,7 @@
 """Studies as data: a TOML file expanded into runs, each identified by a key (YADE's sweep tables).
 
-A study file has `name`, `engine`, `seeds`, `min_periods`, `min_duration`, a `[base]` table of
+A study file has `name`, `engine` (or `engines`, a list: every point then runs on each engine,
+from the same prepared packings), `seeds`, `min_periods`, `min_duration`, a `[base]` table of
 RunParams fields, `[[sweep]]` tables (name, parameter, values), an optional `[analysis]` table
 and an optional `[quick]` table that replaces `seeds` and the values of named sweeps. Every
 (sweep point, seed) is one run; the duration is max(min_duration, min_periods / ν) unless the
@@ -25,7 +26,7 @@ except ModuleNotFoundError:  # Python 3.10
 from incore.box import RunParams
 
 ENGINES = ("incore", "yade")
-BUILTIN = ("paper",)
+BUILTIN = ("paper", "crosscheck")
 
 
 class StudyError(ValueError):
@@ -47,7 +48,7 @@ class RunSpec:
 @dataclass(frozen=True)
 class Study:
     name: str
-    engine: str
+    engine: str                   # the first engine (the one the paper's numbers come from)
     seeds: tuple
     base: dict
     sweeps: tuple                 # ((name, parameter, values), ...)
@@ -56,6 +57,10 @@ class Study:
     analysis: dict = field(default_factory=dict)
     description: str = ""
     source: str = ""
+    engines: tuple = ()           # every engine, each runs every point on the same packings
+
+    def all_engines(self) -> tuple:
+        return self.engines or (self.engine,)
 
     def runs(self) -> list:
         """The runs of the study, one per distinct (parameters, seed), in a stable order."""
@@ -67,23 +72,24 @@ class Study:
                 if "duration" not in point:
                     nu = float(point.get("nu", RunParams.nu))
                     point["duration"] = max(self.min_duration, self.min_periods / nu)
-                for seed in self.seeds:
+                for seed, engine in ((s, e) for e in self.all_engines() for s in self.seeds):
                     values_ = dict(point, seed=int(seed))
                     try:
                         rp = RunParams(**values_).validate()
                     except (TypeError, ValueError) as e:
                         raise StudyError(f"study {self.name}: sweep {sname} value {val}: {e}") from None
                     params = dataclasses.asdict(rp)
-                    key = run_key(self.engine, params)
+                    key = run_key(engine, params)
                     if key in specs:
                         old = specs[key]
                         specs[key] = dataclasses.replace(old, sweeps=old.sweeps + (sname,))
                     else:
-                        specs[key] = RunSpec(key, self.engine, int(seed), params, (sname,))
+                        specs[key] = RunSpec(key, engine, int(seed), params, (sname,))
         return list(specs.values())
 
     def record(self) -> dict:
-        return {"name": self.name, "engine": self.engine, "seeds": list(self.seeds),
+        return {"name": self.name, "engine": self.engine, "engines": list(self.all_engines()),
+                "seeds": list(self.seeds),
                 "base": self.base, "sweeps": [list(s) for s in self.sweeps],
                 "min_periods": self.min_periods, "min_duration": self.min_duration,
                 "analysis": self.analysis, "description": self.description,
@@ -107,8 +113,12 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
     known = {f.name for f in dataclasses.fields(RunParams)}
     name = data.get("name", Path(source).stem if source else "study")
     _need(isinstance(name, str) and name, f"{where}: name must be a non-empty string")
-    engine = data.get("engine", "incore")
-    _need(engine in ENGINES, f"{where}: engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    engines = data.get("engines", [data.get("engine", "incore")])
+    _need(isinstance(engines, list) and engines and len(set(engines)) == len(engines),
+          f"{where}: engines must be a non-empty list without repeats")
+    for engine in engines:
+        _need(engine in ENGINES, f"{where}: engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    engine = engines[0]
     base = data.get("base", {})
     _need(isinstance(base, dict), f"{where}: [base] must be a table")
     for k, v in base.items():
@@ -148,7 +158,8 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
     st = Study(name=name + ("-quick" if quick else ""), engine=engine,
                seeds=tuple(int(s) for s in seeds), base=dict(base), sweeps=tuple(sweeps),
                min_periods=float(mp), min_duration=float(md), analysis=analysis,
-               description=str(data.get("description", "")), source=source)
+               description=str(data.get("description", "")), source=source,
+               engines=tuple(engines) if len(engines) > 1 else ())
     st.runs()   # validates every run's parameters
     return st
 

@@ -266,3 +266,37 @@ def test_a_failed_run_is_reported_and_the_others_go_on(tmp_path, monkeypatch, ca
     fin = report.finish(st, tmp_path / "o", info)
     assert fin["results"].missing == [bad[0].key]
     assert "Failed: `" + bad[0].key in (tmp_path / "o" / "report.md").read_text()
+
+
+def incore_as_yade(sample, run, out, sample_path=None):
+    """incore's execute, labelled as the other engine: a cross-check of incore against itself."""
+    from incore.rundir import execute, write_json
+    info = execute(sample, run, out, sample_path=sample_path)
+    rec = json.loads((Path(out) / "params.json").read_text())
+    write_json(Path(out) / "params.json", dict(rec, engine="yade"))
+    return info
+
+
+@pytest.mark.slow
+def test_two_engine_study_compares_them_on_the_same_packings(tmp_path, monkeypatch):
+    """With the same solver behind both names, every ratio is exactly 1 and the exponents agree."""
+    from studies import report, runner
+    monkeypatch.setitem(runner.EXECUTORS, "yade", f"{__name__}:incore_as_yade")
+    text = SMALL.replace('engine = "incore"', 'engines = ["incore", "yade"]').replace(
+        "seeds = [0, 1, 2]", "seeds = [0, 1]")
+    st = study_mod.parse(study_mod.tomllib.loads(text))
+    assert len(st.runs()) == 2 * 2 * 2 and {r.engine for r in st.runs()} == {"incore", "yade"}
+    info = runner.run_study(st, tmp_path / "o", jobs=1, quiet=True)
+    assert not info["failed"]
+    assert len(list((tmp_path / "o" / "samples").iterdir())) == 2     # shared by the engines
+    fin = report.finish(st, tmp_path / "o", info)
+    comp = fin["summary"]["comparison"]
+    ratios = comp["dx_max_ratio_yade_over_incore"]
+    assert [r["nu"] for r in ratios] == [5.0, 10.0]
+    assert all(r["ratio"] == pytest.approx(1.0, abs=1e-12) and r["n"] == 2 for r in ratios)
+    assert comp["dx_max_exponent_nu_yade"]["value"] == pytest.approx(comp["dx_max_exponent_nu_incore"]["value"])
+    assert set(comp["costs"]) == {"incore", "yade"}
+    md = (tmp_path / "o" / "report.md").read_text()
+    assert "## Engines compared" in md and "| 10 | 1.00" in md
+    for name in ("cross_x_t", "cross_phi_t", "cross_dx_nu"):
+        assert (tmp_path / "o" / "figures" / f"{name}.png").stat().st_size > 5000

@@ -1,0 +1,129 @@
+"""Two engines on the same packings: the comparison of a multi-engine study (issue: YADE
+cross-check). Pure functions of the results tables, plus the figures of the comparison."""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from . import analysis, scaling
+
+
+def ratios(res, ref: str, other: str, column: str = "dx_max") -> pd.DataFrame:
+    """Per (ν, fmax, g): the per-packing ratio other/ref of `column` (same seed, same sample),
+    its mean and 95 % interval over seeds."""
+    r = res.runs
+    a = r[r["engine"] == ref].set_index(["nu", "fmax", "g", "seed"])[column]
+    b = r[r["engine"] == other].set_index(["nu", "fmax", "g", "seed"])[column]
+    q = (b / a).dropna()
+    rows = []
+    for (nu, fmax, g), grp in q.groupby(level=[0, 1, 2]):
+        mi = analysis.mean_interval(grp.to_numpy())
+        rows.append({"nu": nu, "fmax": fmax, "g": g, "ratio": mi["mean"], "lo": mi["lo"],
+                     "hi": mi["hi"], "n": mi["n"]})
+    return pd.DataFrame(rows, columns=["nu", "fmax", "g", "ratio", "lo", "hi", "n"])
+
+
+def engine_costs(res) -> dict:
+    """Wall time per engine: total, and median seconds of wall time per simulated second."""
+    out = {}
+    for e, grp in res.runs.groupby("engine"):
+        out[e] = {"wall_time_s": float(grp["wall_time_s"].sum()),
+                  "wall_s_per_sim_s": float((grp["wall_time_s"] / grp["duration"]).median()),
+                  "runs": int(len(grp))}
+    return out
+
+
+def compare(res, engines, fit_range=(0.0, np.inf)) -> dict:
+    """summary.json's `comparison`: Δx_max exponents in ν per engine, the ratio per frequency,
+    the compaction and jamming of each engine, the cost of each."""
+    ref = engines[0]
+    lo, hi = fit_range
+    out = {"reference": ref, "engines": list(engines), "costs": engine_costs(res)}
+    for e in engines:
+        r = res.runs[(res.runs["engine"] == e) & (res.runs["nu"] >= lo - 1e-9) & (res.runs["nu"] <= hi + 1e-9)]
+        f = scaling.power_law(r["nu"], r["dx_max"])
+        out[f"dx_max_exponent_nu_{e}"] = {"value": f["exponent"], "interval": list(f["exponent_ci"]),
+                                          "n": f["n"]}
+        rr = res.runs[res.runs["engine"] == e]
+        out[f"net_compaction_{e}"] = {"compaction_positive_fraction": float((rr["compaction"] > 0).mean()),
+                                      "phi_up_fraction": float((rr["phi_end"] > rr["rho0"]).mean()),
+                                      "jammed_periods_fraction": float((rr["n_jammed_periods"] / rr["n_periods"]).mean())}
+    for e in engines[1:]:
+        q = ratios(res, ref, e)
+        out[f"dx_max_ratio_{e}_over_{ref}"] = q.to_dict(orient="records")
+    return out
+
+
+def plot_x_overlay(res, ax, engines, nu, seed, column="x", scale=1e3, label="x [mm]"):
+    """x(t) (or another column) of the same packing and frequency by each engine."""
+    for i, e in enumerate(engines):
+        sel = res.runs[(res.runs["engine"] == e) & np.isclose(res.runs["nu"], nu) & (res.runs["seed"] == seed)]
+        if sel.empty:
+            continue
+        ts = res.ts(sel.iloc[0]["key"])
+        ax.plot(ts["t"], scale * ts[column], color=f"C{i}", lw=1, label=f"{e}")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(label)
+    ax.set_title(f"ν = {nu:g} Hz, seed {seed}", fontsize=9)
+    ax.legend(fontsize=8)
+    return ax
+
+
+def plot_dx_engines(res, ax, engines, fit_range=(0.0, np.inf)):
+    """Δx_max vs ν per engine: runs, means, power-law fits."""
+    lo, hi = fit_range
+    for i, e in enumerate(engines):
+        r = res.runs[res.runs["engine"] == e]
+        ax.plot(r["nu"], r["dx_max"], ".", color=f"C{i}", alpha=0.5, ms=4)
+        m = r.groupby("nu")["dx_max"].mean()
+        fr = r[(r["nu"] >= lo - 1e-9) & (r["nu"] <= hi + 1e-9)]
+        f = scaling.power_law(fr["nu"], fr["dx_max"])
+        ax.plot(m.index, m.to_numpy(), "o-", color=f"C{i}",
+                label=f"{e}: ν^{f['exponent']:.2f} [{f['exponent_ci'][0]:.2f}, {f['exponent_ci'][1]:.2f}]")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("ν [Hz]")
+    ax.set_ylabel("Δx_max [m]")
+    ax.legend(fontsize=7)
+    return ax
+
+
+def figure_plan(res, engines, cfg):
+    fr = cfg.get("nu_fit_range", [0.0, np.inf])
+    nus = sorted(res.runs["nu"].unique())
+    seed = int(res.runs["seed"].min())
+
+    def overlay(column, scale, label):
+        def build(fig):
+            axs = np.atleast_1d(fig.subplots(1, len(nus), squeeze=False)[0])
+            for ax, nu in zip(axs, nus):
+                plot_x_overlay(res, ax, engines, nu, seed, column, scale, label)
+        return build
+
+    w = 4 * max(len(nus), 1)
+    return [("cross_x_t", overlay("x", 1e3, "x [mm]"), (w, 3.5)),
+            ("cross_phi_t", overlay("phi", 1.0, "φ (control volume)"), (w, 3.5)),
+            ("cross_dx_nu", lambda fig: plot_dx_engines(res, fig.add_subplot(111), engines, fr), (6, 4))]
+
+
+def report_lines(comp) -> list:
+    ref = comp["reference"]
+    L = ["## Engines compared", "", "| engine | Δx_max exponent in ν | periods with a jammed phase | runs with x_j going down | runs with φ going up | wall time [s] | wall s per simulated s |",
+         "|---|---|---|---|---|---|---|"]
+    for e in comp["engines"]:
+        ex = comp[f"dx_max_exponent_nu_{e}"]
+        nc = comp[f"net_compaction_{e}"]
+        c = comp["costs"].get(e, {})
+        iv = ex["interval"]
+        L.append(f"| {e} | {ex['value']:.2f} [{iv[0]:.2f}, {iv[1]:.2f}] | {100 * nc['jammed_periods_fraction']:.0f} % "
+                 f"| {100 * nc['compaction_positive_fraction']:.0f} % | {100 * nc['phi_up_fraction']:.0f} % "
+                 f"| {c.get('wall_time_s', float('nan')):.0f} | {c.get('wall_s_per_sim_s', float('nan')):.1f} |")
+    for e in comp["engines"][1:]:
+        L += ["", f"Δx_max({e}) / Δx_max({ref}), same packing, mean over seeds [95 %]:", "",
+              "| ν [Hz] | ratio | seeds |", "|---|---|---|"]
+        for r in comp[f"dx_max_ratio_{e}_over_{ref}"]:
+            iv = "" if r["lo"] is None or not np.isfinite(r["lo"]) else f" [{r['lo']:.2f}, {r['hi']:.2f}]"
+            L.append(f"| {r['nu']:g} | {r['ratio']:.2f}{iv} | {r['n']} |")
+    L += ["", "![x(t)](figures/cross_x_t.png)", "![phi(t)](figures/cross_phi_t.png)",
+          "![dx_max(nu)](figures/cross_dx_nu.png)", ""]
+    return L
