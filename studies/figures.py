@@ -103,8 +103,8 @@ def plot_fg_t(res, ax, base):
     """Fig 4: f_g(t) and f(t)."""
     row = _first(res, base)
     ts = res.ts(row["key"])
-    ax.plot(ts["t"], 1e-3 * ts["f_g"], "C3", lw=0.6, label="f_g (grains on D)")
-    ax.plot(ts["t"], 1e-3 * ts["f"], "k", lw=1, label="f (applied)")
+    ax.plot(ts["t"], 1e-3 * ts["f"], color="0.6", lw=2.5, label="f (applied)")
+    ax.plot(ts["t"], 1e-3 * ts["f_g"], "C3", lw=0.7, label="f_g (grains on D)")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("force [kN]")
     ax.legend(fontsize=8)
