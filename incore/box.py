@@ -166,10 +166,17 @@ def highest_point(sim: Simulation) -> float:
 
 
 def control_volume(width: float, top: float, d_max: float = PAPER_DIAMETERS[-1]) -> dict:
-    """The control volume of φ: from the left wall and the floor up to one d_max short of wall D
-    (which moves by millimetres to a centimetre either way) and 1.5 d_max below the highest grain
-    (so the top gap and the free surface, which sinks as the packing compacts, stay outside)."""
+    """The control volume of φ at preparation: from the left wall and the floor up to one d_max
+    short of wall D and 1.5 d_max below the highest grain (so the top gap and the free surface,
+    which sinks as the packing compacts, stay outside). During a run its right edge keeps that
+    distance from D's face (see `cv_at`): D moves in by several centimetres in the initial
+    contraction, and a fixed edge would then count the space behind the wall as void."""
     return {"xmin": 0.0, "xmax": width - d_max, "ymin": 0.0, "ymax": top - 1.5 * d_max}
+
+
+def cv_at(cv: dict, wall_x0: float, wall_x: float) -> dict:
+    """The control volume when D's face is at wall_x (it was at wall_x0 when cv was set)."""
+    return dict(cv, xmax=cv["xmax"] + (wall_x - wall_x0))
 
 
 def cv_fraction(sim: Simulation, cv: dict) -> float:
@@ -344,7 +351,7 @@ COLUMN_DOC = {
     "v": "m/s, velocity of wall D, positive outward",
     "f": "N, applied force on D, positive inward (compressive): f(t) of the drive",
     "f_g": "N, force of the grains on D over the step, positive outward",
-    "phi": "solid fraction in the control volume (exact clipping)",
+    "phi": "solid fraction in the control volume, whose right edge keeps its distance from D (exact clipping)",
     "phi_box": "solid fraction of the whole box (grain area / current inner area)",
     "p": "Pa, mean pressure of the packing, tr(σ)/2 with σ = −(1/A) Σ f ⊗ ℓ (compression > 0)",
     "n_contacts": "contact points detected", "n_active": "contacts with r_n > 0",
@@ -412,7 +419,7 @@ class Recorder:
         xd = float(sim.q[self.d, 0])
         area = xd * self.lid_y
         return [sim.t, xd - self.x0, float(sim.v[self.d, 0]), float(self.drive.force(sim.t)),
-                float(sim.wall_force("right")[0]), cv_fraction(sim, self.cv),
+                float(sim.wall_force("right")[0]), cv_fraction(sim, cv_at(self.cv, self.x0, xd)),
                 self.grain_area / area, mean_pressure(sim, area), int(st[ST_NC]),
                 int(st[1]), int(st[ST_ITER]), float(max(st[ST_QDV], st[ST_QDVR], st[ST_MDVOR])),
                 int(st[ST_CONV]), float(st[ST_OVERLAP]), float(-sim.wall_force("floor")[1]),

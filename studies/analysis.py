@@ -37,8 +37,8 @@ PERIOD_COLUMNS = {
     "t_end": "s, end of the window",
     "transient": "True if the window starts before t_skip (initial contraction)",
     "v_jam": "m/s, velocity threshold of the jammed state in this window",
-    "t_a": "s, unjamming instant (a): last jammed sample before the largest extension",
-    "t_b": "s, instant of the largest extension (b)",
+    "t_a": "s, unjamming instant (a): last jammed sample before the fastest extension",
+    "t_b": "s, instant of the largest extension (b), after the fastest extension",
     "t_c": "s, re-jamming instant (c): first jammed sample after the fastest contraction",
     "x_j": "m, jamming position: x at (a)",
     "x_b": "m, x at (b)",
@@ -93,9 +93,12 @@ def period_table(ts: pd.DataFrame, nu: float, t_skip: float = T_SKIP,
     """Per-period results of one run (columns: PERIOD_COLUMNS).
 
     ts: a run's timeseries (t, x, v, f_g, phi at least). In each window:
-      (b) the largest x; (a) the last jammed sample before the fastest extension that leads
-      to (b); (c) the first jammed sample after the fastest contraction that follows (b). A window without a jammed sample before
-      (b) or after the contraction has t_a or t_c = NaN and the quantities that need it NaN."""
+      the fastest extension v_max_active is searched in [kT, (k + 0.6)T] (the force minimum is
+      at (k + 1/4)T); (b) is the largest x from there to the start of the contraction (v < −v_jam);
+      (a) the last jammed sample before the fastest extension; (c) the first jammed sample
+      after the fastest contraction that follows (b). A window whose fastest extension stays
+      below v_jam has no (a), (b), (c); one without a jammed sample before the extension or
+      after the contraction has t_a or t_c = NaN and the quantities that need it NaN."""
     t = ts["t"].to_numpy(float)
     x = ts["x"].to_numpy(float)
     v = ts["v"].to_numpy(float)
@@ -115,19 +118,35 @@ def period_table(ts: pd.DataFrame, nu: float, t_skip: float = T_SKIP,
             out.append(r)
             continue
         tw, xw, vw = t[lo:hi], x[lo:hi], v[lo:hi]
+        if not (np.isfinite(xw) & np.isfinite(vw)).any():
+            out.append(r)
+            continue
         vj = max(jam_floor, jam_frac * float(np.nanmax(np.abs(vw))))
-        jam = np.abs(vw) <= vj
+        with np.errstate(invalid="ignore"):
+            jam = np.abs(vw) <= vj                    # NaN counts as not jammed
         dtw = np.diff(np.append(tw, w.t_end))
         r["v_jam"] = vj
         r["jammed_time"] = float(dtw[jam].sum())
         r["jammed_fraction"] = r["jammed_time"] / (w.t_end - w.t_start)
-        ib = int(np.argmax(xw))
-        ivmax = int(np.argmax(vw[: ib + 1]))      # fastest extension before (b)
+        # the extension: the fastest outward motion in [kT, (k + 0.6)T], around the force
+        # minimum at (k + 1/4)T (not the largest x of the window: a wall that creeps inward
+        # before it unjams has its largest x at the window's start)
+        s_lo = np.searchsorted(tw, w.period * T, "left")
+        s_hi = np.searchsorted(tw, (w.period + 0.6) * T, "right")
+        seg = vw[s_lo:s_hi]
+        if not np.isfinite(seg).any() or np.nanmax(seg) <= vj:   # no extension above the creep
+            out.append(r)
+            continue
+        ivmax = s_lo + int(np.nanargmax(seg))
+        # (b): the largest x between the fastest extension and the start of the contraction
+        neg = np.nonzero(vw[ivmax:] < -vj)[0]
+        i_end = ivmax + int(neg[0]) if len(neg) else len(vw) - 1
+        ib = ivmax + int(np.nanargmax(xw[ivmax: i_end + 1]))
         before = np.nonzero(jam[: ivmax + 1])[0]
         ia = int(before[-1]) if len(before) else None
         ic = None
         if ib < len(vw) - 1:
-            ivmin = ib + int(np.argmin(vw[ib:]))
+            ivmin = ib + int(np.nanargmin(vw[ib:]))
             after = np.nonzero(jam[ivmin:])[0]
             ic = ivmin + int(after[0]) if len(after) else None
         g = lo   # offset into the run arrays
@@ -264,8 +283,8 @@ def compaction(ts: pd.DataFrame, nu: float, t_skip: float = T_SKIP) -> dict:
     phi = ts["phi"].to_numpy(float)
     T = 1.0 / nu
     t0 = compaction_start(nu, t_skip)
-    n_cyc = int(math.floor((t[-1] - t0) / T + 1e-9))
-    rho0 = float(np.interp(t0, t, phi))
+    n_cyc = max(0, int(math.floor((t[-1] - t0) / T + 1e-9)))
+    rho0 = float(np.interp(t0, t, phi)) if t0 <= t[-1] + 1e-12 else float("nan")
     eta = float("nan")
     if n_cyc >= 1:
         m = (t >= t0 - 1e-12) & (t <= t0 + n_cyc * T + 1e-12)

@@ -210,7 +210,11 @@ def plot_model(res, ax, base, kind):
     """Figs 9–12: data over one period (full line) and the model (dashed).
     kind: 'fg_x' (9), 'x_t' (10), 'fg_v' (11), 'v_x' (12)."""
     row = _first(res, base)
-    p = _steady_period(res, row["key"])
+    per = res.periods[(res.periods["key"] == row["key"]) & ~res.periods["transient"].astype(bool)]
+    per = per.dropna(subset=["t_a", "t_b", "t_c", "k", "k_prime"])
+    if per.empty:
+        raise LookupError("no period with a fitted model")
+    p = per.iloc[min(1, len(per) - 1)]
     fit, sol = _model_of(res, row, p)
     ts = res.ts(row["key"])
     w = _window(ts, p)

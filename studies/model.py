@@ -53,7 +53,8 @@ def fg_passive(x, x_b, f3, kp):
 
 
 def fit_k(x, fg, x_j, f1, f3, dx, bound=20.0):
-    """k [1/m] minimising Σ (f_g − fg_active)² over the active samples, |k Δ| ≤ bound."""
+    """k [1/m] minimising Σ (f_g − fg_active)² over the active samples, |k Δ| ≤ bound; NaN
+    when the best value sits on the bound (the data do not determine k)."""
     x = np.asarray(x, float)
     fg = np.asarray(fg, float)
     ok = np.isfinite(x) & np.isfinite(fg)
@@ -63,6 +64,8 @@ def fit_k(x, fg, x_j, f1, f3, dx, bound=20.0):
     cost = lambda u: float(np.sum((fg - fg_active(x, x_j, f1, f3, u / dx, dx)) ** 2))
     res = minimize_scalar(cost, bounds=(-bound, bound), method="bounded",
                           options={"xatol": 1e-6})
+    if abs(res.x) > 0.99 * bound:
+        return float("nan")
     return float(res.x / dx)
 
 

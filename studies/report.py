@@ -57,6 +57,7 @@ ROWS = [   # (summary key, quantity, paper value, what it is measured on)
     ("C", "C in Δx_max = C (mg/fmax)(g/ν²)", "≈ 0.04", "all sweeps (ν in the fit range)"),
     ("nu_c", "ν_c, form 1 [Hz]", "≈ 6", "η(ν) of the ν sweep"),
     ("nu_c_form2", "ν_c, form 2 [Hz]", "≈ 6", "η(ν) of the ν sweep"),
+    ("drho_max_over_rho0", "Δρ_max/ρ0 (form 1 prefactor)", "≈ 1.5e-3", "η(ν) of the ν sweep"),
     ("eta_5hz", "η at 5 Hz, 2e4 N [1/s]", "≈ 0.009", "baseline, whole periods after ρ0"),
     ("I_max", "max inertia number I of the ensemble mean", "< 0.02", "baseline, t > 0.1 s, p = run mean"),
     ("I_max_per_run", "max I of each run, mean over runs", "–", "baseline, t > 0.1 s, p = run mean"),
@@ -115,12 +116,14 @@ def report_md(study, summ, res, figs, run_info, params_note, extra_lines=()) -> 
         if key == "C" and e.get("slope") is not None:
             extra = f"; free slope {e['slope']:.2f}"
         if key in ("k", "k_prime") and e.get("cv_over_periods") is not None:
-            extra = f"; spread over periods {100 * e['cv_over_periods']:.0f} %"
+            extra = (f"; spread over the periods of a packing {100 * e['cv_over_periods']:.0f} %, "
+                     f"between packings {100 * (e.get('cv_between_packings') or float('nan')):.0f} %; "
+                     f"undetermined in {e.get('periods_undetermined')} of {e.get('periods')} periods")
         if key.endswith("_nu") and "nu_range_hz" in e:
             extra = f"; ν {e['nu_range_hz'][0]:g}–{e['nu_range_hz'][1]:g} Hz, {e['n']} runs"
         L.append(f"| {q} | {paper} | {_ours(e)}{extra} | {on} |")
     L += [""] + list(extra_lines)
-    L += ["", "## Reading the numbers", ""] + notes(summ) + ["", "## Parameters used", "",
+    L += ["", "## Reading the numbers", ""] + notes(summ, res) + ["", "## Parameters used", "",
                                                                params_note, "", "## Figures", ""]
     for name, paths in figs.items():
         if isinstance(paths, str):
@@ -132,45 +135,63 @@ def report_md(study, summ, res, figs, run_info, params_note, extra_lines=()) -> 
     return "\n".join(L)
 
 
-def notes(s) -> list:
-    """Short generated remarks on where ours and the paper's numbers meet or part."""
+def notes(s, res) -> list:
+    """Short remarks generated from the numbers: where ours and the paper's meet or part."""
     out = []
     v = lambda k: (s.get(k) or {}).get("value")
     e = v("dx_max_exponent_nu")
     if e is not None:
-        out.append(f"- Δx_max falls as ν^{e:.2f} over the fit range (paper −2). Above about 20 Hz it "
-                   "levels off near 20 µm, the size of the jammed wall's creep over half a period "
-                   "(≈ 1 mm/s at the NLGS tolerance); the power-law fits leave those points out "
-                   "(README: a tighter tolerance lowers that plateau by about a third at 40 Hz).")
+        lo, hi = s["dx_max_exponent_nu"]["interval"]
+        verdict = "includes" if lo is not None and lo <= -2 <= hi else "excludes"
+        out.append(f"- Δx_max ∝ ν^{e:.2f} over ν = {s['dx_max_exponent_nu'].get('nu_range_hz')} Hz; "
+                   f"its 95 % interval {verdict} the paper's −2.")
+        r = res.runs
+        above = r[r["sweeps"].str.contains("nu") & (r["nu"] > (s["parameters"]["nu_fit_range"][1]))]
+        if len(above):
+            m = above.groupby("nu")["dx_max"].mean()
+            out.append("- Above the fit range, Δx_max is " + ", ".join(
+                f"{1e6 * val:.0f} µm at {nu:g} Hz" for nu, val in m.items()) +
+                " (the jammed wall creeps at about 1 mm/s at the NLGS tolerance, i.e. "
+                f"{1e6 * 1e-3 * 0.5 / m.index.max():.0f} µm over half a period at {m.index.max():g} Hz).")
     c = v("C")
     if c is not None and s["C"].get("slope") is not None:
-        out.append(f"- C = {c:.3g} against the paper's 0.04: the same collapse (free slope "
-                   f"{s['C']['slope']:.2f}) with a prefactor {0.04 / c:.1f}× "
-                   "smaller. The paper does not give the box width, the grain density or the wall "
-                   "mass; C is compared with that caveat.")
-    r = v("model_rms_over_dx")
+        word = f"{0.04 / c:.1f}× smaller than" if c < 0.04 else f"{c / 0.04:.1f}× larger than"
+        out.append(f"- Δx_max against (m g / fmax)(g / ν²) has a free slope of {s['C']['slope']:.2f} "
+                   f"(1 for the paper's collapse); C = {c:.3g} is {word} the paper's 0.04. The paper "
+                   "does not give the box width, the grain density or the wall mass.")
+    r_ = v("model_rms_over_dx")
     d = v("fg_minus_f_active")
-    if r is not None and d is not None:
-        out.append(f"- The phenomenological model misses our x(t) (rms {r:.3g} × Δx_max): with a "
-                   f"15 kg wall, f_g tracks f(t) within {d:.3g} N rms in the active state while f1, "
-                   "f3 are hundreds of N, so f_g is not a function of x alone here and any fixed "
-                   "f_g(x) between f1 and f3 over-drives the wall. The fitted branches (figs 9, 11) "
-                   "still describe f_g(x) and the passive stiffness.")
+    f1, f3 = v("f1"), v("f3")
+    if r_ is not None and d is not None and f1 is not None and f3 is not None:
+        wm = float(res.runs["wall_mass"].median())
+        fit = "follows" if r_ < 0.3 else "misses"
+        out.append(f"- The phenomenological model {fit} x(t): rms error {r_:.3g} × Δx_max. In the "
+                   f"active state f_g − f is {d:.3g} N rms for a {wm:g} kg wall, against f1 = "
+                   f"{f1:.3g} N and f3 = {f3:.3g} N: the wall's acceleration is a small difference of "
+                   "large forces, and a fixed f_g(x) between f1 and f3 moves the wall too far when it "
+                   "misses that difference.")
     return out
 
 
 def params_note(res) -> str:
-    r = res.runs.iloc[0] if len(res.runs) else None
-    if r is None:
+    r = res.runs
+    if r.empty:
         return "no run finished"
-    return (f"Box width {r['box_width']:.3f} m, grains' mass m = {r['total_mass']:.1f} kg per "
-            f"metre of thickness, wall D mass {r['wall_mass']:g} kg, fmin = {r['fmin']:g} N, "
-            f"friction 0.4 grain–grain and grain–floor/lid, 0 on the vertical walls, "
-            "h = 2.5e-4 s, θ = 0.5, NLGS 'Quad' tolerance 1.666e-4 (at least 50 sweeps); "
-            "jammed means |v| ≤ max(1 mm/s, 5 % of the period's largest |v|); the first 0.1 s "
-            "(initial contraction) is left out of the per-period statistics; ρ0 is φ at the "
-            "first period end after 0.1 s, η the slope of φ(t) over the whole periods after it "
-            "divided by ρ0.")
+
+    def vals(col, fmt="{:g}"):
+        if col not in r:
+            return "–"
+        return " / ".join(fmt.format(x) for x in sorted(r[col].dropna().unique()))
+    return (f"Box width {vals('box_width', '{:.3f}')} m, grains' mass m = "
+            f"{vals('total_mass', '{:.1f}')} kg per metre of thickness, wall D mass "
+            f"{vals('wall_mass')} kg, fmin = {vals('fmin')} N, friction {vals('mu_gg')} grain–grain, "
+            f"{vals('mu_hwall')} grain–floor/lid, {vals('mu_vwall')} on the vertical walls; "
+            f"h = {vals('dt')} s, θ = {vals('theta')}, NLGS 'Quad' tolerance {vals('tol')} (at least "
+            f"{vals('min_iter')} sweeps, at most {vals('max_iter')}). Analysis: jammed means |v| ≤ "
+            "max(1 mm/s, 5 % of the period's largest |v|); the first 0.1 s (initial contraction) is "
+            "left out of the per-period statistics; ρ0 is φ at the first period end after 0.1 s, η "
+            "the slope of φ(t) over the whole periods after it divided by ρ0; φ is measured in a "
+            "control volume whose right edge keeps its distance d_max from wall D.")
 
 
 def finish(study, out, run_info=None, extra_figures=None) -> dict:

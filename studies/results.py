@@ -52,6 +52,9 @@ def analyse_run(run: dict, key: str, sweeps=()) -> tuple[dict, pd.DataFrame]:
            "fmin": float(p["fmin"]), "g": float(p["g"]), "duration": float(p["duration"]),
            "total_mass": float(rec["total_mass"]), "wall_mass": float(p["wall_mass"]),
            "box_width": float(rec["box_width"])}
+    for k in ("dt", "theta", "tol", "min_iter", "max_iter", "mu_gg", "mu_hwall", "mu_vwall"):
+        if k in p:
+            row[k] = p[k]
     row.update(analysis.run_summary(per))
     row.update(analysis.compaction(ts, nu))
     late = ts["t"] >= analysis.T_SKIP
@@ -99,12 +102,19 @@ class Results:
         return self.runs[m]
 
 
+def engine_of_key(key: str) -> str:
+    """The engine of a run key (study.run_key: incore keys have no prefix)."""
+    head = key.split("-", 1)[0]
+    return head if not head.startswith("nu") else "incore"
+
+
 def for_engine(res: Results, engine: str) -> Results:
     """The part of a study's results made by one engine."""
     runs = res.runs[res.runs["engine"] == engine].reset_index(drop=True)
     keys = set(runs["key"])
     periods = res.periods[res.periods["key"].isin(keys)].reset_index(drop=True)
-    return Results(runs, periods, points_table(runs), [k for k in res.missing],
+    return Results(runs, periods, points_table(runs),
+                   [k for k in res.missing if engine_of_key(k) == engine],
                    {k: d for k, d in res.run_dirs.items() if k in keys}, res._ts)
 
 
@@ -198,6 +208,7 @@ def summary(res: Results, study_analysis: dict) -> dict:
     f1_, f2_ = eta_fit["form1"], eta_fit["form2"]
     out["nu_c"] = {"value": f1_["nu_c"], "interval": list(f1_["nu_c_ci"]), "form": 1,
                    "drho_max_over_rho0": f1_["a"]}
+    out["drho_max_over_rho0"] = {"value": f1_["a"], "interval": list(f1_["a_ci"]), "form": 1}
     out["nu_c_form2"] = {"value": f2_["nu_c"], "interval": list(f2_["nu_c_ci"]), "form": 2,
                          "drho_max_over_rho0": f2_["a"],
                          "drho_max_over_rho0_interval": list(f2_["a_ci"])}
@@ -220,9 +231,16 @@ def summary(res: Results, study_analysis: dict) -> dict:
     # k, k' over periods at the baseline: spread between periods (the paper: nearly constant)
     bp = res.periods[res.periods["key"].isin(b["key"]) & ~res.periods["transient"].astype(bool)] \
         if len(res.periods) else res.periods
-    if len(bp):
-        out["k"]["cv_over_periods"] = float(bp["k"].std() / abs(bp["k"].mean()))
-        out["k_prime"]["cv_over_periods"] = float(bp["k_prime"].std() / abs(bp["k_prime"].mean()))
+    if len(bp):   # the paper: k, k' nearly constant over the periods of one packing
+        for c in ("k", "k_prime"):
+            g = bp.groupby("key")[c]
+            cv = (g.std() / g.mean().abs()).dropna()
+            out[c]["cv_over_periods"] = float(cv.mean()) if len(cv) else float("nan")
+            means = g.mean().dropna()
+            out[c]["cv_between_packings"] = (float(means.std() / abs(means.mean()))
+                                             if len(means) > 1 else float("nan"))
+            out[c]["periods_undetermined"] = int(bp[c].isna().sum())
+            out[c]["periods"] = int(len(bp))
     out["parameters"] = {"baseline": base, "nu_fit_range": [lo_nu, hi_nu],
                          "n_runs": int(len(runs)), "missing_runs": res.missing}
     return out

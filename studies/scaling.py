@@ -78,7 +78,8 @@ def fit_eta(nu, eta, sigma=None, conf: float = 0.95) -> dict:
     """Fit both compaction-rate forms to η(ν) (one value per frequency, optional standard
     errors `sigma`). Returns {'form1': {...}, 'form2': {...}} with a, a_ci, nu_c, nu_c_ci,
     rms. Form 1 is fitted by a scan of ν_c (its kink makes the gradient discontinuous) with
-    a solved linearly, its interval from the profile of the residual."""
+    a solved linearly; the interval of ν_c is where the profile of the residual stays below
+    its F-test threshold, and that of a spans the best a over that interval."""
     nu = np.asarray(nu, float)
     eta = np.asarray(eta, float)
     ok = np.isfinite(nu) & np.isfinite(eta) & (nu > 0)
@@ -121,8 +122,10 @@ def fit_eta(nu, eta, sigma=None, conf: float = 0.95) -> dict:
         else:   # profile interval: Δχ² ≤ F-quantile × χ²_min/dof
             a = best_a(nu_c, form)[0]
             thr = chi[i] * (1.0 + stats.f.ppf(conf, 1, max(dof, 1)) / max(dof, 1))
-            inside = grid[chi <= thr]
-            out[name] = {"a": a, "a_ci": nan2, "nu_c": nu_c,
+            ok_c = chi <= thr
+            inside = grid[ok_c]
+            a_in = [best_a(c, form)[0] for c in inside]    # a along the profile of ν_c
+            out[name] = {"a": a, "a_ci": (float(min(a_in)), float(max(a_in))), "nu_c": nu_c,
                          "nu_c_ci": (float(inside.min()), float(inside.max()))}
         model = form(nu, out[name]["a"], out[name]["nu_c"])
         out[name]["rms"] = float(np.sqrt(np.mean((eta - model) ** 2)))

@@ -248,3 +248,43 @@ def test_model_passive_phase_is_an_oscillator():
     assert tt[-1] == pytest.approx(math.pi / w, rel=1e-5)
     jam = sol[sol["state"] == "jammed"]
     assert np.allclose(jam["x"], 2 * ystar, rtol=1e-5)
+
+
+def test_a_wall_that_sinks_before_it_unjams_keeps_its_extension():
+    """Creep inward by 1.5 mm over the jammed part (more than the extension): the largest x of
+    the window is then its start, but (b) must still be the top of the extension."""
+    ts, truth = waveform()
+    t = ts["t"].to_numpy()
+    # a slow inward ramp of S over the 0.1 T before every unjamming (|v| = S / 0.02 s)
+    ramp = lambda S: -S * sum(np.clip((t - (tr.t_a - 0.1 * T)) / (0.1 * T), 0, 1)
+                              for _, tr in truth.iterrows())
+    slow = ramp(1.5e-5)            # 0.75 mm/s: below the jammed threshold (1 mm/s)
+    ts = ts.assign(x=ts["x"] + slow, v=ts["v"] + np.gradient(slow, t))
+    per = analysis.period_table(ts, NU, t_skip=0.0)
+    for _, tr in truth.iterrows():
+        p = per[per["period"] == tr.period].iloc[0]
+        assert p["t_b"] == pytest.approx(tr.t_b, abs=2 * DT)
+        assert p["dx_max"] == pytest.approx(1e-3, rel=0.03)
+    # and a sink of 3 mm, larger than the extension: the window's largest x is its start
+    base, _ = waveform()
+    deep = ramp(3e-3)
+    big = base.assign(x=base["x"] + deep, v=base["v"] + np.gradient(deep, t))
+    per = analysis.period_table(big, NU, t_skip=0.0)
+    assert (big.groupby(pd.cut(big["t"], [0.15, 0.35, 0.55, 0.75, 0.95]), observed=True)["x"]
+            .idxmax().map(big["t"]).to_numpy() < truth["t_a"].to_numpy()[1:] - 0.1 * T + 1e-9).all()
+    assert per["t_b"].to_numpy() == pytest.approx(truth["t_b"].to_numpy(), abs=2 * DT)
+    assert (per["t_b"] > per["t_start"] + 0.25 * T).all()
+
+
+def test_nan_samples_are_not_taken_for_extremes():
+    ts, truth = waveform()
+    ts.loc[500, "x"] = np.nan
+    per = analysis.period_table(ts, NU, t_skip=0.0)
+    assert per["x_b"].notna().all()
+    assert per["dx_max"].to_numpy() == pytest.approx(np.full(5, 1e-3), rel=0.02)
+
+
+def test_a_run_shorter_than_the_first_period_has_no_rho0():
+    t = np.arange(0, 0.12, DT)
+    c = analysis.compaction(pd.DataFrame({"t": t, "phi": 0.7 + t}), 5.0)
+    assert math.isnan(c["rho0"]) and math.isnan(c["eta"]) and c["n_cycles"] == 0
