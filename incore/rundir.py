@@ -55,8 +55,8 @@ def write_json(path, obj):
     atomic_write(path, lambda fh: json.dump(obj, fh, indent=1, sort_keys=True))
 
 
-def params_record(run: RunParams, sample: dict, sample_path=None) -> dict:
-    return {"engine": ENGINE, "version": __version__, "seed": run.seed,
+def params_record(run: RunParams, sample: dict, sample_path=None, engine: str = ENGINE) -> dict:
+    return {"engine": engine, "version": __version__, "seed": run.seed,
             "params": dataclasses.asdict(run), "n_grains": len(sample["grains"]),
             "total_mass": float(sum(g["mass"] for g in sample["grains"])),
             "box_width": float(sample["box"]["width"]), "lid_y": float(sample["box"]["height"]),
@@ -71,8 +71,9 @@ def check_parent(out: Path):
         raise RunDirError(f"output path {out} lies under {anc}, which is not a directory")
 
 
-def check_out(out: Path, record: dict) -> str:
-    """'new', 'resume' or 'done' for this output folder, or RunDirError."""
+def check_out(out: Path, record: dict, engine: str = ENGINE) -> str:
+    """'new', 'resume' or 'done' for this output folder, or RunDirError: a folder holding a run
+    of another engine or other parameters is refused."""
     if out.exists() and not out.is_dir():
         raise RunDirError(f"output path exists and is not a directory: {out}")
     if not out.exists():
@@ -87,7 +88,7 @@ def check_out(out: Path, record: dict) -> str:
         old = json.loads(p.read_text())
     except json.JSONDecodeError:
         raise RunDirError(f"output folder {out} has an unreadable params.json") from None
-    if old.get("params") != record["params"] or old.get("engine") != ENGINE:
+    if old.get("params") != record["params"] or old.get("engine") != engine:
         raise RunDirError(f"output folder {out} holds a run with other parameters")
     return "done" if (out / "DONE").exists() else "resume"
 

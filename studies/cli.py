@@ -100,7 +100,9 @@ def build_parser() -> Parser:
                         description="Run the confined box with wall D free in x under "
                         "f(t) = (fmax+fmin)/2 − (fmax−fmin)/2 sin(2πνt). Defaults are the paper's; "
                         "precedence: defaults < --config < flags.")
-    pr.add_argument("--engine", choices=["incore"], default="incore", help="solver (incore)")
+    pr.add_argument("--engine", choices=["incore", "yade"], default="incore",
+                    help="solver: incore (ours) or yade (YADE 2023.02a on the same packing; "
+                    "needs `apt-get install yade`) (incore)")
     for flag, field, typ, hlp in RUN_OPTIONS:
         pr.add_argument(flag, dest=field, type=typ, default=None, help=hlp)
     pr.add_argument("--sample", help="sample.json to start from (default: prepare one from --seed)")
@@ -215,6 +217,10 @@ def cmd_prepare(args):
 def cmd_run(args):
     run = resolve_run(args)
     out = Path(args.out)
+    if args.engine == "yade":
+        from .yade_engine import INSTALL_HINT, yade_available
+        if not yade_available():
+            raise UsageError(INSTALL_HINT)
     if args.sample:
         try:
             sample = load_sample(args.sample)
@@ -223,7 +229,7 @@ def cmd_run(args):
     else:
         sample = None
     try:   # refuse a bad output folder before preparing anything
-        check_out(out, {"params": dataclasses.asdict(run)})
+        check_out(out, {"params": dataclasses.asdict(run)}, engine=args.engine)
     except RunDirError as e:
         raise UsageError(str(e)) from None
     if sample is None:
@@ -236,8 +242,21 @@ def cmd_run(args):
                    disable=not sys.stderr.isatty())
 
         def progress(done, total):
+            bar.total = total
             bar.n = done
             bar.refresh()
+    if args.engine == "yade":
+        from .yade_engine import YadeError, execute_yade
+        try:
+            info = execute_yade(sample, run, out, sample_path=args.sample, progress=progress)
+        except (YadeError, RunDirError) as e:
+            raise UsageError(str(e)) from None
+        finally:
+            if bar:
+                bar.close()
+        print(f"wrote {out}: {info['steps']} YADE steps of {info['dt']:.3g} s, "
+              f"{info['wall_time_s']:.1f} s")
+        return
     info = execute(sample, run, out, sample_path=args.sample, progress=progress)
     if bar:
         bar.close()
