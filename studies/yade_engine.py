@@ -111,6 +111,26 @@ def execute_yade(sample: dict, run: RunParams, out, sample_path=None, progress=N
     return info
 
 
+FRICTION_SCRIPT = SCRIPT.with_name("friction_test.py")
+
+
+def friction_test(mode: str, out_json, **keys) -> dict:
+    """Run yade_scripts/friction_test.py MODE (push | ramp) with KEY=VALUE settings; its result.
+
+    push: block A on block B on the floor, A pushed by push·m_A·g; ramp: the push rising until
+    A slides (the effective static friction). See the script's docstring."""
+    if not yade_available():
+        raise YadeError(INSTALL_HINT)
+    cmd = [yade_executable(), "-n", "-x", str(FRICTION_SCRIPT), mode, str(out_json)]
+    cmd += [f"{k}={v}" for k, v in keys.items()]
+    proc = subprocess.run(cmd, capture_output=True, text=True,
+                          env=dict(os.environ, OMP_NUM_THREADS="1"))
+    if proc.returncode != 0:
+        tail = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise YadeError(f"friction_test {mode} failed (exit {proc.returncode}): {tail}")
+    return json.loads(Path(out_json).read_text())
+
+
 if __name__ == "__main__":   # python -m studies.yade_engine: is YADE usable here?
     print("yade available" if yade_available() else INSTALL_HINT)
     sys.exit(0 if yade_available() else 2)
