@@ -69,7 +69,7 @@ BAD_FLAGS = {
     "fmin-above-fmax": ["--fmin", "3e4", "--fmax", "2e4"],
     "stride-zero": ["--stride", "0"],
     "max-iter-fraction": ["--max-iter", "1.5"],
-    "engine-unknown": ["--engine", "yade"],
+    "engine-unknown": ["--engine", "lmgc90"],
 }
 
 

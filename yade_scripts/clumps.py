@@ -43,7 +43,7 @@ DEFAULTS = {
                             # calibrated so that the clumps' effective friction is mu_gg
                             # (friction_test.py ramp: 0.41 mean over offsets at 0.3 for 0.4)
     "mu_contact_gg": None,  # or that friction given directly (None: from mu_gg_factor)
-    "dt_factor": 0.5,       # dt = dt_factor * sqrt(m_min / kn)
+    "dt_factor": 0.25,      # dt = dt_factor * sqrt(m_min / kn) (0.5 is stable but 35 % off at 5 Hz)
     "settle_time": 0.05,    # s, damped settling under gravity with D fixed, before t = 0
     "settle_damping": 0.3,  # NewtonIntegrator local damping during the settle only
 }
