@@ -8,7 +8,7 @@ This module imports neither YADE nor anything that needs it: the study runner ca
 (and pickle `execute_yade`, a plain module-level function) on a machine without YADE.
 
 The folder is written like incore's: params.json (engine "yade", the same `params` as incore,
-plus `yade`: this engine's numerical settings, yade_scripts/confined_box.py DEFAULTS overridden
+plus `yade`: this engine's numerical settings, yade_scripts/defaults.json overridden
 by `options`) and sample.json here, then the script writes timeseries.csv, snapshots.npz,
 run.json and DONE. A finished folder (DONE, same params and settings) is skipped; an interrupted
 one (no DONE) is run again from the start — YADE runs are not checkpointed.
@@ -31,9 +31,10 @@ INSTALL_HINT = "YADE is not installed (Debian/Ubuntu: apt-get install -y yade)"
 SCRIPT = Path(__file__).resolve().parents[1] / "yade_scripts" / "confined_box.py"
 OUTPUTS = ("timeseries.csv", "snapshots.npz", "run.json", "DONE")
 
-# What the cross-check runs use unless told otherwise (the script's DEFAULTS hold the same
-# values; they are repeated in params.json so that a folder says how it was made).
-DEFAULT_OPTIONS: dict = {}
+# The engine's numerical settings (kn, dt_factor, ...; yade_scripts/README.md), shared with the
+# scripts; params.json records them resolved, so a folder says how it was made and a folder
+# made with other settings is never taken for a finished run of these.
+DEFAULT_OPTIONS: dict = json.loads((SCRIPT.parent / "defaults.json").read_text())
 
 
 class YadeError(RuntimeError):
@@ -52,6 +53,9 @@ def yade_available() -> bool:
 
 def yade_record(run: RunParams, sample: dict, sample_path=None, options=None) -> dict:
     rec = params_record(run, sample, sample_path, engine=ENGINE)
+    unknown = set(options or {}) - set(DEFAULT_OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown YADE settings: {sorted(unknown)}")
     rec["yade"] = dict(DEFAULT_OPTIONS, **(options or {}))
     rec["columns"] = {k: v for k, v in rec["columns"].items() if k in COLUMNS}
     rec["columns"]["n_contacts"] = "sphere–sphere and sphere–wall contacts"
@@ -68,7 +72,7 @@ def execute_yade(sample: dict, run: RunParams, out, sample_path=None, progress=N
                  options: dict | None = None) -> dict:
     """Run the driven box with YADE and write the run directory `out`. Returns run.json's content.
 
-    options: YADE settings overriding yade_scripts/confined_box.py DEFAULTS (kn, dt_factor, ...).
+    options: YADE settings overriding yade_scripts/defaults.json (kn, dt_factor, ...).
     progress: optional callable(steps_done, steps_total) (YADE steps, not incore's).
     Raises YadeError if YADE is missing or the run fails, RunDirError for a bad folder."""
     out = Path(out)

@@ -15,7 +15,9 @@ is the polygon with its corners rounded to radius r and shallow grooves between 
 Mass and inertia are then overwritten with the polygon's 2D values (per metre of thickness: the
 extrusion is 1 m, so YADE forces are N per metre, as in incore).
 """
+import json
 import math
+import os
 
 import numpy as np
 from polygons import (area, centroid, clip_halfplane, clip_rect, corner_centres,  # noqa: F401
@@ -27,26 +29,12 @@ from yade.wrapper import (FrictMat, Ig2_Sphere_Sphere_ScGeom, Ig2_Wall_Sphere_Sc
                           MatchMaker, ViscElMat)
 
 
-# The YADE engine's numerical settings (confined_box.py, friction_test.py): every key can be
-# overridden from params.json's "yade" table or the command line.
-DEFAULTS = {
-    "kn": 2.0e9,            # N/m, normal stiffness of one sphere contact (per metre of thickness)
-    "ks_ratio": 0.5,        # ks / kn
-    "law": "viscel",        # 'viscel': spring–dashpot normal law; 'frict': CundallStrack, no dashpot
-    "zeta": 0.35,           # damping ratio of the normal dashpot, cn = 2 zeta sqrt(kn m_min/2)
-                            # (one contact of two of the lightest grains: restitution 0.31)
-    "radius_frac": 0.15,    # sphere radius r as a fraction of the smallest grain diameter d_min
-    "spacing": 1.3,         # largest centre spacing along the outline, in units of r
-    "corner_frac": 0.2,     # radius of the corner spheres (tangent to both edges), in units of r;
-                            # 0: no corner spheres (corners rounded to r)
-    "mu_gg_factor": 0.75,   # friction of one grain–grain sphere contact = mu_gg_factor · mu_gg:
-                            # calibrated so that the clumps' effective friction is mu_gg
-                            # (friction_test.py ramp: 0.41 mean over offsets at 0.3 for 0.4)
-    "mu_contact_gg": None,  # or that friction given directly (None: from mu_gg_factor)
-    "dt_factor": 0.25,      # dt = dt_factor * sqrt(m_min / kn) (0.5 is stable but 35 % off at 5 Hz)
-    "settle_time": 0.05,    # s, damped settling under gravity with D fixed, before t = 0
-    "settle_damping": 0.3,  # NewtonIntegrator local damping during the settle only
-}
+# The YADE engine's numerical settings (confined_box.py, friction_test.py), read from
+# defaults.json (also read by studies/yade_engine.py, so that params.json records the resolved
+# values). Meaning and units: yade_scripts/README.md. Every key can be overridden from
+# params.json's "yade" table or friction_test.py's command line.
+with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "defaults.json")) as _fh:
+    DEFAULTS = json.load(_fh)
 
 
 class ContactModel:

@@ -6,7 +6,7 @@ Invocation (YADE's own interpreter, Debian's Python; imports YADE, the standard 
 
 RUNDIR must hold `sample.json` (the packing, as written by incore) and `params.json` with
 `params` (every RunParams field, SI, as incore writes them) and optionally `yade` (this engine's
-numerical settings, DEFAULTS below; missing keys take the defaults). The script writes, each file
+numerical settings, defaults.json; missing keys take the defaults). The script writes, each file
 atomically (temporary name + os.replace): `timeseries.csv`, `snapshots.npz`, `run.json`, then
 `DONE`. It prints `progress DONE TOTAL` lines (simulated steps) on stdout. Exit codes: 0 done,
 1 failure, 2 bad arguments or unreadable RUNDIR. There is no resume: an interrupted run is run

@@ -13,7 +13,7 @@ MODE
          mu_eff = (P − m_A ā)/(m_A g) (ā the mean acceleration of A).
   ramp   the same blocks, P rising at `rate`·m_A·g per second: the effective static friction
          is P/(m_A g) when A has moved 0.1 r.
-KEYs: clumps.DEFAULTS (kn, spacing, corner_frac, mu_contact_gg, law, zeta, radius_frac, ...),
+KEYs: defaults.json (kn, spacing, corner_frac, mu_contact_gg, law, zeta, radius_frac, ...),
 and push (0.5), time (0.2 s), rate (2 /s), offset (x offset of A in units of r, 0),
 mu_gg (0.4), mu_hwall (0.4), corner (corner shape of A: 'square' or 'wedge' (a 60° corner down)).
 The result is written as JSON to OUT.json; exit 0, or 2 on bad arguments.
