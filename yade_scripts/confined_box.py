@@ -15,13 +15,17 @@ again from the start (the caller, studies/yade_engine.py, clears the folder's ou
 Model (per metre of thickness: a 1 m extrusion along z; grains move in x-y, blockedDOFs 'zXY'):
 - each polygon is a clump of spheres of radius r = radius_frac·d_min on its outline shrunk by r
   (clumps.py), with the polygon's mass and polar inertia; the clump's centre is the centroid;
-- linear spring–Coulomb contacts (Ip2_FrictMat_FrictMat_FrictPhys +
-  Law2_ScGeom_FrictPhys_CundallStrack): kn per sphere contact [N/m], ks = ks_ratio·kn,
-  friction μ per contact (grain–grain mu_contact_gg, default the run's mu_gg; grain–floor/lid
-  mu_hwall; grain–left/right mu_vwall) set per material pair by a MatchMaker;
-- wall D: a dynamic wall body with blockedDOFs 'yzXYZ' and the run's wall_mass; each step a
-  PyRunner placed between the interaction loop and the integrator reads f_g = O.forces.f(D)[0]
-  (the grains' force on D, outward positive) and adds the drive −f(t) along x;
+- contacts (clumps.ContactModel): law 'viscel' (default), a linear spring–dashpot normal force
+  (kn per sphere contact [N/m], cn = 2 zeta sqrt(kn m_min/2)) with a Coulomb-limited tangential
+  spring ks = ks_ratio·kn (Ip2_ViscElMat_ViscElMat_ViscElPhys + Law2_ScGeom_ViscElPhys_Basic),
+  or 'frict' (Ip2_FrictMat_FrictMat_FrictPhys + Law2_ScGeom_FrictPhys_CundallStrack, no
+  dashpot); friction per contact by a MatchMaker: grain–grain mu_gg_factor·mu_gg (or
+  mu_contact_gg; calibrated so that the clumps' effective friction is mu_gg), grain–floor/lid
+  mu_hwall, grain–left/right mu_vwall;
+- wall D: a dynamic wall body with blockedDOFs 'yzXYZ' and the run's wall_mass, pushed by an
+  InterpolatingDirectedForceEngine with f(t) tabulated at every record instant; f_g, the mean
+  force of the grains on D over a record interval, follows from D's momentum:
+  m (v_end − v_start) = Σ dt (f_g − f);
 - time step dt = dt_factor·sqrt(m_min/kn) (m_min the lightest grain: the clump's mass is what a
   member's contact works against), rounded down so that a whole number of steps spans one record
   interval (the run's dt·stride, as incore);
@@ -176,6 +180,8 @@ class Run:
         self.lid = self.m["walls"]["lid"]
         self.driving = False
         self.rows, self.snaps = [], []
+        # orientation reference: the sample's angles theta0 belong to the clumps as built
+        self.ori0 = [O.bodies[c].state.ori for c in self.m["clumps"]]
 
     # Every k-th step, a PyRunner after the interaction loop and before the drive and the
     # integrator records a row: at step j (O.time = t0 + j·dt) the positions are those of t_j
@@ -207,7 +213,6 @@ class Run:
         d.dynamic = True
         d.state.blockedDOFs = "yzXYZ"
         d.state.vel = Vector3(0, 0, 0)
-        self.ori0 = [O.bodies[c].state.ori for c in self.m["clumps"]]
         self.t0 = O.time
         self.iter0 = O.iter
         # the drive: f(t) tabulated at every record instant, linear in between (its error
@@ -365,7 +370,7 @@ def main(argv):
     return 0
 
 
-if __name__ == "__main__" or True:
+if True:   # run as a script by `yade -x` (its __name__ is not "__main__" there)
     try:
         code = main(sys.argv)
     except Exception as e:   # one line, non-zero exit: the caller reports it
