@@ -101,8 +101,9 @@ def build_parser() -> Parser:
                         "f(t) = (fmax+fmin)/2 − (fmax−fmin)/2 sin(2πνt). Defaults are the paper's; "
                         "precedence: defaults < --config < flags.")
     pr.add_argument("--engine", choices=["incore", "yade"], default="incore",
-                    help="solver: incore (ours) or yade (YADE 2023.02a on the same packing; "
-                    "needs `apt-get install yade`) (incore)")
+                    help="solver: incore (ours) or yade (YADE 2023.02a on the same packing, "
+                    "polygons as sphere clumps; needs `apt-get install yade`; records every "
+                    "dt·stride s with its own smaller step; the NLGS options do not apply) (incore)")
     for flag, field, typ, hlp in RUN_OPTIONS:
         pr.add_argument(flag, dest=field, type=typ, default=None, help=hlp)
     pr.add_argument("--sample", help="sample.json to start from (default: prepare one from --seed)")

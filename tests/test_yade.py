@@ -3,8 +3,9 @@
 Without YADE only the first group runs (geometry of yade_scripts/polygons.py against incore, the
 CLI's one-line refusal); the rest is skipped with the install command as the reason. CI
 (.ci/run) installs YADE, so there everything runs. The compare-results tests are marked
-`crosscheck` (select them with `-m crosscheck`); they share four 1-s runs (incore and YADE at
-5 and 10 Hz, the paper's fmax = 2e4 N, on the packaged seed-0 packing) made once per session.
+`crosscheck` (select them with `-m crosscheck`); they share six 1-s runs (incore and YADE at
+5, 10 and 20 Hz, the paper's fmax = 2e4 N, on the packaged seed-0 packing) made once per
+session (about 3 minutes, YADE's three runs one after the other).
 """
 from __future__ import annotations
 
