@@ -55,6 +55,8 @@ PERIOD_COLUMNS = {
     "phi_a": "solid fraction at (a)", "phi_b": "solid fraction at (b)", "phi_c": "at (c)",
     "dphi_active": "phi_b − phi_a, change of solid fraction during extension",
     "dphi_passive": "phi_c − phi_b, change during contraction",
+    "elastic": "m, (fmax − fmin)·|dx/df| fitted on the jammed wall while f falls from its "
+               "maximum to 30 % of its range: the contacts' elastic give (≈ 0 for rigid ones)",
     "jammed_time": "s, time spent jammed in the window",
     "jammed_fraction": "jammed_time / window length",
 }
@@ -104,6 +106,8 @@ def period_table(ts: pd.DataFrame, nu: float, t_skip: float = T_SKIP,
     v = ts["v"].to_numpy(float)
     fg = ts["f_g"].to_numpy(float)
     phi = ts["phi"].to_numpy(float)
+    f = ts["f"].to_numpy(float) if "f" in ts else None
+    fspan = float(np.nanmax(f) - np.nanmin(f)) if f is not None and len(f) else 0.0
     T = 1.0 / nu
     half = max(T / 100.0, 0.5 * float(np.median(np.diff(t))) if len(t) > 1 else 0.0)
     out = []
@@ -163,6 +167,13 @@ def period_table(ts: pd.DataFrame, nu: float, t_skip: float = T_SKIP,
                      dphi_passive=phi[g + ic] - phi[g + ib])
         if ia is not None and ic is not None:
             r["compaction"] = xw[ia] - xw[ic]
+        if ia is not None and f is not None:
+            fa = f[lo: lo + ia + 1]      # the unloading while f > fmin + 0.3 (fmax − fmin),
+            with np.errstate(invalid="ignore"):   # clear of the unjamming's onset
+                m = jam[: ia + 1] & (fa >= np.nanmin(f) + 0.3 * fspan)
+            if m.sum() >= 3 and np.ptp(fa[m]) > 0.1 * fspan:
+                slope = np.polyfit(fa[m], xw[: ia + 1][m], 1)[0]
+                r["elastic"] = abs(float(slope)) * fspan
         out.append(r)
     return pd.DataFrame(out, columns=list(PERIOD_COLUMNS))
 
@@ -191,7 +202,7 @@ def run_summary(periods: pd.DataFrame) -> dict:
     """Means over the non-transient periods of one run (NaNs skipped), plus counts."""
     p = periods[~periods["transient"].astype(bool)]
     cols = ["dx_max", "dt_r", "lag_fmin", "compaction", "v_max", "v_max_active", "f1", "f2", "f3",
-            "dphi_active", "dphi_passive", "jammed_fraction"]
+            "dphi_active", "dphi_passive", "jammed_fraction", "elastic"]
     res = {c: float(p[c].mean()) if p[c].notna().any() else float("nan") for c in cols}
     res["n_periods"] = int(len(p))
     res["n_jammed_periods"] = int((p["jammed_time"] > 0).sum())

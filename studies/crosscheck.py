@@ -33,10 +33,26 @@ def engine_costs(res) -> dict:
     return out
 
 
-def compare(res, engines, fit_range=(0.0, np.inf)) -> dict:
+def rigidity(res, engine) -> list:
+    """Per ν: the elastic part of the jammed wall's motion (analysis: `elastic`) against Δx_max,
+    median over the engine's steady periods."""
+    keys = res.runs.loc[res.runs["engine"] == engine, ["key", "nu"]]
+    per = res.periods.merge(keys, on="key")
+    per = per[~per["transient"].astype(bool)]
+    out = []
+    for nu, grp in per.groupby("nu"):
+        el, dx = grp["elastic"].median(), grp["dx_max"].median()
+        out.append({"nu": float(nu), "elastic": float(el), "dx_max": float(dx),
+                    "elastic_over_dx": float(el / dx) if dx and np.isfinite(el) else float("nan")})
+    return out
+
+
+def compare(res, engines, fit_range=(0.0, np.inf), variants=None) -> dict:
     """summary.json's `comparison`: Δx_max exponents in ν per engine, the ratio per frequency,
-    the compaction and jamming of each engine, the cost of each."""
+    the compaction and jamming of each engine, the elastic part against Δx_max, each variant
+    against its base engine (e.g. YADE at half its time step), the cost of each."""
     ref = engines[0]
+    variants = variants or {}
     lo, hi = fit_range
     out = {"reference": ref, "engines": list(engines), "costs": engine_costs(res)}
     for e in engines:
@@ -48,9 +64,16 @@ def compare(res, engines, fit_range=(0.0, np.inf)) -> dict:
         out[f"net_compaction_{e}"] = {"compaction_positive_fraction": float((rr["compaction"] > 0).mean()),
                                       "phi_up_fraction": float((rr["phi_end"] > rr["rho0"]).mean()),
                                       "jammed_periods_fraction": float((rr["n_jammed_periods"] / rr["n_periods"]).mean())}
+        out[f"rigidity_{e}"] = rigidity(res, e)
     for e in engines[1:]:
         q = ratios(res, ref, e)
         out[f"dx_max_ratio_{e}_over_{ref}"] = q.to_dict(orient="records")
+    out["variant_checks"] = []
+    for v, var in variants.items():
+        base = var["engine"]
+        if v in engines and base in engines and base != ref:
+            out["variant_checks"].append({"variant": v, "base": base, "options": var.get("options", {}),
+                                          "ratios": ratios(res, base, v).to_dict(orient="records")})
     return out
 
 
@@ -106,6 +129,10 @@ def figure_plan(res, engines, cfg):
             ("cross_dx_nu", lambda fig: plot_dx_engines(res, fig.add_subplot(111), engines, fr), (6, 4))]
 
 
+def _f(x, spec=".2f"):
+    return "–" if x is None or (isinstance(x, float) and not np.isfinite(x)) else format(x, spec)
+
+
 def report_lines(comp) -> list:
     ref = comp["reference"]
     L = ["## Engines compared", "", "| engine | Δx_max exponent in ν | periods with a jammed phase | runs with x_j going down | runs with φ going up | wall time [s] | wall s per simulated s |",
@@ -115,15 +142,32 @@ def report_lines(comp) -> list:
         nc = comp[f"net_compaction_{e}"]
         c = comp["costs"].get(e, {})
         iv = ex["interval"]
-        L.append(f"| {e} | {ex['value']:.2f} [{iv[0]:.2f}, {iv[1]:.2f}] | {100 * nc['jammed_periods_fraction']:.0f} % "
-                 f"| {100 * nc['compaction_positive_fraction']:.0f} % | {100 * nc['phi_up_fraction']:.0f} % "
-                 f"| {c.get('wall_time_s', float('nan')):.0f} | {c.get('wall_s_per_sim_s', float('nan')):.1f} |")
+        pct = lambda x: _f(None if x is None else 100 * x, ".0f")
+        L.append(f"| {e} | {_f(ex['value'])} [{_f(iv[0])}, {_f(iv[1])}] | {pct(nc['jammed_periods_fraction'])} % "
+                 f"| {pct(nc['compaction_positive_fraction'])} % | {pct(nc['phi_up_fraction'])} % "
+                 f"| {_f(c.get('wall_time_s'), '.0f')} | {_f(c.get('wall_s_per_sim_s'), '.1f')} |")
     for e in comp["engines"][1:]:
         L += ["", f"Δx_max({e}) / Δx_max({ref}), same packing, mean over seeds [95 %]:", "",
               "| ν [Hz] | ratio | seeds |", "|---|---|---|"]
         for r in comp[f"dx_max_ratio_{e}_over_{ref}"]:
             iv = "" if r["lo"] is None or not np.isfinite(r["lo"]) else f" [{r['lo']:.2f}, {r['hi']:.2f}]"
-            L.append(f"| {r['nu']:g} | {r['ratio']:.2f}{iv} | {r['n']} |")
+            L.append(f"| {r['nu']:g} | {_f(r['ratio'])}{iv} | {r['n']} |")
+    L += ["", "Rigidity: the elastic part of the jammed wall's motion ((fmax − fmin)·|dx/df| while "
+          "the drive unloads it) against Δx_max, medians over the steady periods:", "",
+          "| engine | " + " | ".join(f"{r['nu']:g} Hz" for r in comp[f"rigidity_{ref}"]) + " |",
+          "|---|" + "---|" * len(comp[f"rigidity_{ref}"])]
+    for e in comp["engines"]:
+        L.append(f"| {e} | " + " | ".join(
+            f"{_f(1e6 * r['elastic'] if r['elastic'] is not None else None, '.1f')} µm = "
+            f"{_f(100 * r['elastic_over_dx'] if r['elastic_over_dx'] is not None else None, '.1f')} %"
+            for r in comp[f"rigidity_{e}"]) + " |")
+    for chk in comp.get("variant_checks", []):
+        L += ["", f"Convergence check: Δx_max({chk['variant']}) / Δx_max({chk['base']}), "
+              f"{chk['variant']} = {chk['base']} with {chk['options']}, same packings:", "",
+              "| ν [Hz] | ratio | seeds |", "|---|---|---|"]
+        for r in chk["ratios"]:
+            iv = "" if r["lo"] is None or not np.isfinite(r["lo"]) else f" [{r['lo']:.2f}, {r['hi']:.2f}]"
+            L.append(f"| {r['nu']:g} | {_f(r['ratio'])}{iv} | {r['n']} |")
     L += ["", "![x(t)](figures/cross_x_t.png)", "![phi(t)](figures/cross_phi_t.png)",
           "![dx_max(nu)](figures/cross_dx_nu.png)", ""]
     return L

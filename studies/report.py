@@ -210,7 +210,7 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
     comp = None
     if len(engines) > 1:
         fr = study.analysis.get("nu_fit_range", [0.0, float("inf")])
-        comp = crosscheck.compare(res_all, engines, fr)
+        comp = crosscheck.compare(res_all, engines, fr, study.variants)
         summ["comparison"] = comp
         summ["by_engine"] = {e: results.summary(results.for_engine(res_all, e), study.analysis)
                              for e in engines[1:]}

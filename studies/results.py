@@ -47,7 +47,8 @@ def analyse_run(run: dict, key: str, sweeps=()) -> tuple[dict, pd.DataFrame]:
                          for _, row in per.iterrows()])
     per = per.merge(fits, on="period", how="left")
     per.insert(0, "key", key)
-    row = {"key": key, "engine": rec.get("engine", "?"), "seed": int(p["seed"]),
+    row = {"key": key, "engine": engine_of_key(key), "solver": rec.get("engine", "?"),
+           "seed": int(p["seed"]),
            "sweeps": ";".join(sweeps), "nu": nu, "fmax": float(p["fmax"]),
            "fmin": float(p["fmin"]), "g": float(p["g"]), "duration": float(p["duration"]),
            "total_mass": float(rec["total_mass"]), "wall_mass": float(p["wall_mass"]),

@@ -53,7 +53,9 @@ def run_task(spec: dict, sample_path: str, run_dir: str) -> dict:
         mod, fn = EXECUTORS[spec["engine"]].split(":")
         execute = getattr(importlib.import_module(mod), fn)
         sample = load_sample(sample_path)
-        info = execute(sample, RunSpec(**spec).run_params(), Path(run_dir), sample_path=sample_path)
+        kw = {"options": spec["options"]} if spec.get("options") else {}
+        info = execute(sample, RunSpec(**spec).run_params(), Path(run_dir), sample_path=sample_path,
+                       **kw)
         return {"key": spec["key"], "ok": True, "wall_time_s": time.perf_counter() - t0,
                 "info": info}
     except Exception as e:
@@ -190,4 +192,4 @@ def run_study(study: Study, out, jobs: int = 1, scheduler: str | None = None,
 
 def spec_record(s: RunSpec) -> dict:
     return {"key": s.key, "engine": s.engine, "seed": s.seed, "params": s.params,
-            "sweeps": tuple(s.sweeps)}
+            "sweeps": tuple(s.sweeps), "label": s.label, "options": dict(s.options)}

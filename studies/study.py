@@ -1,7 +1,8 @@
 """Studies as data: a TOML file expanded into runs, each identified by a key (YADE's sweep tables).
 
 A study file has `name`, `engine` (or `engines`, a list: every point then runs on each engine,
-from the same prepared packings), `seeds`, `min_periods`, `min_duration`, a `[base]` table of
+from the same prepared packings; an entry may name a `[variants.NAME]` table, an engine with
+settings of its own, e.g. YADE at half its time step), `seeds`, `min_periods`, `min_duration`, a `[base]` table of
 RunParams fields, `[[sweep]]` tables (name, parameter, values), an optional `[analysis]` table
 and an optional `[quick]` table that replaces `seeds` and the values of named sweeps. Every
 (sweep point, seed) is one run; the duration is max(min_duration, min_periods / ν) unless the
@@ -14,6 +15,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -36,10 +38,12 @@ class StudyError(ValueError):
 @dataclass(frozen=True)
 class RunSpec:
     key: str
-    engine: str
+    engine: str                   # the solver: "incore" or "yade"
     seed: int
     params: dict                  # every RunParams field, resolved
     sweeps: tuple = ()            # names of the sweeps this point belongs to
+    label: str = ""               # the engine's name in the study (a variant's name), default engine
+    options: dict = field(default_factory=dict)   # engine settings of a variant (e.g. yade dt_factor)
 
     def run_params(self) -> RunParams:
         return RunParams(**self.params)
@@ -58,6 +62,7 @@ class Study:
     description: str = ""
     source: str = ""
     engines: tuple = ()           # every engine, each runs every point on the same packings
+    variants: dict = field(default_factory=dict)  # name -> {"engine": ..., "options": {...}}
 
     def all_engines(self) -> tuple:
         return self.engines or (self.engine,)
@@ -72,23 +77,27 @@ class Study:
                 if "duration" not in point:
                     nu = float(point.get("nu", RunParams.nu))
                     point["duration"] = max(self.min_duration, self.min_periods / nu)
-                for seed, engine in ((s, e) for e in self.all_engines() for s in self.seeds):
+                for seed, label in ((s, e) for e in self.all_engines() for s in self.seeds):
+                    var = self.variants.get(label, {})
+                    engine, options = var.get("engine", label), dict(var.get("options", {}))
                     values_ = dict(point, seed=int(seed))
                     try:
                         rp = RunParams(**values_).validate()
                     except (TypeError, ValueError) as e:
                         raise StudyError(f"study {self.name}: sweep {sname} value {val}: {e}") from None
                     params = dataclasses.asdict(rp)
-                    key = run_key(engine, params)
+                    key = run_key(label, params, options)
                     if key in specs:
                         old = specs[key]
                         specs[key] = dataclasses.replace(old, sweeps=old.sweeps + (sname,))
                     else:
-                        specs[key] = RunSpec(key, engine, int(seed), params, (sname,))
+                        specs[key] = RunSpec(key, engine, int(seed), params, (sname,), label,
+                                             options)
         return list(specs.values())
 
     def record(self) -> dict:
         return {"name": self.name, "engine": self.engine, "engines": list(self.all_engines()),
+                "variants": self.variants,
                 "seeds": list(self.seeds),
                 "base": self.base, "sweeps": [list(s) for s in self.sweeps],
                 "min_periods": self.min_periods, "min_duration": self.min_duration,
@@ -96,8 +105,10 @@ class Study:
                 "source": self.source}
 
 
-def run_key(engine: str, params: dict) -> str:
-    h = hashlib.sha256(json.dumps([engine, params], sort_keys=True).encode()).hexdigest()[:8]
+def run_key(engine: str, params: dict, options: dict | None = None) -> str:
+    """Readable key of a run; `engine` is the study's name for it (an engine or a variant)."""
+    blob = [engine, params] + ([options] if options else [])
+    h = hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:8]
     pre = "" if engine == "incore" else f"{engine}-"
     return (f"{pre}nu{params['nu']:g}-fmax{params['fmax']:g}-g{params['g']:g}-s{params['seed']}-{h}")
 
@@ -116,8 +127,17 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
     engines = data.get("engines", [data.get("engine", "incore")])
     _need(isinstance(engines, list) and engines and len(set(engines)) == len(engines),
           f"{where}: engines must be a non-empty list without repeats")
+    variants = data.get("variants", {})
+    _need(isinstance(variants, dict), f"{where}: [variants] must be a table")
+    for vname, var in variants.items():
+        _need(re.fullmatch(r"[a-z][a-z0-9_]*", vname) is not None,
+              f"{where}: variant name {vname!r} must be lower-case letters, digits and _")
+        _need(isinstance(var, dict) and var.get("engine") in ENGINES,
+              f"{where}: variant {vname!r} needs engine = one of {', '.join(ENGINES)}")
+        _need(isinstance(var.get("options", {}), dict), f"{where}: variant {vname!r}: options must be a table")
     for engine in engines:
-        _need(engine in ENGINES, f"{where}: engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+        _need(engine in ENGINES or engine in variants,
+              f"{where}: engine must be one of {', '.join(ENGINES)} or a [variants] name, got {engine!r}")
     engine = engines[0]
     base = data.get("base", {})
     _need(isinstance(base, dict), f"{where}: [base] must be a table")
@@ -159,7 +179,9 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
                seeds=tuple(int(s) for s in seeds), base=dict(base), sweeps=tuple(sweeps),
                min_periods=float(mp), min_duration=float(md), analysis=analysis,
                description=str(data.get("description", "")), source=source,
-               engines=tuple(engines) if len(engines) > 1 else ())
+               engines=tuple(engines) if len(engines) > 1 else (),
+               variants={k: {"engine": v["engine"], "options": dict(v.get("options", {}))}
+                         for k, v in variants.items()})
     st.runs()   # validates every run's parameters
     return st
 

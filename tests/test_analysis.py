@@ -34,7 +34,8 @@ def waveform(n_periods=5, D=1.0e-3, comp=2.0e-4, ta_frac=0.2, rise=0.04, fall=0.
         xj = -k * comp
         up, dup = half_cos(t - ta, rise)
         dn, ddn = half_cos(t - tb, fall)
-        inp = (t >= ta - 0.25 * T) & (t < ta + 0.75 * T)
+        b0, b1 = round((k + ta_frac - 0.25) * T, 9), round((k + ta_frac + 0.75) * T, 9)
+        inp = (t >= b0 - 1e-12) & (t < b1 - 1e-12)     # consecutive regions tile the grid
         x[inp] = (xj + D * up - (D + comp) * dn)[inp]
         v[inp] = (D * dup - (D + comp) * ddn)[inp]
         phi[inp] += (k * 1e-3 + 1e-3 * up)[inp]
@@ -288,3 +289,16 @@ def test_a_run_shorter_than_the_first_period_has_no_rho0():
     t = np.arange(0, 0.12, DT)
     c = analysis.compaction(pd.DataFrame({"t": t, "phi": 0.7 + t}), 5.0)
     assert math.isnan(c["rho0"]) and math.isnan(c["eta"]) and c["n_cycles"] == 0
+
+
+def test_elastic_give_of_the_jammed_wall():
+    """A jammed wall that yields x = −c f (a spring of stiffness 1/c) while the drive falls:
+    the elastic part is c (fmax − fmin); a rigid one (the waveform) gives 0."""
+    ts, truth = waveform()
+    per = analysis.period_table(ts, NU, t_skip=0.0)
+    assert per["elastic"].notna().sum() >= 4
+    assert np.allclose(per["elastic"].dropna(), 0.0, atol=1e-12)
+    c = 2e-9     # m/N: 40 µm over 2e4 N
+    soft = ts.assign(x=ts["x"] - c * ts["f"], v=ts["v"] - c * np.gradient(ts["f"], ts["t"]))
+    per = analysis.period_table(soft, NU, t_skip=0.0)
+    assert per["elastic"].iloc[1:].to_numpy() == pytest.approx(np.full(4, c * 2e4), rel=0.02)

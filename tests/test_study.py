@@ -300,3 +300,36 @@ def test_two_engine_study_compares_them_on_the_same_packings(tmp_path, monkeypat
     assert "## Engines compared" in md and "| 10 | 1.00" in md
     for name in ("cross_x_t", "cross_phi_t", "cross_dx_nu"):
         assert (tmp_path / "o" / "figures" / f"{name}.png").stat().st_size > 5000
+
+
+def test_variants_are_engines_with_settings_of_their_own():
+    text = SMALL.replace('engine = "incore"', 'engines = ["incore", "yade", "yade_half_dt"]') + """
+[variants.yade_half_dt]
+engine = "yade"
+options = {dt_factor = 0.125}
+"""
+    st = study_mod.parse(study_mod.tomllib.loads(text))
+    runs = st.runs()
+    assert len(runs) == 3 * 3 * 2
+    v = [r for r in runs if r.label == "yade_half_dt"]
+    assert len(v) == 6 and all(r.engine == "yade" and r.options == {"dt_factor": 0.125} for r in v)
+    assert all(r.key.startswith("yade_half_dt-nu") for r in v)
+    plain = {r.key.split("-", 1)[1].rsplit("-", 1)[0] for r in runs if r.label == "yade"}
+    assert plain == {r.key.split("-", 1)[1].rsplit("-", 1)[0] for r in v}   # same points
+    from studies.results import engine_of_key
+    assert {engine_of_key(r.key) for r in runs} == {"incore", "yade", "yade_half_dt"}
+    bad = text.replace("[variants.yade_half_dt]", "[variants.Yade-half]").replace(
+        '"yade_half_dt"]', '"Yade-half"]')
+    with pytest.raises(study_mod.StudyError, match="lower-case"):
+        study_mod.parse(study_mod.tomllib.loads(bad))
+    with pytest.raises(study_mod.StudyError, match="a \\[variants\\] name"):
+        study_mod.parse(study_mod.tomllib.loads(SMALL.replace('engine = "incore"', 'engines = ["incore", "lmgc"]')))
+
+
+def test_crosscheck_study_has_the_issue_shape():
+    st = study_mod.load("crosscheck")
+    assert st.all_engines() == ("incore", "yade", "yade_half_dt")
+    assert {r.params["nu"] for r in st.runs()} == {2.5, 5.0, 10.0, 20.0}
+    assert st.seeds == (0, 1, 2) and {r.params["fmax"] for r in st.runs()} == {2e4}
+    q = study_mod.load("crosscheck", quick=True)
+    assert q.seeds == (0,) and {r.params["nu"] for r in q.runs()} == {5.0, 10.0}

@@ -37,7 +37,7 @@ Model (per metre of thickness: a 1 m extrusion along z; grains move in x-y, bloc
 Recorded (one row every dt·stride s of simulated time, t = 0 first): t, x (displacement of D's
 face since t = 0, outward), v, f (f(t), compressive positive), f_g (mean over the record
 interval, as incore's impulse/dt; NaN at t = 0), phi (exact clipping of the polygons, not of the
-spheres, in the sample's control volume), phi_box, n_contacts (sphere contacts), f_floor, f_lid.
+spheres, in the sample's control volume, whose right edge follows D), phi_box, n_contacts (sphere contacts), f_floor, f_lid.
 Snapshots every snapshot_interval: q, v of the grains (polygon frame), wall_x, and the contacts
 aggregated per body pair (sum of the sphere-contact forces; point: fn-weighted mean; normal: the
 direction of Σ fn_i n_i; status 0 open, 2 if every sphere contact of the pair slides, else 1).
@@ -170,7 +170,6 @@ class Run:
         O.dt = self.dt
         self.poly = Polygons(sample["grains"])
         self.cv = {k: float(v) for k, v in sample["control_volume"].items()}
-        self.cv_area = (self.cv["xmax"] - self.cv["xmin"]) * (self.cv["ymax"] - self.cv["ymin"])
         self.theta0 = np.array([g["theta"] for g in sample["grains"]])
         self.lid_y = next(float(w["point"][1]) for w in sample["walls"] if w["name"] == "lid")
         self.x0 = next(float(w["point"][0]) for w in sample["walls"] if w["name"] == "right")
@@ -241,7 +240,9 @@ class Run:
         t = O.time - self.t0
         d = O.bodies[self.D].state
         xd = d.pos[0]
-        phi = self.poly.area_in(q, self.cv) / self.cv_area
+        # the control volume's right edge keeps its distance from D's face (as incore's)
+        cv = dict(self.cv, xmax=self.cv["xmax"] + (xd - self.x0))
+        phi = self.poly.area_in(q, cv) / ((cv["xmax"] - cv["xmin"]) * (cv["ymax"] - cv["ymin"]))
         if first:
             fg = ffl = fli = float("nan")
         else:
