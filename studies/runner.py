@@ -27,6 +27,16 @@ from . import samples as samples_mod
 from .study import RunSpec, Study
 
 EXECUTORS = {"incore": "incore.rundir:execute", "yade": "studies.yade_engine:execute_yade"}
+# Rough wall seconds per simulated second on one core (this machine: incore 1–2, YADE 55–75 at
+# dt_factor 0.25): they weigh the progress bar's ETA and put the longest runs first.
+COST = {"incore": 1.5, "yade": 60.0}
+
+
+def estimated_cost(s: RunSpec) -> float:
+    """Estimated wall seconds of a run: duration × the engine's cost (× 0.25/dt_factor)."""
+    c = COST.get(s.engine, 1.0) * s.params["duration"]
+    dtf = (s.options or {}).get("dt_factor")
+    return c * (0.25 / dtf if dtf else 1.0)
 
 
 def sample_name(seed: int, g: float) -> str:
@@ -178,12 +188,12 @@ def run_study(study: Study, out, jobs: int = 1, scheduler: str | None = None,
     for s in todo:
         if s not in runnable:
             failed.append({"key": s.key, "ok": False, "error": "its packing could not be prepared"})
-    runnable.sort(key=lambda s: -s.params["duration"])     # longest first: shorter makespan
+    runnable.sort(key=lambda s: -estimated_cost(s))        # longest first: shorter makespan
     tasks = [(run_task, (spec_record(s), str(out / "samples" / sample_name(s.seed, s.params["g"])),
-                         str(out / "runs" / s.key)), s.params["duration"], s.key)
+                         str(out / "runs" / s.key)), estimated_cost(s), s.key)
              for s in runnable]
     if tasks:
-        bar = Progress(sum(t[2] for t in tasks), "runs", "sim-s", quiet)
+        bar = Progress(sum(t[2] for t in tasks), "runs", "est. s of work", quiet)
         _map(tasks, jobs, scheduler, bar, collect)
         bar.close()
     return {"failed": failed, "ran": len(runnable), "skipped": len(specs) - len(todo),
