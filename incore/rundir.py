@@ -51,6 +51,12 @@ def atomic_write(path: Path, write, mode="w"):
         raise
 
 
+def is_leftover(path: Path) -> bool:
+    """A temporary file of atomic_write (".NAME.XXXX.tmp") that a killed process left behind."""
+    path = Path(path)
+    return path.is_file() and path.name.startswith(".") and path.name.endswith(".tmp")
+
+
 def write_json(path, obj):
     atomic_write(path, lambda fh: json.dump(obj, fh, indent=1, sort_keys=True))
 
@@ -79,7 +85,10 @@ def check_out(out: Path, record: dict, engine: str = ENGINE) -> str:
     if not out.exists():
         check_parent(out)
         return "new"
-    if not any(out.iterdir()):
+    entries = [e for e in out.iterdir() if not is_leftover(e)]
+    if not entries:
+        for e in out.iterdir():          # a run killed inside atomic_write: its temporary file
+            e.unlink()
         return "new"
     p = out / "params.json"
     if not p.exists():

@@ -380,3 +380,20 @@ def test_entry_point_and_version(tmp_path):
                          capture_output=True, text=True, env=env)
     assert_usage_error(res)
     assert not (tmp_path / "o").exists()
+
+
+def test_a_run_killed_inside_its_first_write_starts_again(tmp_path, paper_sample):
+    """SIGKILL between mkstemp and os.replace leaves '.params.json.XXXX.tmp' alone in the
+    folder: the folder is still a new run, not 'a folder that holds no run'."""
+    from incore.box import RunParams
+    from incore.rundir import execute
+    out = tmp_path / "r"
+    out.mkdir()
+    (out / ".params.json.abc123.tmp").write_text("{")
+    execute(paper_sample, RunParams(duration=0.01), out)
+    assert (out / "DONE").exists() and not (out / ".params.json.abc123.tmp").exists()
+    other = tmp_path / "o"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="holds no run"):
+        execute(paper_sample, RunParams(duration=0.01), other)
