@@ -137,7 +137,8 @@ def build_parser() -> Parser:
                         "name or a study TOML file), skipping finished runs, then analyse them: "
                         "OUT/runs/<key>/, OUT/tables/*.csv, OUT/figures/ (PNG and PDF), "
                         "OUT/summary.json, OUT/report.md. A killed study started again resumes.")
-    ps.add_argument("name", metavar="NAME", help="built-in study (paper) or a study .toml file")
+    ps.add_argument("name", metavar="NAME", help="built-in study (paper: the paper's; crosscheck: incore "
+                    "against YADE on the same packings) or a study .toml file")
     ps.add_argument("--quick", action="store_true", help="the study's [quick] variant: fewer seeds and points")
     ps.add_argument("--jobs", type=positive_count, default=None,
                     help="worker processes of the local pool (default: the number of cores)")
