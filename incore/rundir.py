@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import tempfile
 import time
 from pathlib import Path
@@ -51,10 +52,16 @@ def atomic_write(path: Path, write, mode="w"):
         raise
 
 
+RUN_FILES = ("params.json", "sample.json", "timeseries.csv", "snapshots.npz", "run.json", "DONE",
+             "checkpoint.npz")
+_LEFTOVER = re.compile(r"\.(%s)\.[A-Za-z0-9_]{8}\.tmp" % "|".join(re.escape(f) for f in RUN_FILES))
+
+
 def is_leftover(path: Path) -> bool:
-    """A temporary file of atomic_write (".NAME.XXXX.tmp") that a killed process left behind."""
+    """A temporary file of atomic_write for one of the run's own files (".params.json.XXXXXXXX.tmp",
+    mkstemp's 8 characters) that a killed process left behind."""
     path = Path(path)
-    return path.is_file() and path.name.startswith(".") and path.name.endswith(".tmp")
+    return path.is_file() and _LEFTOVER.fullmatch(path.name) is not None
 
 
 def write_json(path, obj):
@@ -85,11 +92,8 @@ def check_out(out: Path, record: dict, engine: str = ENGINE) -> str:
     if not out.exists():
         check_parent(out)
         return "new"
-    entries = [e for e in out.iterdir() if not is_leftover(e)]
-    if not entries:
-        for e in out.iterdir():          # a run killed inside atomic_write: its temporary file
-            e.unlink()
-        return "new"
+    if not any(not is_leftover(e) for e in out.iterdir()):
+        return "new"    # empty, or only what a run killed inside atomic_write left (harmless)
     p = out / "params.json"
     if not p.exists():
         raise RunDirError(f"output folder {out} is not empty and holds no run")

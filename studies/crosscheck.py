@@ -9,18 +9,25 @@ from . import analysis, scaling
 
 
 def ratios(res, ref: str, other: str, column: str = "dx_max") -> pd.DataFrame:
-    """Per (ν, fmax, g): the per-packing ratio other/ref of `column` (same seed, same sample),
-    its mean and 95 % interval over seeds."""
+    """Per parameter point (every resolved parameter but the seed alike): the per-packing ratio
+    other/ref of `column` (same seed, same prepared sample), its mean and 95 % interval."""
     r = res.runs
-    a = r[r["engine"] == ref].set_index(["nu", "fmax", "g", "seed"])[column]
-    b = r[r["engine"] == other].set_index(["nu", "fmax", "g", "seed"])[column]
-    q = (b / a).dropna()
+    a = r[r["engine"] == ref].set_index(["point", "seed"])[column]
+    b = r[r["engine"] == other].set_index(["point", "seed"])[column]
+    q = (b / a.reindex(b.index)).dropna()
+    where = r.drop_duplicates("point").set_index("point")
     rows = []
-    for (nu, fmax, g), grp in q.groupby(level=[0, 1, 2]):
+    for point, grp in q.groupby(level=0):
         mi = analysis.mean_interval(grp.to_numpy())
-        rows.append({"nu": nu, "fmax": fmax, "g": g, "ratio": mi["mean"], "lo": mi["lo"],
-                     "hi": mi["hi"], "n": mi["n"]})
-    return pd.DataFrame(rows, columns=["nu", "fmax", "g", "ratio", "lo", "hi", "n"])
+        w = where.loc[point]
+        rows.append({"nu": w["nu"], "fmax": w["fmax"], "g": w["g"], "point": point,
+                     "ratio": mi["mean"], "lo": mi["lo"], "hi": mi["hi"], "n": mi["n"]})
+    out = pd.DataFrame(rows, columns=["nu", "fmax", "g", "point", "ratio", "lo", "hi", "n"])
+    return out.sort_values(["nu", "fmax", "g"]).reset_index(drop=True)
+
+
+def nu_sweep(runs: pd.DataFrame) -> pd.DataFrame:
+    return runs[runs["sweeps"].str.split(";").apply(lambda s: "nu" in s)]
 
 
 def engine_costs(res) -> dict:
@@ -36,7 +43,7 @@ def engine_costs(res) -> dict:
 def rigidity(res, engine) -> list:
     """Per ν: the elastic part of the jammed wall's motion (analysis: `elastic`) against Δx_max,
     median over the engine's steady periods."""
-    keys = res.runs.loc[res.runs["engine"] == engine, ["key", "nu"]]
+    keys = nu_sweep(res.runs[res.runs["engine"] == engine])[["key", "nu"]]
     per = res.periods.merge(keys, on="key")
     per = per[~per["transient"].astype(bool)]
     out = []
@@ -56,7 +63,8 @@ def compare(res, engines, fit_range=(0.0, np.inf), variants=None) -> dict:
     lo, hi = fit_range
     out = {"reference": ref, "engines": list(engines), "costs": engine_costs(res)}
     for e in engines:
-        r = res.runs[(res.runs["engine"] == e) & (res.runs["nu"] >= lo - 1e-9) & (res.runs["nu"] <= hi + 1e-9)]
+        r = nu_sweep(res.runs[res.runs["engine"] == e])
+        r = r[(r["nu"] >= lo - 1e-9) & (r["nu"] <= hi + 1e-9)]
         f = scaling.power_law(r["nu"], r["dx_max"])
         out[f"dx_max_exponent_nu_{e}"] = {"value": f["exponent"], "interval": list(f["exponent_ci"]),
                                           "n": f["n"]}
@@ -96,7 +104,7 @@ def plot_dx_engines(res, ax, engines, fit_range=(0.0, np.inf)):
     """Δx_max vs ν per engine: runs, means, power-law fits."""
     lo, hi = fit_range
     for i, e in enumerate(engines):
-        r = res.runs[res.runs["engine"] == e]
+        r = nu_sweep(res.runs[res.runs["engine"] == e])
         ax.plot(r["nu"], r["dx_max"], ".", color=f"C{i}", alpha=0.5, ms=4)
         m = r.groupby("nu")["dx_max"].mean()
         fr = r[(r["nu"] >= lo - 1e-9) & (r["nu"] <= hi + 1e-9)]
@@ -152,15 +160,21 @@ def report_lines(comp) -> list:
         for r in comp[f"dx_max_ratio_{e}_over_{ref}"]:
             iv = "" if r["lo"] is None or not np.isfinite(r["lo"]) else f" [{r['lo']:.2f}, {r['hi']:.2f}]"
             L.append(f"| {r['nu']:g} | {_f(r['ratio'])}{iv} | {r['n']} |")
+    nus = sorted({r["nu"] for e in comp["engines"] for r in comp[f"rigidity_{e}"]})
     L += ["", "Rigidity: the elastic part of the jammed wall's motion ((fmax − fmin)·|dx/df| while "
           "the drive unloads it) against Δx_max, medians over the steady periods:", "",
-          "| engine | " + " | ".join(f"{r['nu']:g} Hz" for r in comp[f"rigidity_{ref}"]) + " |",
-          "|---|" + "---|" * len(comp[f"rigidity_{ref}"])]
+          "| engine | " + " | ".join(f"{nu:g} Hz" for nu in nus) + " |",
+          "|---|" + "---|" * len(nus)]
+
+    def cell(r):
+        if r is None:
+            return "–"
+        el, rel = r["elastic"], r["elastic_over_dx"]
+        return (f"{_f(None if el is None else 1e6 * el, '.1f')} µm = "
+                f"{_f(None if rel is None else 100 * rel, '.1f')} %")
     for e in comp["engines"]:
-        L.append(f"| {e} | " + " | ".join(
-            f"{_f(1e6 * r['elastic'] if r['elastic'] is not None else None, '.1f')} µm = "
-            f"{_f(100 * r['elastic_over_dx'] if r['elastic_over_dx'] is not None else None, '.1f')} %"
-            for r in comp[f"rigidity_{e}"]) + " |")
+        by_nu = {r["nu"]: r for r in comp[f"rigidity_{e}"]}
+        L.append(f"| {e} | " + " | ".join(cell(by_nu.get(nu)) for nu in nus) + " |")
     for chk in comp.get("variant_checks", []):
         L += ["", f"Convergence check: Δx_max({chk['variant']}) / Δx_max({chk['base']}), "
               f"{chk['variant']} = {chk['base']} with {chk['options']}, same packings:", "",

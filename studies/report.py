@@ -91,7 +91,9 @@ def write_tables(res, out: Path):
         atomic_write(tdir / f"{name}.csv", lambda fh, df=df: df.to_csv(fh, index=False))
 
 
-def report_md(study, summ, res, figs, run_info, params_note, extra_lines=()) -> str:
+def report_md(study, summ, res, figs, run_info, params_note, ref=None, extra_lines=()) -> str:
+    """res: every run of the study; ref: those of its first engine (the paper's numbers)."""
+    ref = res if ref is None else ref
     L = [f"# Study `{study.name}`", "", study.description, "",
          f"{len(res.runs)} runs analysed ({len(res.missing)} missing), "
          f"engine{'s' if len(study.all_engines()) > 1 else ''} {', '.join(study.all_engines())}, "
@@ -123,7 +125,7 @@ def report_md(study, summ, res, figs, run_info, params_note, extra_lines=()) -> 
             extra = f"; ν {e['nu_range_hz'][0]:g}–{e['nu_range_hz'][1]:g} Hz, {e['n']} runs"
         L.append(f"| {q} | {paper} | {_ours(e)}{extra} | {on} |")
     L += [""] + list(extra_lines)
-    L += ["", "## Reading the numbers", ""] + notes(summ, res) + ["", "## Parameters used", "",
+    L += ["", "## Reading the numbers", ""] + notes(summ, ref) + ["", "## Parameters used", "",
                                                                params_note, "", "## Figures", ""]
     for name, paths in figs.items():
         if isinstance(paths, str):
@@ -206,14 +208,18 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
     write_tables(res_all, out)
     # the paper's numbers and figures come from the first engine; the others are compared
     res = results.for_engine(res_all, engines[0]) if len(engines) > 1 else res_all
+    if res.runs.empty:
+        raise RuntimeError(f"no finished run of the reference engine {engines[0]} to analyse")
     summ = results.summary(res, study.analysis)
     comp = None
     if len(engines) > 1:
         fr = study.analysis.get("nu_fit_range", [0.0, float("inf")])
         comp = crosscheck.compare(res_all, engines, fr, study.variants)
         summ["comparison"] = comp
-        summ["by_engine"] = {e: results.summary(results.for_engine(res_all, e), study.analysis)
-                             for e in engines[1:]}
+        parts = {e: results.for_engine(res_all, e) for e in engines[1:]}
+        summ["by_engine"] = {e: (results.summary(r, study.analysis) if not r.runs.empty
+                                 else {"missing_runs": r.missing})
+                             for e, r in parts.items()}
         extra_figures = list(extra_figures or []) + crosscheck.figure_plan(res_all, engines,
                                                                            study.analysis)
     figs = figures.write_figures(res, summ, study.analysis, out / "figures", extra_figures)
@@ -226,7 +232,7 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
            "wall_time_s": info.get("wall_time_s"), "analysis_s": info["analysis_s"],
            "figures": figs}
     write_json(out / "summary.json", _clean(doc))
-    text = report_md(study, _clean(summ), res_all, figs, info, params_note(res),
+    text = report_md(study, _clean(summ), res_all, figs, info, params_note(res), res,
                      crosscheck.report_lines(_clean(comp)) if comp else [])
     atomic_write(out / "report.md", lambda fh: fh.write(text))
     return {"summary": summ, "figures": figs, "results": res, "analysis_s": info["analysis_s"],

@@ -12,6 +12,7 @@ and `summary(...)`, the numbers of summary.json.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,8 +38,15 @@ def read_run(run_dir) -> dict:
     return {"dir": d, "record": rec, "params": rec["params"], "info": info, "ts": ts}
 
 
-def analyse_run(run: dict, key: str, sweeps=()) -> tuple[dict, pd.DataFrame]:
-    """The run's row of the runs table and its periods table."""
+def point_id(params: dict) -> str:
+    """The same hash for runs of every engine at one parameter point (the seed left out)."""
+    rest = {k: v for k, v in params.items() if k != "seed"}
+    return hashlib.sha256(json.dumps(rest, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def analyse_run(run: dict, key: str, sweeps=(), label: str | None = None) -> tuple[dict, pd.DataFrame]:
+    """The run's row of the runs table and its periods table; `label` is the study's name of
+    its engine (default: the engine recorded in params.json)."""
     p, rec, ts = run["params"], run["record"], run["ts"]
     nu = float(p["nu"])
     per = analysis.period_table(ts, nu)
@@ -47,8 +55,8 @@ def analyse_run(run: dict, key: str, sweeps=()) -> tuple[dict, pd.DataFrame]:
                          for _, row in per.iterrows()])
     per = per.merge(fits, on="period", how="left")
     per.insert(0, "key", key)
-    row = {"key": key, "engine": engine_of_key(key), "solver": rec.get("engine", "?"),
-           "seed": int(p["seed"]),
+    row = {"key": key, "engine": label or rec.get("engine", "?"), "solver": rec.get("engine", "?"),
+           "point": point_id(p), "seed": int(p["seed"]),
            "sweeps": ";".join(sweeps), "nu": nu, "fmax": float(p["fmax"]),
            "fmin": float(p["fmin"]), "g": float(p["g"]), "duration": float(p["duration"]),
            "total_mass": float(rec["total_mass"]), "wall_mass": float(p["wall_mass"]),
@@ -89,6 +97,7 @@ class Results:
     missing: list
     run_dirs: dict = field(default_factory=dict)
     _ts: dict = field(default_factory=dict)
+    labels: dict = field(default_factory=dict)     # key -> the study's engine label
 
     def ts(self, key) -> pd.DataFrame:
         if key not in self._ts:
@@ -103,20 +112,14 @@ class Results:
         return self.runs[m]
 
 
-def engine_of_key(key: str) -> str:
-    """The engine of a run key (study.run_key: incore keys have no prefix)."""
-    head = key.split("-", 1)[0]
-    return head if not head.startswith("nu") else "incore"
-
-
 def for_engine(res: Results, engine: str) -> Results:
     """The part of a study's results made by one engine."""
     runs = res.runs[res.runs["engine"] == engine].reset_index(drop=True)
     keys = set(runs["key"])
     periods = res.periods[res.periods["key"].isin(keys)].reset_index(drop=True)
     return Results(runs, periods, points_table(runs),
-                   [k for k in res.missing if engine_of_key(k) == engine],
-                   {k: d for k, d in res.run_dirs.items() if k in keys}, res._ts)
+                   [k for k in res.missing if res.labels.get(k) == engine],
+                   {k: d for k, d in res.run_dirs.items() if k in keys}, res._ts, res.labels)
 
 
 POINT_COLUMNS = ["dx_max", "v_max", "v_max_active", "dt_r", "compaction", "eta", "rho0", "phi0",
@@ -132,13 +135,14 @@ def collect(specs, runs_dir) -> Results:
             missing.append(s.key)
             continue
         run = read_run(d)
-        row, per = analyse_run(run, s.key, s.sweeps)
+        row, per = analyse_run(run, s.key, s.sweeps, s.label or s.engine)
         rows.append(row)
         pers.append(per)
         dirs[s.key] = d
     runs = pd.DataFrame(rows)
     periods = pd.concat(pers, ignore_index=True) if pers else pd.DataFrame()
-    return Results(runs, periods, points_table(runs), missing, dirs)
+    return Results(runs, periods, points_table(runs), missing, dirs,
+                   labels={s.key: s.label or s.engine for s in specs})
 
 
 def points_table(runs: pd.DataFrame) -> pd.DataFrame:

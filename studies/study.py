@@ -134,7 +134,19 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
               f"{where}: variant name {vname!r} must be lower-case letters, digits and _")
         _need(isinstance(var, dict) and var.get("engine") in ENGINES,
               f"{where}: variant {vname!r} needs engine = one of {', '.join(ENGINES)}")
-        _need(isinstance(var.get("options", {}), dict), f"{where}: variant {vname!r}: options must be a table")
+        _need(vname not in ENGINES, f"{where}: a variant cannot be named like an engine ({vname!r})")
+        opts = var.get("options", {})
+        _need(isinstance(opts, dict), f"{where}: variant {vname!r}: options must be a table")
+        if var["engine"] == "yade":
+            from .yade_engine import DEFAULT_OPTIONS   # importable without YADE
+            bad = sorted(set(opts) - set(DEFAULT_OPTIONS))
+            _need(not bad, f"{where}: variant {vname!r}: unknown yade option(s) {', '.join(bad)}")
+            _need(all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0
+                      for v in opts.values() if not isinstance(v, str)),
+                  f"{where}: variant {vname!r}: yade options must be positive numbers")
+        else:
+            _need(not opts, f"{where}: variant {vname!r}: the incore engine takes no options "
+                  "(vary RunParams in a sweep instead)")
     for engine in engines:
         _need(engine in ENGINES or engine in variants,
               f"{where}: engine must be one of {', '.join(ENGINES)} or a [variants] name, got {engine!r}")

@@ -389,11 +389,13 @@ def test_a_run_killed_inside_its_first_write_starts_again(tmp_path, paper_sample
     from incore.rundir import execute
     out = tmp_path / "r"
     out.mkdir()
-    (out / ".params.json.abc123.tmp").write_text("{")
+    (out / ".params.json.abcd1234.tmp").write_text("{")
     execute(paper_sample, RunParams(duration=0.01), out)
-    assert (out / "DONE").exists() and not (out / ".params.json.abc123.tmp").exists()
-    other = tmp_path / "o"
-    other.mkdir()
-    (other / "notes.txt").write_text("mine")
-    with pytest.raises(ValueError, match="holds no run"):
-        execute(paper_sample, RunParams(duration=0.01), other)
+    assert (out / "DONE").exists()
+    for mine in ("notes.txt", ".notes.tmp", ".params.json.short.tmp"):   # not atomic_write's
+        other = tmp_path / mine.replace(".", "_")
+        other.mkdir()
+        (other / mine).write_text("mine")
+        with pytest.raises(ValueError, match="holds no run"):
+            execute(paper_sample, RunParams(duration=0.01), other)
+        assert (other / mine).read_text() == "mine"

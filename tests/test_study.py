@@ -316,8 +316,13 @@ options = {dt_factor = 0.125}
     assert all(r.key.startswith("yade_half_dt-nu") for r in v)
     plain = {r.key.split("-", 1)[1].rsplit("-", 1)[0] for r in runs if r.label == "yade"}
     assert plain == {r.key.split("-", 1)[1].rsplit("-", 1)[0] for r in v}   # same points
-    from studies.results import engine_of_key
-    assert {engine_of_key(r.key) for r in runs} == {"incore", "yade", "yade_half_dt"}
+    assert {r.label for r in runs} == {"incore", "yade", "yade_half_dt"}
+    for variants, msg in (('[variants.yade]\nengine = "yade"', "named like an engine"),
+                          ('[variants.v]\nengine = "yade"\noptions = {dt_facor = 0.1}', "unknown yade option"),
+                          ('[variants.v]\nengine = "incore"\noptions = {dt = 1e-4}', "takes no options")):
+        t = SMALL.replace('engine = "incore"', 'engines = ["incore", "%s"]' % variants.split("]")[0].split(".")[1]) + "\n" + variants + "\n"
+        with pytest.raises(study_mod.StudyError, match=msg):
+            study_mod.parse(study_mod.tomllib.loads(t))
     bad = text.replace("[variants.yade_half_dt]", "[variants.Yade-half]").replace(
         '"yade_half_dt"]', '"Yade-half"]')
     with pytest.raises(study_mod.StudyError, match="lower-case"):
@@ -333,3 +338,24 @@ def test_crosscheck_study_has_the_issue_shape():
     assert st.seeds == (0, 1, 2) and {r.params["fmax"] for r in st.runs()} == {2e4}
     q = study_mod.load("crosscheck", quick=True)
     assert q.seeds == (0,) and {r.params["nu"] for r in q.runs()} == {5.0, 10.0}
+
+
+def test_ratios_pair_the_same_point_and_packing():
+    """Two engines, a sweep of wall_mass beside ν: every pair is (same point, same seed), a
+    missing run leaves its point with fewer seeds instead of pairing the wrong runs."""
+    from studies import crosscheck
+    rows = []
+    for engine, fac in (("incore", 1.0), ("yade", 1.1)):
+        for wm in (15.0, 30.0):
+            for seed in (0, 1):
+                if engine == "yade" and wm == 15.0 and seed == 0:
+                    continue                      # this run did not finish
+                rows.append({"engine": engine, "point": f"p{wm}", "seed": seed, "nu": 5.0,
+                             "fmax": 2e4, "g": 9.81, "sweeps": "nu",
+                             "dx_max": fac * (1e-3 if wm == 15.0 else 2e-3) * (1 + 0.1 * seed)})
+
+    class R:
+        runs = pd.DataFrame(rows)
+    q = crosscheck.ratios(R, "incore", "yade")
+    assert list(q["n"]) == [1, 2]
+    assert q["ratio"].to_numpy() == pytest.approx([1.1, 1.1])
