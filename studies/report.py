@@ -7,6 +7,7 @@
 """
 from __future__ import annotations
 
+import json
 import math
 import time
 from pathlib import Path
@@ -105,6 +106,11 @@ def report_md(study, summ, res, figs, run_info, params_note, ref=None, extra_lin
               f"made, {run_info.get('skipped', 0)} already done, {run_info.get('jobs', 1)} "
               f"workers{', scheduler ' + run_info['scheduler'] if run_info.get('scheduler') else ''}); "
               f"total solver time of the runs {res.runs['wall_time_s'].sum():.1f} s.", ""]
+    hist = run_info.get("invocations") or []
+    if len(hist) > 1:
+        L += [f"All {len(hist)} invocations on this folder: "
+              + ", ".join(f"{h['wall_time_s']:.0f} s ({h['ran']} runs made)" for h in hist)
+              + f"; {sum(h['wall_time_s'] for h in hist):.0f} s in all.", ""]
     if run_info.get("failed"):
         L += ["Failed: " + ", ".join(f"`{f['key']}` ({f['error']})" for f in run_info["failed"]), ""]
     L += ["## Paper against ours", "",
@@ -227,9 +233,21 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
     info["analysis_s"] = time.perf_counter() - t0
     if "wall_time_s" in info:
         info["wall_time_s"] += info["analysis_s"]
+        # every invocation on this folder (a resumed study's time is the sum)
+        log = out / "invocations.json"
+        try:
+            hist = json.loads(log.read_text()) if log.exists() else []
+        except (OSError, ValueError):
+            hist = []
+        hist.append({"date": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_time_s": info["wall_time_s"],
+                     "ran": info.get("ran", 0), "skipped": info.get("skipped", 0),
+                     "failed": len(info.get("failed", []))})
+        write_json(log, hist)
+        info["invocations"] = hist
     doc = {"study": study.name, "engine": study.engine, "paper": results.PAPER,
            "runs": len(res.runs), "missing": res.missing, **summ,
            "wall_time_s": info.get("wall_time_s"), "analysis_s": info["analysis_s"],
+           "invocations": info.get("invocations", []),
            "figures": figs}
     write_json(out / "summary.json", _clean(doc))
     text = report_md(study, _clean(summ), res_all, figs, info, params_note(res), res,

@@ -180,6 +180,9 @@ def test_quick_study_second_invocation_skips_everything(quick):
     assert res.returncode == 0
     assert "0 runs made" in res.stdout
     assert (out / "tables" / "runs.csv").read_text() == before
+    hist = json.loads((out / "invocations.json").read_text())
+    assert [h["ran"] for h in hist] == [len(study_mod.load("paper", quick=True).runs()), 0]
+    assert "All 2 invocations on this folder" in (out / "report.md").read_text()
 
 
 # ----------------------------------------------------------------------------- resume, dask
