@@ -6,6 +6,7 @@ import numpy as np
 import pandas as pd
 
 from . import analysis, scaling
+from .results import in_sweep
 
 
 def ratios(res, ref: str, other: str, column: str = "dx_max") -> pd.DataFrame:
@@ -27,7 +28,7 @@ def ratios(res, ref: str, other: str, column: str = "dx_max") -> pd.DataFrame:
 
 
 def nu_sweep(runs: pd.DataFrame) -> pd.DataFrame:
-    return runs[runs["sweeps"].str.split(";").apply(lambda s: "nu" in s)]
+    return in_sweep(runs, "nu")
 
 
 def engine_costs(res) -> dict:

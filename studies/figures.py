@@ -16,6 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import analysis, model, scaling  # noqa: E402
+from .results import in_sweep  # noqa: E402
 
 STATE_COLORS = {"jammed": "0.5", "active": "C3", "passive": "C0", "transient": "0.8",
                 "unknown": "0.8"}
@@ -43,8 +44,10 @@ def _steady_period(res, key, which=1):
 
 
 def _model_of(res, row, p):
+    """The model's trajectory for period row `p`, whose k and k' the periods table already
+    holds (results.analyse_run fitted them with model.fit_period)."""
     force = lambda t: analysis.drive_force(t, row["nu"], row["fmax"], row["fmin"])
-    fit = model.fit_period(res.ts(row["key"]), p, row["wall_mass"], force)
+    fit = {"k": float(p["k"]), "k_prime": float(p["k_prime"])}
     sol = model.simulate(row["wall_mass"], force, p["x_j"], p["t_a"], p["t_end"], p["f1"],
                          p["f3"], fit["k"], p["dx_max"], fit["k_prime"])
     return fit, sol
@@ -305,14 +308,14 @@ def plot_phase_scaled(res, ax, base, freqs):
 
 # ----------------------------------------------------------------------------- figs 17–21 (scaling)
 def _sweep(res, name):
-    return res.runs[res.runs["sweeps"].str.split(";").apply(lambda s: name in s)]
+    return in_sweep(res.runs, name)
 
 
 def plot_power(res, ax, sweep, var, ycol, fit, xlabel, ylabel, yscale=1.0, fit_range=None):
     """Per-run points (small), per-point mean ± 95 % interval, and the fitted power law."""
     r = _sweep(res, sweep)
     ax.plot(r[var], yscale * r[ycol], ".", color="0.6", ms=3, label="runs")
-    pts = res.points[res.points["sweeps"].str.split(";").apply(lambda s: sweep in s)]
+    pts = in_sweep(res.points, sweep)
     err = np.vstack([pts[ycol] - pts[ycol + "_lo"], pts[ycol + "_hi"] - pts[ycol]])
     ax.errorbar(pts[var], yscale * pts[ycol], yerr=yscale * np.nan_to_num(err), fmt="o",
                 color="C0", ms=4, capsize=2, label="mean, 95 %")
@@ -355,7 +358,7 @@ def plot_collapse(res, ax, summ, fit_range):
 
 def plot_eta(res, ax, summ):
     """Fig 21: η(ν) with the fitted forms 1 (piecewise) and 2 (smooth)."""
-    pts = res.points[res.points["sweeps"].str.split(";").apply(lambda s: "nu" in s)]
+    pts = in_sweep(res.points, "nu")
     err = np.vstack([pts["eta"] - pts["eta_lo"], pts["eta_hi"] - pts["eta"]])
     ax.errorbar(pts["nu"], pts["eta"], yerr=np.nan_to_num(err), fmt="o", color="C0", capsize=2,
                 ms=4, label="η, mean 95 %")

@@ -38,6 +38,14 @@ def read_run(run_dir) -> dict:
     return {"dir": d, "record": rec, "params": rec["params"], "info": info, "ts": ts}
 
 
+def in_sweep(table: pd.DataFrame, name: str) -> pd.DataFrame:
+    """Rows of a runs or points table that belong to sweep `name` (column `sweeps`: names
+    joined by ';'); an empty table stays empty."""
+    if table.empty or "sweeps" not in table:
+        return table.iloc[0:0]
+    return table[table["sweeps"].str.split(";").apply(lambda s: name in s)]
+
+
 def point_id(params: dict) -> str:
     """The same hash for runs of every engine at one parameter point (the seed left out)."""
     rest = {k: v for k, v in params.items() if k != "seed"}
@@ -189,17 +197,16 @@ def summary(res: Results, study_analysis: dict) -> dict:
     base = study_analysis.get("baseline", {"nu": 5.0, "fmax": 2.0e4, "g": 9.81})
     lo_nu, hi_nu = study_analysis.get("nu_fit_range", [0.0, np.inf])
     out = {}
-    in_sweep = lambda name: runs[runs["sweeps"].str.split(";").apply(lambda s: name in s)]
-    nu_runs = in_sweep("nu")
+    nu_runs = in_sweep(runs, "nu")
     nu_fit = nu_runs[(nu_runs["nu"] >= lo_nu - 1e-9) & (nu_runs["nu"] <= hi_nu + 1e-9)]
     rng = {"nu_range_hz": [float(nu_fit["nu"].min()), float(nu_fit["nu"].max())]} if len(nu_fit) else {}
     out["dx_max_exponent_nu"] = _fit_entry(scaling.power_law(nu_fit["nu"], nu_fit["dx_max"]), **rng)
     out["v_max_exponent_nu"] = _fit_entry(scaling.power_law(nu_fit["nu"], nu_fit["v_max"]), **rng)
-    fr = in_sweep("fmax")
+    fr = in_sweep(runs, "fmax")
     out["dx_max_exponent_fmax"] = _fit_entry(scaling.power_law(fr["fmax"], fr["dx_max"]))
     out["f2_exponent_fmax"] = _fit_entry(scaling.power_law(fr["fmax"], fr["f2"]))
     out["f3_exponent_fmax"] = _fit_entry(scaling.power_law(fr["fmax"], fr["f3"]))
-    gr = in_sweep("g")
+    gr = in_sweep(runs, "g")
     out["dx_max_exponent_g"] = _fit_entry(scaling.power_law(gr["g"], gr["dx_max"]))
     out["f3_exponent_g"] = _fit_entry(scaling.power_law(gr["g"], gr["f3"]))
     coll = pd.concat([nu_fit, fr, gr]).drop_duplicates("key")
@@ -207,7 +214,7 @@ def summary(res: Results, study_analysis: dict) -> dict:
     out["C"] = {"value": c["C"], "interval": list(c["C_ci"]), "n": c["n"],
                 "slope": c["slope"], "slope_interval": list(c.get("slope_ci", (np.nan, np.nan)))}
     pts = res.points
-    nu_pts = pts[pts["sweeps"].str.split(";").apply(lambda s: "nu" in s)] if len(pts) else pts
+    nu_pts = in_sweep(pts, "nu")
     eta_fit = scaling.fit_eta(nu_pts["nu"], nu_pts["eta"],
                               sigma=nu_pts["eta_sem"] if nu_pts["eta_sem"].notna().all() else None)
     f1_, f2_ = eta_fit["form1"], eta_fit["form2"]
