@@ -15,13 +15,16 @@ from importlib import resources
 
 import numpy as np
 
-from incore.box import RunParams, build_run, validate_sample
+from incore.experiment.box import build_run
+from incore.experiment.params import RunParams
+from incore.experiment.sample import validate_sample
 
 FIRST_STEP = """
 import json, sys, time
 t0 = time.perf_counter()
 from importlib import resources
-from incore.box import RunParams, build_run
+from incore.experiment.box import build_run
+from incore.experiment.params import RunParams
 sample = json.loads(resources.files("incore").joinpath("data/paper_box_seed0.json").read_text())
 sim = build_run(sample, RunParams())
 sim.step()
@@ -46,25 +49,25 @@ def first_step_seconds() -> float:
 def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float:
     """Cost of one local solve alone: the NLGS kernel on the box's current local problem, cold
     started and run for exactly `sweeps` sweeps (median over `repeats`), per contact and sweep."""
-    from incore import kernels as K
+    from incore.mechanics import detect, kernels, layout as L, solve
     p = sim.par
     qm, vworld = sim.qm.copy(), sim.vworld.copy()
     cint, cflt = sim.cint.copy(), sim.cflt.copy()
-    K.predict_positions(sim.q, sim.v, p[K.P_H], p[K.P_THETA], qm)
-    K.transform_vertices(qm, sim.kind, sim.voff, sim.vbody, vworld)
-    nc = K.detect_contacts(qm, sim.kind, sim.voff, vworld, sim.radius, sim.wnorm, sim.mat,
-                           sim.mutab, p[K.P_MARGIN], cint, cflt)
-    K.build_local_problem(qm, sim.invm, cint, cflt, nc)
+    kernels.predict_positions(sim.q, sim.v, p[L.P_H], p[L.P_THETA], qm)
+    detect.transform_vertices(qm, sim.kind, sim.voff, sim.vbody, vworld)
+    nc = detect.detect_contacts(qm, sim.kind, sim.voff, vworld, sim.radius, sim.wnorm, sim.mat,
+                           sim.mutab, p[L.P_MARGIN], cint, cflt)
+    solve.build_local_problem(qm, sim.invm, cint, cflt, nc)
     v0 = sim.v.copy()
-    K.free_velocity(v0, sim.invm, sim.fext, p[K.P_H], -1, 0.0)
+    kernels.free_velocity(v0, sim.invm, sim.fext, p[L.P_H], -1, 0.0)
     stats = np.zeros_like(sim.stats)
     times = []
     for _ in range(repeats + 1):          # the first call may compile
         v = v0.copy()
-        cflt[:nc, K.RN] = 0.0
-        cflt[:nc, K.RT] = 0.0
+        cflt[:nc, L.RN] = 0.0
+        cflt[:nc, L.RT] = 0.0
         t0 = time.perf_counter_ns()
-        K.nlgs(v, sim.invm, cint, cflt, nc, p[K.P_H], p[K.P_THETA], p[K.P_BETA], p[K.P_SLOP],
+        solve.nlgs(v, sim.invm, cint, cflt, nc, p[L.P_H], p[L.P_THETA], p[L.P_BETA], p[L.P_SLOP],
                1e-300, sweeps, sweeps, stats)
         times.append(time.perf_counter_ns() - t0)
     return float(np.median(times[1:]) / (nc * sweeps))

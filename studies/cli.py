@@ -20,11 +20,13 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 from incore import __version__
-from incore.box import PrepConfig, RunParams, SampleError, load_sample, prepare
-from incore.rundir import RunDirError, check_out, check_parent, execute, write_json
+from incore.experiment.params import RunParams
+from incore.experiment.prepare import PrepConfig, prepare
+from incore.experiment.sample import SampleError, load_sample
+from incore.experiment.rundir import RunDirError, check_out, check_parent, execute, write_json
 
-from . import samples
-from .snapshots import OutputError, SnapshotError
+from .running import samples
+from .views.snapshots import OutputError, SnapshotError
 
 VIEW_ERRORS = (SnapshotError, OutputError)   # bad run dir or output: one line, exit 2
 
@@ -74,7 +76,7 @@ count, positive_count = integer(0), integer(1)
 
 
 def field_name(text):
-    from .pictures import FIELDS
+    from .views.pictures import FIELDS
     if text == "none":
         return None
     if text not in FIELDS:
@@ -277,7 +279,7 @@ def cmd_run(args):
     run = resolve_run(args)
     out = Path(args.out)
     if args.engine == "yade":
-        from .yade_engine import INSTALL_HINT, yade_available
+        from .running.yade_engine import INSTALL_HINT, yade_available
         if not yade_available():
             raise UsageError(INSTALL_HINT)
     if args.sample:
@@ -305,7 +307,7 @@ def cmd_run(args):
             bar.n = done
             bar.refresh()
     if args.engine == "yade":
-        from .yade_engine import YadeError, execute_yade
+        from .running.yade_engine import YadeError, execute_yade
         try:
             info = execute_yade(sample, run, out, sample_path=args.sample, progress=progress)
         except (YadeError, RunDirError) as e:
@@ -324,7 +326,8 @@ def cmd_run(args):
 
 
 def cmd_study(args):
-    from . import report, runner, study as study_mod
+    from .outputs import report
+    from .running import runner, study as study_mod
     try:
         st = study_mod.load(args.name, quick=args.quick)
     except study_mod.StudyError as e:
@@ -372,7 +375,7 @@ def cmd_bench(args):
 
 
 def cmd_export(args):
-    from .vtkexport import export_vtk
+    from .views.vtkexport import export_vtk
     if not args.vtk:
         raise UsageError("choose an output format: --vtk")
     pvd = export_vtk(args.run_dir, args.out, every=args.every)
@@ -380,14 +383,14 @@ def cmd_export(args):
 
 
 def cmd_animate(args):
-    from .pictures import animate
+    from .views.pictures import animate
     out = animate(args.run_dir, args.out, field=args.field, every=args.every, fps=args.fps,
                   forces=args.forces)
     print(f"wrote {out}")
 
 
 def cmd_show(args):
-    from .pictures import show
+    from .views.pictures import show
     out = show(args.run_dir, args.t, args.out, color_by=args.field, forces=args.forces)
     print(f"wrote {out}")
 

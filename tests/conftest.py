@@ -4,8 +4,8 @@ from importlib import resources
 
 import pytest
 
-from incore.box import RunParams
-from incore.rundir import execute
+from incore.experiment.params import RunParams
+from incore.experiment.rundir import execute
 
 import pandas as pd
 

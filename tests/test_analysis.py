@@ -5,7 +5,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from studies import analysis, model, scaling
+from studies.analysis import cycle, model, scaling
 
 NU = 5.0
 T = 1.0 / NU
@@ -43,23 +43,23 @@ def waveform(n_periods=5, D=1.0e-3, comp=2.0e-4, ta_frac=0.2, rise=0.04, fall=0.
                       "x_j_next": xj - comp})
     # before the first unjamming the wall sits at 0
     ts = pd.DataFrame({"t": t, "x": x, "v": v, "f_g": 1000 + 1e6 * t, "phi": phi,
-                       "p": 3.0e4, "f": analysis.drive_force(t, NU, 2e4)})
+                       "p": 3.0e4, "f": cycle.drive_force(t, NU, 2e4)})
     return ts, pd.DataFrame(truth)
 
 
 def test_windows_are_force_maxima_to_force_maxima():
-    w = analysis.windows(1.0, 5.0)
+    w = cycle.windows(1.0, 5.0)
     assert list(w["period"]) == [0, 1, 2, 3, 4]
     assert w["t_start"].iloc[0] == 0.0
     assert np.allclose(w["t_start"].iloc[1:], [0.15, 0.35, 0.55, 0.75])
     assert np.allclose(w["t_end"], [0.15, 0.35, 0.55, 0.75, 0.95])
-    f = analysis.drive_force(w["t_end"], 5.0, 2e4)
+    f = cycle.drive_force(w["t_end"], 5.0, 2e4)
     assert np.allclose(f, 2e4)   # every window ends on a force maximum
 
 
 def test_period_table_gives_back_the_waveform():
     ts, truth = waveform()
-    per = analysis.period_table(ts, NU, t_skip=0.0)
+    per = cycle.period_table(ts, NU, t_skip=0.0)
     assert len(per) == len(truth)
     for _, tr in truth.iterrows():
         p = per[per["period"] == tr.period].iloc[0]
@@ -84,9 +84,9 @@ def test_period_table_gives_back_the_waveform():
 
 def test_transient_windows_are_flagged_and_left_out():
     ts, _ = waveform()
-    per = analysis.period_table(ts, NU)           # t_skip = 0.1 s: window 0 is the transient
+    per = cycle.period_table(ts, NU)           # t_skip = 0.1 s: window 0 is the transient
     assert list(per["transient"]) == [True, False, False, False, False]
-    s = analysis.run_summary(per)
+    s = cycle.run_summary(per)
     assert s["n_periods"] == 4 and s["n_jammed_periods"] == 4
     assert s["dx_max"] == pytest.approx(1e-3, rel=0.02)
 
@@ -94,15 +94,15 @@ def test_transient_windows_are_flagged_and_left_out():
 def test_a_wall_that_never_stops_has_no_jamming_instants():
     t = np.arange(0, 1.0, DT)
     ts = pd.DataFrame({"t": t, "x": 0.01 * t, "v": 0.01 + 0 * t, "f_g": 0 * t, "phi": 0.7 + 0 * t})
-    per = analysis.period_table(ts, NU, t_skip=0.0)
+    per = cycle.period_table(ts, NU, t_skip=0.0)
     assert per["t_a"].isna().all() and per["dx_max"].isna().all()
     assert (per["jammed_time"] == 0).all()
 
 
 def test_states_follow_the_instants():
     ts, _ = waveform()
-    per = analysis.period_table(ts, NU)
-    st = analysis.label_states(ts, per)
+    per = cycle.period_table(ts, NU)
+    st = cycle.label_states(ts, per)
     p = per.iloc[2]
     t = ts["t"]
     assert (st[(t > p.t_a + 1e-6) & (t <= p.t_b)] == "active").all()
@@ -115,43 +115,43 @@ def test_ensemble_mean_std_sem():
     t = np.linspace(0, 1, 11)
     a = pd.DataFrame({"t": t, "x": t})
     b = pd.DataFrame({"t": t, "x": t + 2.0})
-    e = analysis.ensemble_mean([a, b], ["x"])
+    e = cycle.ensemble_mean([a, b], ["x"])
     assert np.allclose(e["x_mean"], t + 1)
     assert np.allclose(e["x_std"], math.sqrt(2))
     assert np.allclose(e["x_sem"], 1.0)
     assert (e["n"] == 2).all()
     # a finer grid is interpolated
-    e2 = analysis.ensemble_mean([a, b], ["x"], t_grid=[0.05, 0.55])
+    e2 = cycle.ensemble_mean([a, b], ["x"], t_grid=[0.05, 0.55])
     assert np.allclose(e2["x_mean"], [1.05, 1.55])
 
 
 def test_mean_interval_student_t():
-    mi = analysis.mean_interval([1.0, 2.0, 3.0])
+    mi = cycle.mean_interval([1.0, 2.0, 3.0])
     h = 4.302652729911275 * 1.0 / math.sqrt(3)     # t(0.975, 2) s / √n
     assert mi["mean"] == 2.0 and mi["lo"] == pytest.approx(2 - h) and mi["hi"] == pytest.approx(2 + h)
 
 
 def test_inertia_number_formula():
     ts = pd.DataFrame({"t": [0, 1], "x": [0.0, 0.1], "v": [0.2, -0.5], "p": [4e4, 1e4]})
-    I = analysis.inertia_number(ts, 160.0, 0.4, pressure="instant")
+    I = cycle.inertia_number(ts, 160.0, 0.4, pressure="instant")
     assert I.iloc[0] == pytest.approx(0.2 / 0.4 * math.sqrt(160 / 4e4))
     assert I.iloc[1] == pytest.approx(0.5 / 0.5 * math.sqrt(160 / 1e4))
-    Im = analysis.inertia_number(ts, 160.0, 0.4)     # p = run mean = 2.5e4
+    Im = cycle.inertia_number(ts, 160.0, 0.4)     # p = run mean = 2.5e4
     assert Im.iloc[1] == pytest.approx(0.5 / 0.5 * math.sqrt(160 / 2.5e4))
     with pytest.raises(ValueError):
-        analysis.inertia_number(ts, 1, 1, pressure="median")
+        cycle.inertia_number(ts, 1, 1, pressure="median")
 
 
 def test_compaction_rate_of_a_linear_phi():
     t = np.arange(0, 2.0 + 1e-12, DT)
     phi = 0.74 + 0.01 * t
     ts = pd.DataFrame({"t": t, "phi": phi})
-    c = analysis.compaction(ts, 2.5)               # T = 0.4 s ≥ t_skip: ρ0 at t = 0.4
+    c = cycle.compaction(ts, 2.5)               # T = 0.4 s ≥ t_skip: ρ0 at t = 0.4
     assert c["t0"] == pytest.approx(0.4)
     assert c["rho0"] == pytest.approx(0.744)
     assert c["eta"] == pytest.approx(0.01 / 0.744, rel=1e-9)
     assert c["n_cycles"] == 4
-    c20 = analysis.compaction(ts, 20.0)            # T = 0.05 s < t_skip: ρ0 at 0.1 s
+    c20 = cycle.compaction(ts, 20.0)            # T = 0.05 s < t_skip: ρ0 at 0.1 s
     assert c20["t0"] == pytest.approx(0.1)
 
 
@@ -261,7 +261,7 @@ def test_a_wall_that_sinks_before_it_unjams_keeps_its_extension():
                               for _, tr in truth.iterrows())
     slow = ramp(1.5e-5)            # 0.75 mm/s: below the jammed threshold (1 mm/s)
     ts = ts.assign(x=ts["x"] + slow, v=ts["v"] + np.gradient(slow, t))
-    per = analysis.period_table(ts, NU, t_skip=0.0)
+    per = cycle.period_table(ts, NU, t_skip=0.0)
     for _, tr in truth.iterrows():
         p = per[per["period"] == tr.period].iloc[0]
         assert p["t_b"] == pytest.approx(tr.t_b, abs=2 * DT)
@@ -270,7 +270,7 @@ def test_a_wall_that_sinks_before_it_unjams_keeps_its_extension():
     base, _ = waveform()
     deep = ramp(3e-3)
     big = base.assign(x=base["x"] + deep, v=base["v"] + np.gradient(deep, t))
-    per = analysis.period_table(big, NU, t_skip=0.0)
+    per = cycle.period_table(big, NU, t_skip=0.0)
     assert (big.groupby(pd.cut(big["t"], [0.15, 0.35, 0.55, 0.75, 0.95]), observed=True)["x"]
             .idxmax().map(big["t"]).to_numpy() < truth["t_a"].to_numpy()[1:] - 0.1 * T + 1e-9).all()
     assert per["t_b"].to_numpy() == pytest.approx(truth["t_b"].to_numpy(), abs=2 * DT)
@@ -280,14 +280,14 @@ def test_a_wall_that_sinks_before_it_unjams_keeps_its_extension():
 def test_nan_samples_are_not_taken_for_extremes():
     ts, truth = waveform()
     ts.loc[500, "x"] = np.nan
-    per = analysis.period_table(ts, NU, t_skip=0.0)
+    per = cycle.period_table(ts, NU, t_skip=0.0)
     assert per["x_b"].notna().all()
     assert per["dx_max"].to_numpy() == pytest.approx(np.full(5, 1e-3), rel=0.02)
 
 
 def test_a_run_shorter_than_the_first_period_has_no_rho0():
     t = np.arange(0, 0.12, DT)
-    c = analysis.compaction(pd.DataFrame({"t": t, "phi": 0.7 + t}), 5.0)
+    c = cycle.compaction(pd.DataFrame({"t": t, "phi": 0.7 + t}), 5.0)
     assert math.isnan(c["rho0"]) and math.isnan(c["eta"]) and c["n_cycles"] == 0
 
 
@@ -295,10 +295,10 @@ def test_elastic_give_of_the_jammed_wall():
     """A jammed wall that yields x = −c f (a spring of stiffness 1/c) while the drive falls:
     the elastic part is c (fmax − fmin); a rigid one (the waveform) gives 0."""
     ts, truth = waveform()
-    per = analysis.period_table(ts, NU, t_skip=0.0)
+    per = cycle.period_table(ts, NU, t_skip=0.0)
     assert per["elastic"].notna().sum() >= 4
     assert np.allclose(per["elastic"].dropna(), 0.0, atol=1e-12)
     c = 2e-9     # m/N: 40 µm over 2e4 N
     soft = ts.assign(x=ts["x"] - c * ts["f"], v=ts["v"] - c * np.gradient(ts["f"], ts["t"]))
-    per = analysis.period_table(soft, NU, t_skip=0.0)
+    per = cycle.period_table(soft, NU, t_skip=0.0)
     assert per["elastic"].iloc[1:].to_numpy() == pytest.approx(np.full(4, c * 2e4), rel=0.02)

@@ -3,10 +3,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from incore.box import (PrepConfig, RunParams, build_run, highest_point, prepare, validate_sample)
-from incore.geometry import PAPER_DIAMETERS
-from incore.rundir import execute
-from incore.system import FIXED
+from incore.experiment.box import build_run, highest_point
+from incore.experiment.params import RunParams
+from incore.experiment.prepare import PrepConfig, prepare
+from incore.experiment.sample import validate_sample
+from incore.mechanics.geometry import PAPER_DIAMETERS
+from incore.experiment.rundir import execute
+from incore.mechanics.system import FIXED
 
 
 @pytest.fixture(scope="module")

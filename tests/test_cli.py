@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 import incore
-from incore.box import RunParams, load_sample
-from incore.rundir import execute
+from incore.experiment.params import RunParams
+from incore.experiment.sample import load_sample
+from incore.experiment.rundir import execute
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = Path(incore.__file__).resolve().parent / "data" / "paper_box_seed0.json"
@@ -385,8 +386,8 @@ def test_entry_point_and_version(tmp_path):
 def test_a_run_killed_inside_its_first_write_starts_again(tmp_path, paper_sample):
     """SIGKILL between mkstemp and os.replace leaves '.params.json.XXXX.tmp' alone in the
     folder: the folder is still a new run, not 'a folder that holds no run'."""
-    from incore.box import RunParams
-    from incore.rundir import execute
+    from incore.experiment.params import RunParams
+    from incore.experiment.rundir import execute
     out = tmp_path / "r"
     out.mkdir()
     (out / ".params.json.abcd1234.tmp").write_text("{")

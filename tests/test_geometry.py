@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from incore.geometry import (PAPER_FRACTIONS, clipped_area, irregular_polygon, make_grains,
+from incore.mechanics.geometry import (PAPER_FRACTIONS, clipped_area, irregular_polygon, make_grains,
                              mass_properties, polygon_area_centroid, polygon_polar_moment,
                              regular_polygon, size_mix_counts)
 

@@ -5,10 +5,11 @@ reference)."""
 import numpy as np
 import pytest
 
-from incore.box import RunParams, build_run
-from incore.geometry import irregular_polygon, centred, mass_properties, regular_polygon
-from incore.layout import SLIDE, STICK
-from incore.system import (FIXED, MAT_HWALL, Friction, Grain, Simulation, SolverParams, Wall)
+from incore.experiment.box import build_run
+from incore.experiment.params import RunParams
+from incore.mechanics.geometry import irregular_polygon, centred, mass_properties, regular_polygon
+from incore.mechanics.layout import SLIDE, STICK
+from incore.mechanics.system import (FIXED, MAT_HWALL, Friction, Grain, Simulation, SolverParams, Wall)
 
 G = 9.81
 BACKENDS = ["numba", "reference"]

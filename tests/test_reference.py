@@ -1,4 +1,4 @@
-"""The numpy reference backend (`incore.reference`) against the numba kernels (`incore.kernels`).
+"""The numpy reference backend (`incore.mechanics.reference`) against the numba kernels.
 
 Three levels, as in trackpy's kernel/reference tests:
   * stages: the same contact set from the cell-grid and the all-pairs broad phase, the same
@@ -15,14 +15,17 @@ coincide, and at the NLGS tolerance where they do not.
 import numpy as np
 import pytest
 
-from incore import kernels, reference
-from incore.geometry import make_grains, mass_properties, regular_polygon
-from incore.layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, MU, NCF, NX, NY, OPEN, PX, PY,
+from incore.mechanics import kernels, reference, solve
+from incore.mechanics.geometry import make_grains, mass_properties, regular_polygon
+from incore.mechanics.layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, MU, NCF, NX, NY, OPEN, PX, PY,
                            RN, RT, SLIDE, STATUS, STICK, UN, UT, WALL, WNN, WNT, WTT, ST_ITER,
                            ST_CONV, ST_NACT, NSTAT)
-from incore.system import (MAT_HWALL, MAT_VWALL, Grain, Simulation, SolverParams, Wall)
+from incore.mechanics.system import (MAT_HWALL, MAT_VWALL, Grain, Simulation, SolverParams, Wall)
 
+# kernels.py imports the stages the step calls (detect_contacts, nlgs, ...), so both backends
+# answer to the same names; solve_local, which only nlgs calls, is solve.solve_local
 BACKENDS = {"numba": kernels, "reference": reference}
+LOCAL_SOLVE = {"numba": solve, "reference": reference}
 GEOMETRY_COLS = [NX, NY, GAP, PX, PY, MU]
 
 
@@ -228,7 +231,7 @@ def check_signorini_coulomb(wnn, wnt, wtt, mu, bn, bt, rn, rt, status):
 def test_local_solves_agree():
     seen = set()
     for prob in random_local_problems(2000, seed=7):
-        rk = kernels.solve_local(*prob)
+        rk = solve.solve_local(*prob)
         rr = reference.solve_local(*prob)
         assert rr[2] == rk[2], prob
         np.testing.assert_allclose(rr[:2], rk[:2], rtol=1e-12, atol=1e-300, err_msg=str(prob))
@@ -241,7 +244,7 @@ def test_local_solves_agree():
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_local_solve_satisfies_signorini_coulomb(backend):
     for prob in random_local_problems(2000, seed=8):
-        check_signorini_coulomb(*prob, *BACKENDS[backend].solve_local(*prob))
+        check_signorini_coulomb(*prob, *LOCAL_SOLVE[backend].solve_local(*prob))
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -259,7 +262,7 @@ def test_local_solve_on_the_cone_edge(backend):
         if bn < 0:
             n += 1
             check_signorini_coulomb(wnn, wnt, wtt, mu, bn, bt,
-                                    *BACKENDS[backend].solve_local(wnn, wnt, wtt, mu, bn, bt))
+                                    *LOCAL_SOLVE[backend].solve_local(wnn, wnt, wtt, mu, bn, bt))
     assert n > 300
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from studies import study as study_mod
+from studies.running import study as study_mod
 
 ROOT = Path(__file__).resolve().parents[1]
 FIGS = [2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21]
@@ -250,13 +250,14 @@ def flaky_execute(sample, run, out, sample_path=None):
     """incore's execute, except that every 10 Hz run fails."""
     if run.nu == 10.0:
         raise RuntimeError("boom at 10 Hz")
-    from incore.rundir import execute
+    from incore.experiment.rundir import execute
     return execute(sample, run, out, sample_path=sample_path)
 
 
 @pytest.mark.slow
 def test_a_failed_run_is_reported_and_the_others_go_on(tmp_path, monkeypatch, capsys):
-    from studies import report, runner
+    from studies.outputs import report
+    from studies.running import runner
     monkeypatch.setitem(runner.EXECUTORS, "incore", f"{__name__}:flaky_execute")
     st = study_mod.parse(study_mod.tomllib.loads(SMALL.replace("seeds = [0, 1, 2]", "seeds = [0]")))
     info = runner.run_study(st, tmp_path / "o", jobs=1, quiet=True)
@@ -273,7 +274,7 @@ def test_a_failed_run_is_reported_and_the_others_go_on(tmp_path, monkeypatch, ca
 
 def incore_as_yade(sample, run, out, sample_path=None):
     """incore's execute, labelled as the other engine: a cross-check of incore against itself."""
-    from incore.rundir import execute, write_json
+    from incore.experiment.rundir import execute, write_json
     info = execute(sample, run, out, sample_path=sample_path)
     rec = json.loads((Path(out) / "params.json").read_text())
     write_json(Path(out) / "params.json", dict(rec, engine="yade"))
@@ -283,7 +284,8 @@ def incore_as_yade(sample, run, out, sample_path=None):
 @pytest.mark.slow
 def test_two_engine_study_compares_them_on_the_same_packings(tmp_path, monkeypatch):
     """With the same solver behind both names, every ratio is exactly 1 and the exponents agree."""
-    from studies import report, runner
+    from studies.outputs import report
+    from studies.running import runner
     monkeypatch.setitem(runner.EXECUTORS, "yade", f"{__name__}:incore_as_yade")
     text = SMALL.replace('engine = "incore"', 'engines = ["incore", "yade"]').replace(
         "seeds = [0, 1, 2]", "seeds = [0, 1]")
@@ -346,7 +348,7 @@ def test_crosscheck_study_has_the_issue_shape():
 def test_ratios_pair_the_same_point_and_packing():
     """Two engines, a sweep of wall_mass beside ν: every pair is (same point, same seed), a
     missing run leaves its point with fewer seeds instead of pairing the wrong runs."""
-    from studies import crosscheck
+    from studies.outputs import crosscheck
     rows = []
     for engine, fac in (("incore", 1.0), ("yade", 1.1)):
         for wm in (15.0, 30.0):

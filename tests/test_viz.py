@@ -14,12 +14,12 @@ from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure
 from PIL import Image
 
-from incore.box import RunParams
-from incore.geometry import PAPER_DIAMETERS, centred, irregular_polygon, size_mix_counts
-from incore.rundir import execute
-from studies import pictures, snapshots, vtkexport
+from incore.experiment.params import RunParams
+from incore.mechanics.geometry import PAPER_DIAMETERS, centred, irregular_polygon, size_mix_counts
+from incore.experiment.rundir import execute
+from studies.views import pictures, snapshots, vtkexport
 from studies.cli import main
-from studies.snapshots import (OutputError, SnapshotError, check_time, circumscribed_diameter,
+from studies.views.snapshots import (OutputError, SnapshotError, check_time, circumscribed_diameter,
                                load_frames, nearest, world_polygons)
 
 
@@ -106,7 +106,7 @@ def test_frames_of_the_run(frames, run, paper_sample):
 
 
 def test_world_polygons_match_the_solver(frames, paper_sample):
-    from incore.box import build_run
+    from incore.experiment.box import build_run
     sim = build_run(paper_sample, RunParams())
     sim.q[: frames.n_grains] = frames.q[12]
     for i, p in enumerate(world_polygons(frames, 12)):

@@ -22,9 +22,9 @@ import pandas as pd
 import pytest
 
 import incore
-from incore.box import RunParams
-from incore.rundir import execute
-from studies.yade_engine import (INSTALL_HINT, execute_yade, friction_test, yade_available)
+from incore.experiment.params import RunParams
+from incore.experiment.rundir import execute
+from studies.running.yade_engine import (INSTALL_HINT, execute_yade, friction_test, yade_available)
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = Path(incore.__file__).resolve().parent / "data" / "paper_box_seed0.json"

@@ -12,8 +12,9 @@ import os
 from pathlib import Path
 
 from incore import __version__
-from incore.box import PrepConfig, SampleError, load_sample, prepare
-from incore.rundir import write_json
+from incore.experiment.prepare import PrepConfig, prepare
+from incore.experiment.sample import SampleError, load_sample
+from incore.experiment.rundir import write_json
 
 
 def cache_dir() -> Path:

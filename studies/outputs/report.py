@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from incore.rundir import atomic_write, write_json
+from incore.experiment.rundir import atomic_write, write_json
 
 from . import crosscheck, figures, results
 

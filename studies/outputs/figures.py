@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from . import analysis, model, scaling  # noqa: E402
+from ..analysis import cycle, model, scaling  # noqa: E402
 from .results import in_sweep  # noqa: E402
 
 STATE_COLORS = {"jammed": "0.5", "active": "C3", "passive": "C0", "transient": "0.8",
@@ -46,7 +46,7 @@ def _steady_period(res, key, which=1):
 def _model_of(res, row, p):
     """The model's trajectory for period row `p`, whose k and k' the periods table already
     holds (results.analyse_run fitted them with model.fit_period)."""
-    force = lambda t: analysis.drive_force(t, row["nu"], row["fmax"], row["fmin"])
+    force = lambda t: cycle.drive_force(t, row["nu"], row["fmax"], row["fmin"])
     fit = {"k": float(p["k"]), "k_prime": float(p["k_prime"])}
     sol = model.simulate(row["wall_mass"], force, p["x_j"], p["t_a"], p["t_end"], p["f1"],
                          p["f3"], fit["k"], p["dx_max"], fit["k_prime"])
@@ -61,7 +61,7 @@ def _window(ts, p):
 def plot_x(res, ax, base):
     """Fig 2 (top): ensemble-mean x(t) of wall D with its ±1 s.d. band."""
     b = _baseline_runs(res, base)
-    ens = analysis.ensemble_mean([res.ts(k) for k in b["key"]], ["x"])
+    ens = cycle.ensemble_mean([res.ts(k) for k in b["key"]], ["x"])
     ax.fill_between(ens["t"], 1e3 * (ens["x_mean"] - ens["x_std"]),
                     1e3 * (ens["x_mean"] + ens["x_std"]), color="C0", alpha=0.25, lw=0)
     ax.plot(ens["t"], 1e3 * ens["x_mean"], "C0", lw=1.2, label=f"mean of {len(b)} packings")
@@ -117,7 +117,7 @@ def plot_fg_t(res, ax, base):
 def _states(res, key):
     ts = res.ts(key)
     per = res.periods[res.periods["key"] == key]
-    return ts, analysis.label_states(ts, per)
+    return ts, cycle.label_states(ts, per)
 
 
 def plot_fg_vs(res, ax, base, var="x", n_periods=4):
@@ -139,7 +139,7 @@ def plot_fg_vs(res, ax, base, var="x", n_periods=4):
 
 
 def _frames_period(res, base):
-    from .snapshots import load_frames, nearest
+    from ..views.snapshots import load_frames, nearest
     row = _first(res, base)
     p = _steady_period(res, row["key"])
     fr = load_frames(res.run_dirs[row["key"]])
@@ -155,7 +155,7 @@ def force_anisotropy(c) -> float:
 def plot_displacement_field(res, ax, base):
     """Fig 6: grain displacements over one period (arrows from the centres at the period's
     start to its end, scaled up), over the packing at the start."""
-    from .pictures import draw_packing
+    from ..views.pictures import draw_packing
     fr, p, nearest = _frames_period(res, base)
     i0, i1 = nearest(fr, p["t_start"]), nearest(fr, p["t_end"])
     draw_packing(ax, fr, i0, color_by=None, forces=False)
@@ -177,7 +177,7 @@ def plot_displacement_field(res, ax, base):
 def plot_force_networks(res, axs, base):
     """Fig 7: normal force network (line width ∝ fn, one scale) in the passive/jammed state
     (at the force maximum that ends the period) and in the active state (mid-extension)."""
-    from .pictures import draw_packing, largest_chain
+    from ..views.pictures import draw_packing, largest_chain
     fr, p, nearest = _frames_period(res, base)
     i_pas = nearest(fr, p["t_end"])
     i_act = nearest(fr, 0.5 * (p["t_a"] + p["t_b"]))
@@ -195,8 +195,8 @@ def plot_inertia(res, ax, base, n_periods=5):
     """Fig 8: inertia number I(t) over five periods (p = the run's mean pressure)."""
     row = _first(res, base)
     ts = res.ts(row["key"])
-    I = analysis.inertia_number(ts, row["total_mass"], row["box_width"])
-    Ii = analysis.inertia_number(ts, row["total_mass"], row["box_width"], pressure="instant")
+    I = cycle.inertia_number(ts, row["total_mass"], row["box_width"])
+    Ii = cycle.inertia_number(ts, row["total_mass"], row["box_width"], pressure="instant")
     m = ts["t"] <= n_periods / row["nu"] + 1e-9
     ax.plot(ts["t"][m], I[m], "C0", lw=0.8, label="p = run mean (paper)")
     ax.plot(ts["t"][m], Ii[m], "C1", lw=0.5, alpha=0.7, label="p = p(t)")
@@ -244,7 +244,7 @@ def plot_drho(res, ax, base):
         ts = res.ts(k).copy()
         ts["drho"] = ts["phi"] - ts["phi"].iloc[0]
         tabs.append(ts)
-    ens = analysis.ensemble_mean(tabs, ["drho"])
+    ens = cycle.ensemble_mean(tabs, ["drho"])
     ax.fill_between(ens["t"], ens["drho_mean"] - ens["drho_std"],
                     ens["drho_mean"] + ens["drho_std"], color="C2", alpha=0.25, lw=0)
     ax.plot(ens["t"], ens["drho_mean"], "C2")

@@ -47,3 +47,27 @@ FID_BASE = 128           # every feature id is < FID_BASE
 # step statistics returned by the step kernel, one float array
 ST_NC, ST_NACT, ST_ITER, ST_CONV, ST_QDV, ST_QDVR, ST_MDVOR, ST_OVERLAP = range(8)
 NSTAT = 8
+
+# Parameter vector of a step (floats), filled by the Python wrapper (system.Simulation).
+(P_H, P_THETA, P_TOL, P_MAXIT, P_MARGIN, P_T, P_FMEAN, P_FAMP, P_OMEGA, P_DRIVEN, P_BETA, P_SLOP,
+ P_MINIT) = range(13)
+NPAR = 13
+
+# Constants of the algorithm that both backends must share to find the same contacts.
+FLIP_TOL = 1.0e-6    # m: prefer polygon A as reference unless B separates by more (stable ids)
+SLIDE_TOL = 1.0e-12  # round-off allowance of the slide test, relative to the terms of u_t
+MAX_VERTICES = 8     # feature ids (ref edge · 8 + incident edge) need at most 8 vertices
+
+
+# Warm-start keys: one int64 per (pair, feature). Plain arithmetic, so the same function serves
+# Python scalars, numpy arrays, and (compiled by numba.njit in the kernels) the step.
+def contact_key(a, b, fid, nb):
+    """Warm-start key of a contact: (A·nb + B)·FID_BASE + FID (scalars or int arrays)."""
+    return (a * nb + b) * FID_BASE + fid
+
+
+def split_key(key, nb):
+    """(A, B, FID) of warm-start keys, the inverse of contact_key."""
+    pair, fid = divmod(key, FID_BASE)
+    a, b = divmod(pair, nb)
+    return a, b, fid

@@ -1,4 +1,4 @@
-"""The YADE engine: the same run directory as incore.rundir.execute, made by
+"""The YADE engine: the same run directory as incore.experiment.rundir.execute, made by
 `yade -n -x yade_scripts/confined_box.py RUNDIR` (YADE 2023.02a, Debian's `yade` package).
 
     execute_yade(sample, run, out, sample_path=None, progress=None, options=None) -> dict
@@ -23,12 +23,12 @@ import sys
 from pathlib import Path
 
 from incore import __version__
-from incore.box import RunParams
-from incore.rundir import RunDirError, check_out, params_record, write_json
+from incore.experiment.params import RunParams
+from incore.experiment.rundir import RunDirError, check_out, params_record, write_json
 
 ENGINE = "yade"
 INSTALL_HINT = "YADE is not installed (Debian/Ubuntu: apt-get install -y yade)"
-SCRIPT = Path(__file__).resolve().parents[1] / "yade_scripts" / "confined_box.py"
+SCRIPT = Path(__file__).resolve().parents[2] / "yade_scripts" / "confined_box.py"
 OUTPUTS = ("timeseries.csv", "snapshots.npz", "run.json", "DONE")
 
 # The engine's numerical settings (kn, dt_factor, ...; yade_scripts/README.md), shared with the
@@ -135,6 +135,6 @@ def friction_test(mode: str, out_json, **keys) -> dict:
     return json.loads(Path(out_json).read_text())
 
 
-if __name__ == "__main__":   # python -m studies.yade_engine: is YADE usable here?
+if __name__ == "__main__":   # python -m studies.running.yade_engine: is YADE usable here?
     print("yade available" if yade_available() else INSTALL_HINT)
     sys.exit(0 if yade_available() else 2)

@@ -14,7 +14,7 @@ How it differs from the kernels, on purpose:
                                                    distance matrix (the kernels use a cell grid)
     narrow phase                                   Python per pair: the same Box2D reference-face
                                                    clipping, feature ids, FLIP_TOL rule and
-                                                   midpoint placement as kernels.collide_*
+                                                   midpoint placement as detect.collide_*
     local 2×2 solve                                the four candidates (open, stick, slide+,
                                                    slide−) checked against the complementarity
                                                    conditions, the first valid one taken
@@ -58,11 +58,11 @@ import math
 
 import numpy as np
 
-from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, GRAIN, MU, NX, NY, OPEN, PX,
-                     PY, RN, RT, SLIDE, STATUS, STICK, UN, UT, WALL, WNN, WNT, WTT, ST_CONV,
-                     ST_ITER, ST_MDVOR, ST_NACT, ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR)
-from .kernels import (FLIP_TOL, SLIDE_TOL, contact_key, split_key, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT,
-                      P_MINIT, P_OMEGA, P_SLOP, P_T, P_THETA, P_TOL)
+from .layout import (A, B, CNA, CNB, CTA, CTB, FID, FLIP_TOL, GAP, GRAIN, MU, NX, NY, OPEN, P_BETA,
+                     P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_OMEGA, P_SLOP,
+                     P_T, P_THETA, P_TOL, PX, PY, RN, RT, SLIDE, SLIDE_TOL, STATUS, STICK, UN, UT,
+                     WALL, WNN, WNT, WTT, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_NC, ST_OVERLAP,
+                     ST_QDV, ST_QDVR, contact_key, split_key)
 
 STICK_DET = 1e-12    # stick candidate only when det W > STICK_DET · W_nn W_tt (as the kernel)
 CLIP_SPAN = 1e-12    # m: an incident edge shorter than this along the reference face is not clipped
@@ -112,7 +112,7 @@ def _max_separation(pa, pb):
 
 def collide_polygons(ia, ib, pa, pb, margin, mu):
     """Contact points of convex polygons ia, ib with world vertices pa, pb (CCW): Box2D's
-    reference-face clipping, as documented in kernels.collide_polygons.
+    reference-face clipping, as documented in detect.collide_polygons.
 
     1. Reference face: the edge of largest SAT separation over both polygons, on A unless B's
        is larger by more than FLIP_TOL. Nothing if either separation exceeds the margin.

@@ -4,8 +4,8 @@ Reads the run directories (either engine, the schema of ../shared/DESIGN.md), ap
 functions of `analysis`, `model` and `scaling`, and returns tidy tables:
 
     runs     one row per run: parameters, per-run means over the non-transient periods
-             (analysis.run_summary), compaction (analysis.compaction), I_max, model k, k'
-    periods  one row per (run, period): analysis.period_table + the model's k, k', rms_x
+             (cycle.run_summary), compaction (cycle.compaction), I_max, model k, k'
+    periods  one row per (run, period): cycle.period_table + the model's k, k', rms_x
     points   one row per parameter point (ν, fmax, g): mean and 95 % interval over seeds
 
 and `summary(...)`, the numbers of summary.json.
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import analysis, model, scaling
+from ..analysis import cycle, model, scaling
 
 PAPER = {   # the paper's values (../shared/PAPER.md)
     "dx_max_exponent_nu": -2.0, "v_max_exponent_nu": -1.0, "dx_max_exponent_fmax": -1.0,
@@ -57,8 +57,8 @@ def analyse_run(run: dict, key: str, sweeps=(), label: str | None = None) -> tup
     its engine (default: the engine recorded in params.json)."""
     p, rec, ts = run["params"], run["record"], run["ts"]
     nu = float(p["nu"])
-    per = analysis.period_table(ts, nu)
-    force = lambda t: analysis.drive_force(t, nu, p["fmax"], p["fmin"])
+    per = cycle.period_table(ts, nu)
+    force = lambda t: cycle.drive_force(t, nu, p["fmax"], p["fmin"])
     fits = pd.DataFrame([model.fit_period(ts, row, p["wall_mass"], force)
                          for _, row in per.iterrows()])
     per = per.merge(fits, on="period", how="left")
@@ -72,20 +72,20 @@ def analyse_run(run: dict, key: str, sweeps=(), label: str | None = None) -> tup
     for k in ("dt", "theta", "tol", "min_iter", "max_iter", "mu_gg", "mu_hwall", "mu_vwall"):
         if k in p:
             row[k] = p[k]
-    row.update(analysis.run_summary(per))
-    row.update(analysis.compaction(ts, nu))
-    late = ts["t"] >= analysis.T_SKIP
+    row.update(cycle.run_summary(per))
+    row.update(cycle.compaction(ts, nu))
+    late = ts["t"] >= cycle.T_SKIP
     row["I_max"] = row["I_max_instant"] = float("nan")
     if "p" in ts and late.any() and ts["p"].notna().any():   # an engine may not record p
-        I = analysis.inertia_number(ts, row["total_mass"], row["box_width"])
-        Ii = analysis.inertia_number(ts, row["total_mass"], row["box_width"], pressure="instant")
+        I = cycle.inertia_number(ts, row["total_mass"], row["box_width"])
+        Ii = cycle.inertia_number(ts, row["total_mass"], row["box_width"], pressure="instant")
         row["I_max"] = float(np.nanmax(I[late]))
         row["I_max_instant"] = float(np.nanmax(Ii[late]))
     steady = per[~per["transient"].astype(bool)]
     row["k"] = float(steady["k"].median()) if steady["k"].notna().any() else float("nan")
     row["k_prime"] = float(steady["k_prime"].median()) if steady["k_prime"].notna().any() else float("nan")
     row["rms_x_model"] = float(steady["rms_x"].median()) if steady["rms_x"].notna().any() else float("nan")
-    st = analysis.label_states(ts, per)
+    st = cycle.label_states(ts, per)
     act = (st == "active").to_numpy()
     d = ts["f_g"].to_numpy()[act] - ts["f"].to_numpy()[act]
     row["fg_minus_f_active"] = float(np.sqrt(np.nanmean(d ** 2))) if act.any() else float("nan")
@@ -162,7 +162,7 @@ def points_table(runs: pd.DataFrame) -> pd.DataFrame:
              "sweeps": ";".join(sorted({s for x in grp["sweeps"] for s in x.split(";") if s})),
              "X": float(grp["X"].mean())}
         for c in POINT_COLUMNS:
-            mi = analysis.mean_interval(grp[c])
+            mi = cycle.mean_interval(grp[c])
             r[c] = mi["mean"]
             r[c + "_lo"], r[c + "_hi"] = mi["lo"], mi["hi"]
             r[c + "_sem"] = float(grp[c].std(ddof=1) / np.sqrt(grp[c].notna().sum())) if grp[c].notna().sum() > 1 else float("nan")
@@ -175,10 +175,10 @@ def ensemble_inertia_max(res, runs) -> float:
     paper's figs 2 and 8 are ensemble means over seven packings); NaN without a p column."""
     if not all("p" in res.ts(k) for k in runs["key"]):
         return float("nan")
-    ens = analysis.ensemble_mean([res.ts(k) for k in runs["key"]], ["x", "v", "p"])
+    ens = cycle.ensemble_mean([res.ts(k) for k in runs["key"]], ["x", "v", "p"])
     e = pd.DataFrame({"t": ens["t"], "x": ens["x_mean"], "v": ens["v_mean"], "p": ens["p_mean"]})
-    I = analysis.inertia_number(e, float(runs["total_mass"].iloc[0]), float(runs["box_width"].iloc[0]))
-    late = e["t"] >= analysis.T_SKIP
+    I = cycle.inertia_number(e, float(runs["total_mass"].iloc[0]), float(runs["box_width"].iloc[0]))
+    late = e["t"] >= cycle.T_SKIP
     return float(np.nanmax(I[late])) if late.any() else float("nan")
 
 
@@ -234,7 +234,7 @@ def summary(res: Results, study_analysis: dict) -> dict:
                       ("dphi_active_5hz", "dphi_active"), ("dphi_passive_5hz", "dphi_passive"),
                       ("model_rms_over_dx", "model_rms_over_dx"),
                       ("fg_minus_f_active", "fg_minus_f_active")):
-        out[name] = _iv(analysis.mean_interval(b[col]), n=int(b[col].notna().sum()))
+        out[name] = _iv(cycle.mean_interval(b[col]), n=int(b[col].notna().sum()))
     out["I_max_per_run"] = out.pop("I_max")
     if len(b):
         out["I_max_per_run"]["max_over_runs"] = float(b["I_max"].max())

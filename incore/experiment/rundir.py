@@ -2,7 +2,7 @@
 
     params.json      every resolved parameter (SI), engine, version, seed
     sample.json      the prepared packing the run started from
-    timeseries.csv   one row per recorded step (columns: box.COLUMNS)
+    timeseries.csv   one row per recorded step (columns: recorder.COLUMNS)
     snapshots.npz    grain states and contact forces at chosen instants
     run.json         what the run cost: wall time, steps, unconverged steps
     DONE             written last
@@ -25,8 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .box import COLUMNS, COLUMN_DOC, Recorder, RunParams, build_run
+from .. import __version__
+from .box import build_run
+from .params import RunParams
+from .recorder import COLUMNS, COLUMN_DOC, Recorder
 
 ENGINE = "incore"
 

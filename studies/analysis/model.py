@@ -137,7 +137,7 @@ def fit_period(ts: pd.DataFrame, p, m, force) -> dict:
     """Model of one period: k and k' fitted on the run's samples of that period, the model
     integrated from its unjamming instant, and its rms error in x against the data.
 
-    ts: the run's timeseries; p: one row of analysis.period_table (needs t_a, t_b, t_c, x_j,
+    ts: the run's timeseries; p: one row of cycle.period_table (needs t_a, t_b, t_c, x_j,
     x_b, dx_max, f1, f3); m: wall mass [kg]; force: f(t)."""
     need = ("t_a", "t_b", "t_c", "x_j", "x_b", "dx_max", "f1", "f3")
     if any(not np.isfinite(p[c]) for c in need) or not p["dx_max"] > 0:

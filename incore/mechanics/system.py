@@ -6,14 +6,14 @@ the same tests run on both backends.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from . import kernels, reference
-from .layout import GRAIN, NCF, NSTAT, WALL, ST_CONV
-from .kernels import (MAX_VERTICES, NPAR, P_BETA, P_MINIT, P_SLOP, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_OMEGA, P_T,
-                      P_THETA, P_TOL)
+from .layout import (GRAIN, MAX_VERTICES, NCF, NPAR, NSTAT, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN,
+                     P_H, P_MARGIN, P_MAXIT, P_MINIT, P_OMEGA, P_SLOP, P_T, P_THETA, P_TOL,
+                     ST_CONV, WALL)
 
 # Materials (index into the friction table).
 MAT_GRAIN, MAT_HWALL, MAT_VWALL = 0, 1, 2
@@ -266,12 +266,12 @@ class Simulation:
     # -- warm-start memory ------------------------------------------------------------------
     def impulse_memory(self) -> tuple[np.ndarray, np.ndarray]:
         """Copies of the impulses kept for the next step's warm start: keys (n,) sorted, as
-        kernels.contact_key, and r (n, 2) = (r_n, r_t) [N·s]."""
+        layout.contact_key, and r (n, 2) = (r_n, r_t) [N·s]."""
         n = int(self.wcount[0])
         return self.wkeys[:n].copy(), self.wr[:n].copy()
 
     def set_impulse_memory(self, keys, r):
-        """Replace the warm-start memory (keys as kernels.contact_key, any order; r (n, 2))."""
+        """Replace the warm-start memory (keys as layout.contact_key, any order; r (n, 2))."""
         keys = np.asarray(keys, np.int64)
         order = np.argsort(keys)
         n = len(keys)

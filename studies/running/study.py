@@ -25,7 +25,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-from incore.box import RunParams
+from incore.experiment.params import RunParams
 
 ENGINES = ("incore", "yade")
 BUILTIN = ("paper", "crosscheck")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from . import analysis, scaling
+from ..analysis import cycle, scaling
 from .results import in_sweep
 
 
@@ -19,7 +19,7 @@ def ratios(res, ref: str, other: str, column: str = "dx_max") -> pd.DataFrame:
     where = r.drop_duplicates("point").set_index("point")
     rows = []
     for point, grp in q.groupby(level=0):
-        mi = analysis.mean_interval(grp.to_numpy())
+        mi = cycle.mean_interval(grp.to_numpy())
         w = where.loc[point]
         rows.append({"nu": w["nu"], "fmax": w["fmax"], "g": w["g"], "point": point,
                      "ratio": mi["mean"], "lo": mi["lo"], "hi": mi["hi"], "n": mi["n"]})

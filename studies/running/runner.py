@@ -20,13 +20,14 @@ import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-from incore.box import PrepConfig, load_sample
-from incore.rundir import write_json
+from incore.experiment.prepare import PrepConfig
+from incore.experiment.sample import load_sample
+from incore.experiment.rundir import write_json
 
 from . import samples as samples_mod
 from .study import RunSpec, Study
 
-EXECUTORS = {"incore": "incore.rundir:execute", "yade": "studies.yade_engine:execute_yade"}
+EXECUTORS = {"incore": "incore.experiment.rundir:execute", "yade": "studies.running.yade_engine:execute_yade"}
 # Rough wall seconds per simulated second on one core (this machine: incore 1–2, YADE 55–75 at
 # dt_factor 0.25): they weigh the progress bar's ETA and put the longest runs first.
 COST = {"incore": 1.5, "yade": 60.0}

@@ -1,0 +1,72 @@
+"""The parameters of a driven run (`RunParams`): what params.json records, SI units."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..mechanics.system import Friction, SolverParams
+
+
+@dataclass(frozen=True)
+class RunParams:
+    """Every parameter of a driven run, SI units; the defaults are the paper's."""
+    nu: float = 5.0              # Hz, drive frequency ν
+    fmax: float = 2.0e4          # N, largest compressive force on D
+    fmin: float = 0.0            # N, smallest compressive force on D
+    g: float = 9.81              # m/s²
+    duration: float = 1.0        # s
+    seed: int = 0                # seed of the prepared packing
+    wall_mass: float = 15.0      # kg, wall D (2 cm × 0.28 m × 2700 kg/m³ per metre of depth)
+    mu_gg: float = 0.4           # grain–grain friction
+    mu_hwall: float = 0.4        # grain–floor and grain–lid friction
+    mu_vwall: float = 0.0        # grain–vertical-wall friction
+    dt: float = 2.5e-4           # s
+    theta: float = 0.5
+    tol: float = 1.666e-4
+    max_iter: int = 2000
+    min_iter: int = 50           # NLGS sweeps before the first convergence check
+    margin: float = 1.0e-3       # m
+    beta: float = 0.05           # fraction of an overlap removed per step
+    slop: float = 5.0e-7         # m, overlaps below this are not corrected
+    stride: int = 1              # record every stride-th step
+    snapshot_every: float = 0.0  # s between snapshots; 0 means 1/(20 ν)
+
+    def validate(self):
+        def pos(name):
+            val = getattr(self, name)
+            if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {val!r}")
+        for name in ("nu", "duration", "wall_mass", "dt", "tol", "margin"):
+            pos(name)
+        for name in ("fmax", "fmin", "g", "mu_gg", "mu_hwall", "mu_vwall", "snapshot_every",
+                     "beta", "slop"):
+            val = getattr(self, name)
+            if not (isinstance(val, (int, float)) and math.isfinite(val) and val >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {val!r}")
+        if self.duration < self.dt:
+            raise ValueError(f"duration ({self.duration} s) is shorter than one time step ({self.dt} s)")
+        if self.fmin > self.fmax:
+            raise ValueError(f"fmin ({self.fmin}) must not exceed fmax ({self.fmax})")
+        for name in ("stride", "max_iter", "min_iter", "seed"):
+            val = getattr(self, name)
+            if not isinstance(val, int) or isinstance(val, bool) or val < (0 if name == "seed" else 1):
+                raise ValueError(f"{name} must be an integer >= {0 if name == 'seed' else 1}, got {val!r}")
+        self.solver().validate()
+        self.friction().table()
+        return self
+
+    def solver(self) -> SolverParams:
+        return SolverParams(dt=self.dt, theta=self.theta, tol=self.tol, max_iter=self.max_iter,
+                            min_iter=self.min_iter,
+                            margin=self.margin, beta=self.beta, slop=self.slop)
+
+    def friction(self) -> Friction:
+        return Friction(self.mu_gg, self.mu_hwall, self.mu_vwall)
+
+    @property
+    def snapshot_interval(self) -> float:
+        return self.snapshot_every if self.snapshot_every > 0 else 1.0 / (20.0 * self.nu)
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.dt))

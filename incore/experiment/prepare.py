@@ -1,0 +1,154 @@
+"""Preparation of a packing (Azéma et al.), written as the content of sample.json.
+
+Grains on a square network, compressed at zero gravity by the lid moving down at `lid_speed`
+until jammed; then gravity on, the lid raised by `lid_gap` and fixed, and the packing settled to
+rest; finally the lid is placed exactly `lid_gap` above the highest grain (the settling lowers
+the top slightly).
+
+Jamming stop criterion (sustained, not a single spike): the lid's contact force stays above
+`stop_force` for `stop_steps` consecutive steps. Collision spikes of the loose packing reach about
+2e4 N for a step or two; a jammed packing pushed at an imposed speed answers with more than 1e5 N
+at every step.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import __version__
+from ..mechanics.geometry import DEFAULT_DENSITY, make_grains, mass_properties
+from ..mechanics.system import (FIXED, IMPOSED, MAT_HWALL, Friction, Grain, Simulation,
+                                SolverParams)
+from .box import box_walls, control_volume, cv_fraction, highest_point
+from .sample import SAMPLE_FORMAT, impulses_record
+
+
+@dataclass(frozen=True)
+class PrepConfig:
+    """How a packing is prepared (all SI)."""
+    n_grains: int = 95
+    width: float = 0.40          # m, inner width of the box (not in the paper; see README)
+    pitch: float = 0.05          # m, square network pitch (= d_max, so circles never overlap)
+    density: float = DEFAULT_DENSITY   # kg/m³
+    lid_speed: float = 0.05      # m/s, zero-g compression by the lid
+    stop_force: float = 5.0e4    # N, lid force that counts as jammed ...
+    stop_steps: int = 40         # ... when sustained over this many consecutive steps
+    max_compress_time: float = 20.0   # s, give up (error) if never jammed
+    g: float = 9.81              # m/s², gravity switched on after the compression
+    lid_gap: float = 0.01        # m, lid raised by this and finally placed this far above the top
+    rest_speed: float = 1.0e-4   # m/s, the packing is at rest when every grain is slower ...
+    rest_time: float = 0.05      # s, ... over this long
+    min_settle: float = 0.2      # s, settle at least this long under gravity
+    max_settle: float = 5.0      # s, and at most this long
+
+
+def square_network(cfg: PrepConfig, seed: int) -> tuple[list[Grain], np.ndarray, float]:
+    """Grains of the paper's mix on a square network (random order, random orientation, one per
+    site, sites filled row by row from the floor with the leftover sites of the top row picked at
+    random). Returns (grains, diameters, box height)."""
+    rng = np.random.default_rng(seed)
+    polys, d, offset = make_grains(cfg.n_grains, rng)
+    if d.max() > cfg.pitch * (1 + 1e-12):
+        raise ValueError("the network pitch must be at least the largest grain diameter")
+    cols = int(math.floor(cfg.width / cfg.pitch + 1e-9))
+    if cols < 1:
+        raise ValueError("the box is narrower than one network site")
+    rows = -(-cfg.n_grains // cols)
+    sites = [(i, j) for j in range(rows) for i in range(cols)]
+    last = sites[(rows - 1) * cols:]
+    keep = sites[: (rows - 1) * cols] + [last[k] for k in
+                                         sorted(rng.choice(len(last), cfg.n_grains - (rows - 1) * cols,
+                                                           replace=False))]
+    x0 = 0.5 * (cfg.width - cols * cfg.pitch)
+    grains = []
+    for (i, j), verts, off in zip(keep, polys, offset):
+        th = rng.uniform(0, 2 * np.pi)
+        c, s = math.cos(th), math.sin(th)
+        # the circumscribed circle is centred on the site; the centroid is `off` from it
+        cx = x0 + (i + 0.5) * cfg.pitch + c * off[0] - s * off[1]
+        cy = (j + 0.5) * cfg.pitch + s * off[0] + c * off[1]
+        m, inertia = mass_properties(verts, cfg.density)
+        grains.append(Grain(verts, cx, cy, th, m, inertia))
+    return grains, d, rows * cfg.pitch
+
+
+def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams = SolverParams(),
+            friction: Friction = Friction(), progress=None) -> dict:
+    """Prepare one packing and return its sample dictionary (the content of sample.json).
+
+    progress: optional callable(phase: str, t: float, info: dict) called every 200 steps."""
+    grains, d, height = square_network(cfg, seed)
+    lid_y0 = height
+    sim = Simulation(grains, box_walls(cfg.width, lid_y0), gravity=(0.0, 0.0),
+                     friction=friction, params=solver)
+    report = progress or (lambda *a: None)
+    log = {}
+    # 1. zero-g compression by the lid at constant speed, until the lid force is sustained
+    sim.set_wall_control("lid", 1, IMPOSED, velocity=-cfg.lid_speed)
+    above = 0
+    while above < cfg.stop_steps:
+        sim.step()
+        f_lid = sim.wall_force("lid")[1]         # compressive: the grains push the lid up
+        above = above + 1 if f_lid > cfg.stop_force else 0
+        if sim.steps % 200 == 0:
+            report("compress", sim.t, {"lid_y": sim.q[sim.wall_index["lid"], 1], "f_lid": f_lid})
+        if sim.t > cfg.max_compress_time:
+            raise RuntimeError(f"the packing did not jam within {cfg.max_compress_time} s of compression")
+    lid = sim.wall_index["lid"]
+    log["compress_time"] = sim.t
+    log["lid_y_jammed"] = float(sim.q[lid, 1])
+    log["compress_unconverged_steps"] = sim.unconverged_steps
+    # 2. lid stopped, gravity on, lid raised by lid_gap and fixed
+    sim.set_wall_control("lid", 1, FIXED)
+    sim.q[lid, 1] += cfg.lid_gap
+    sim.v[:] = 0.0
+    sim.set_gravity((0.0, -cfg.g))
+    # 3. settle to rest
+    t0 = sim.t
+    rest = 0.0
+    while True:
+        sim.step()
+        rest = rest + sim.dt if sim.grain_speed().max() < cfg.rest_speed else 0.0
+        if sim.steps % 200 == 0:
+            report("settle", sim.t - t0, {"max_speed": float(sim.grain_speed().max())})
+        if sim.t - t0 >= cfg.min_settle and rest >= cfg.rest_time:
+            break
+        if sim.t - t0 > cfg.max_settle:
+            raise RuntimeError(f"the packing did not come to rest within {cfg.max_settle} s")
+    log["settle_time"] = sim.t - t0
+    # 4. the lid exactly lid_gap above the highest grain
+    top = highest_point(sim)
+    sim.q[lid, 1] = top + cfg.lid_gap
+    sim.v[:] = 0.0
+    cv = control_volume(cfg.width, top)
+    grain_area = sum(mass_properties(g.verts, 1.0)[0] for g in grains)
+    sample = {
+        "format": SAMPLE_FORMAT,
+        "version": __version__,
+        "seed": int(seed),
+        "prep": dataclasses.asdict(cfg),
+        "solver": dataclasses.asdict(solver),
+        "grains": [{"vertices": sim.vbody[sim.voff[i]: sim.voff[i + 1]].tolist(),
+                    "x": float(sim.q[i, 0]), "y": float(sim.q[i, 1]),
+                    "theta": float(sim.q[i, 2]), "mass": float(sim.mass[i]),
+                    "inertia": float(sim.inertia[i]), "d": float(d[i])}
+                   for i in range(sim.n_grains)],
+        "walls": [{"name": w.name, "point": [float(sim.q[sim.wall_index[w.name], 0]),
+                                             float(sim.q[sim.wall_index[w.name], 1])],
+                   "normal": list(map(float, w.normal)),
+                   "material": "hwall" if w.material == MAT_HWALL else "vwall"}
+                  for w in sim.walls],
+        "box": {"width": cfg.width, "height": float(sim.q[lid, 1])},
+        "control_volume": cv,
+        "top": float(top),
+        "phi_cv": cv_fraction(sim, cv),
+        "phi_top": grain_area / (cfg.width * top),
+        "phi_box": grain_area / (cfg.width * float(sim.q[lid, 1])),
+        "total_mass": float(sim.mass[: sim.n_grains].sum()),
+        "impulses": impulses_record(sim),
+        "log": log,
+    }
+    return sample

@@ -1,0 +1,272 @@
+"""Contact detection at the predicted configuration: the first stage of the step.
+
+    transform_vertices   world coordinates of every grain vertex at q_m
+    detect_contacts      broad phase (uniform cell grid, O(N)) and the narrow phase per pair:
+    collide_polygons     polygon–polygon, Box2D's reference-face clipping (0, 1 or 2 points)
+    collide_wall         polygon–half-plane (the two vertices closest to the face)
+
+Every contact point closer than the margin (speculative contacts) gets a row in (cint, cflt)
+with A, B, its feature id, the normal from A to B, the gap and the point; the later stages fill
+in the rest (layout.py).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .layout import (A, B, FID, FLIP_TOL, GAP, GRAIN, MU, NX, NY, OPEN, PX, PY, STATUS, WALL)
+
+
+@njit(cache=True)
+def transform_vertices(qm, kind, voff, vbody, vworld):
+    """World coordinates of every grain vertex at configuration qm."""
+    for i in range(qm.shape[0]):
+        if kind[i] != GRAIN:
+            continue
+        c = math.cos(qm[i, 2])
+        s = math.sin(qm[i, 2])
+        for k in range(voff[i], voff[i + 1]):
+            vworld[k, 0] = qm[i, 0] + c * vbody[k, 0] - s * vbody[k, 1]
+            vworld[k, 1] = qm[i, 1] + s * vbody[k, 0] + c * vbody[k, 1]
+
+
+# ----------------------------------------------------------------------------- narrow phase
+@njit(cache=True)
+def _max_separation(vw, oa, na, ob, nb):
+    """Largest over A's edges of the smallest separation of B's vertices along that edge's
+    outward normal (separating-axis test); returns (separation, edge index)."""
+    best = -np.inf
+    best_i = 0
+    for i in range(na):
+        j = i + 1 if i + 1 < na else 0
+        x1 = vw[oa + i, 0]
+        y1 = vw[oa + i, 1]
+        ex = vw[oa + j, 0] - x1
+        ey = vw[oa + j, 1] - y1
+        inv = 1.0 / math.sqrt(ex * ex + ey * ey)
+        nx = ey * inv
+        ny = -ex * inv
+        s = np.inf
+        for k in range(nb):
+            d = nx * (vw[ob + k, 0] - x1) + ny * (vw[ob + k, 1] - y1)
+            if d < s:
+                s = d
+        if s > best:
+            best = s
+            best_i = i
+    return best, best_i
+
+
+@njit(cache=True)
+def _add_contact(cint, cflt, nc, a, b, fid, nx, ny, gap, px, py, mu):
+    if nc < cint.shape[0]:
+        cint[nc, A] = a
+        cint[nc, B] = b
+        cint[nc, FID] = fid
+        cint[nc, STATUS] = OPEN
+        cflt[nc, NX] = nx
+        cflt[nc, NY] = ny
+        cflt[nc, GAP] = gap
+        cflt[nc, PX] = px
+        cflt[nc, PY] = py
+        cflt[nc, MU] = mu
+    return nc + 1
+
+
+@njit(cache=True)
+def collide_polygons(ia, ib, vw, voff, margin, mu, cint, cflt, nc):
+    """Contact points of two convex polygons (Box2D's reference-face clipping).
+
+    The reference face is the edge of largest separation (SAT) over both polygons; the incident
+    face is the other polygon's edge most anti-parallel to it; the incident edge is clipped to the
+    reference face's extent and every clipped end closer than `margin` becomes a point, placed
+    midway between the incident point and the reference face. 0, 1 or 2 points; the normal points
+    from the reference polygon (A) to the incident one (B).
+    """
+    oa = voff[ia]
+    na = voff[ia + 1] - oa
+    ob = voff[ib]
+    nb = voff[ib + 1] - ob
+    sa, ea = _max_separation(vw, oa, na, ob, nb)
+    if sa > margin:
+        return nc
+    sb, eb = _max_separation(vw, ob, nb, oa, na)
+    if sb > margin:
+        return nc
+    if sb > sa + FLIP_TOL:
+        ra, oref, nref, eref, oinc, ninc, ri = ib, ob, nb, eb, oa, na, ia
+    else:
+        ra, oref, nref, eref, oinc, ninc, ri = ia, oa, na, ea, ob, nb, ib
+    # reference edge v1 -> v2, outward normal n, tangent te along the edge
+    j = eref + 1 if eref + 1 < nref else 0
+    v1x = vw[oref + eref, 0]
+    v1y = vw[oref + eref, 1]
+    ex = vw[oref + j, 0] - v1x
+    ey = vw[oref + j, 1] - v1y
+    length = math.sqrt(ex * ex + ey * ey)
+    tex = ex / length
+    tey = ey / length
+    nx = tey
+    ny = -tex
+    # incident edge: most anti-parallel outward normal
+    einc = 0
+    dmin = np.inf
+    for i in range(ninc):
+        k = i + 1 if i + 1 < ninc else 0
+        fx = vw[oinc + k, 0] - vw[oinc + i, 0]
+        fy = vw[oinc + k, 1] - vw[oinc + i, 1]
+        d = (nx * fy - ny * fx) / math.sqrt(fx * fx + fy * fy)
+        if d < dmin:
+            dmin = d
+            einc = i
+    k = einc + 1 if einc + 1 < ninc else 0
+    i1x = vw[oinc + einc, 0]
+    i1y = vw[oinc + einc, 1]
+    i2x = vw[oinc + k, 0]
+    i2y = vw[oinc + k, 1]
+    # incident edge runs against the reference edge: i2 is at the lower abscissa
+    upper2 = tex * (i1x - v1x) + tey * (i1y - v1y)
+    lower2 = tex * (i2x - v1x) + tey * (i2y - v1y)
+    span = upper2 - lower2
+    lox, loy = i2x, i2y
+    upx, upy = i1x, i1y
+    if span > 1e-12:
+        if lower2 < 0.0:
+            s = (0.0 - lower2) / span
+            lox = i2x + s * (i1x - i2x)
+            loy = i2y + s * (i1y - i2y)
+        if upper2 > length:
+            s = (length - lower2) / span
+            upx = i2x + s * (i1x - i2x)
+            upy = i2y + s * (i1y - i2y)
+    base = (eref * 8 + einc) * 2
+    sep = nx * (lox - v1x) + ny * (loy - v1y)
+    if sep < margin:
+        nc = _add_contact(cint, cflt, nc, ra, ri, base, nx, ny, sep,
+                          lox - 0.5 * sep * nx, loy - 0.5 * sep * ny, mu)
+    sep = nx * (upx - v1x) + ny * (upy - v1y)
+    if sep < margin:
+        nc = _add_contact(cint, cflt, nc, ra, ri, base + 1, nx, ny, sep,
+                          upx - 0.5 * sep * nx, upy - 0.5 * sep * ny, mu)
+    return nc
+
+
+@njit(cache=True)
+def collide_wall(iw, ig, qm, wnorm, vw, voff, margin, mu, cint, cflt, nc):
+    """Contact points of grain ig with the half-plane wall iw: its (at most) two vertices
+    closest to the wall face, when closer than `margin`. Normal = the wall's inward normal."""
+    nx = wnorm[iw, 0]
+    ny = wnorm[iw, 1]
+    og = voff[ig]
+    ng = voff[ig + 1] - og
+    k1 = -1
+    k2 = -1
+    s1 = np.inf
+    s2 = np.inf
+    for k in range(ng):
+        s = nx * (vw[og + k, 0] - qm[iw, 0]) + ny * (vw[og + k, 1] - qm[iw, 1])
+        if s < s1:
+            k2, s2 = k1, s1
+            k1, s1 = k, s
+        elif s < s2:
+            k2, s2 = k, s
+    if s1 < margin:
+        nc = _add_contact(cint, cflt, nc, iw, ig, k1, nx, ny, s1,
+                          vw[og + k1, 0] - 0.5 * s1 * nx, vw[og + k1, 1] - 0.5 * s1 * ny, mu)
+    if s2 < margin:
+        nc = _add_contact(cint, cflt, nc, iw, ig, k2, nx, ny, s2,
+                          vw[og + k2, 0] - 0.5 * s2 * nx, vw[og + k2, 1] - 0.5 * s2 * ny, mu)
+    return nc
+
+
+# ----------------------------------------------------------------------------- broad phase
+@njit(cache=True)
+def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt):
+    """All contact points at configuration qm; returns their number (may exceed capacity).
+
+    Broad phase on a uniform cell grid (cell = largest bounding diameter + margin, counting sort
+    of the grain centres, half stencil of neighbour cells): O(N). Walls are tested against every
+    grain by the distance of its centre to the wall face: O(N·walls).
+    """
+    nb = qm.shape[0]
+    ng = 0
+    rmax = 0.0
+    xmin = np.inf
+    ymin = np.inf
+    xmax = -np.inf
+    ymax = -np.inf
+    for i in range(nb):
+        if kind[i] == GRAIN:
+            ng += 1
+            rmax = max(rmax, radius[i])
+            xmin = min(xmin, qm[i, 0])
+            xmax = max(xmax, qm[i, 0])
+            ymin = min(ymin, qm[i, 1])
+            ymax = max(ymax, qm[i, 1])
+    nc = 0
+    if ng > 0:
+        cell = 2.0 * rmax + margin
+        gx = int((xmax - xmin) / cell) + 1
+        gy = int((ymax - ymin) / cell) + 1
+        ncell = gx * gy
+        cell_of = np.empty(nb, np.int64)
+        start = np.zeros(ncell + 1, np.int64)
+        for i in range(nb):
+            if kind[i] == GRAIN:
+                cx = min(int((qm[i, 0] - xmin) / cell), gx - 1)
+                cy = min(int((qm[i, 1] - ymin) / cell), gy - 1)
+                cell_of[i] = cy * gx + cx
+                start[cell_of[i] + 1] += 1
+        for c in range(ncell):
+            start[c + 1] += start[c]
+        fill = start[:-1].copy()
+        order = np.empty(ng, np.int64)
+        for i in range(nb):
+            if kind[i] == GRAIN:
+                order[fill[cell_of[i]]] = i
+                fill[cell_of[i]] += 1
+        for c in range(ncell):
+            cx = c % gx
+            cy = c // gx
+            for p in range(start[c], start[c + 1]):
+                i = order[p]
+                # same cell (later entries), then the half stencil E, NW, N, NE
+                for nbr in range(5):
+                    if nbr == 0:
+                        ox, oy = 0, 0
+                    elif nbr == 1:
+                        ox, oy = 1, 0
+                    elif nbr == 2:
+                        ox, oy = -1, 1
+                    elif nbr == 3:
+                        ox, oy = 0, 1
+                    else:
+                        ox, oy = 1, 1
+                    kx = cx + ox
+                    ky = cy + oy
+                    if kx < 0 or kx >= gx or ky >= gy:
+                        continue
+                    c2 = ky * gx + kx
+                    p0 = p + 1 if nbr == 0 else start[c2]
+                    for p2 in range(p0, start[c2 + 1]):
+                        j = order[p2]
+                        dx = qm[j, 0] - qm[i, 0]
+                        dy = qm[j, 1] - qm[i, 1]
+                        rr = radius[i] + radius[j] + margin
+                        if dx * dx + dy * dy < rr * rr:
+                            a, b = (i, j) if i < j else (j, i)
+                            nc = collide_polygons(a, b, vworld, voff, margin,
+                                                  mutab[mat[a], mat[b]], cint, cflt, nc)
+    for w in range(nb):
+        if kind[w] != WALL:
+            continue
+        for i in range(nb):
+            if kind[i] != GRAIN:
+                continue
+            d = wnorm[w, 0] * (qm[i, 0] - qm[w, 0]) + wnorm[w, 1] * (qm[i, 1] - qm[w, 1])
+            if d < radius[i] + margin:
+                nc = collide_wall(w, i, qm, wnorm, vworld, voff, margin,
+                                  mutab[mat[w], mat[i]], cint, cflt, nc)
+    return nc

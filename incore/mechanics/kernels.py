@@ -1,0 +1,117 @@
+"""Numba kernels of one Moreau–Jean time step, on flat arrays only (layout in `layout.py`).
+
+This module holds the step itself and its kinematics; the stages it calls live by stage:
+`detect.py` (vertices, broad and narrow phase) and `solve.py` (local problem, warm start, NLGS,
+reactions, impulse memory).
+
+The step (θ-method, Jean 1999; as in LMGC90):
+
+    q_m   = q + (1−θ) h v                          predict_positions
+    contacts detected at q_m                       transform_vertices, detect_contacts
+    W_αα, lever arms of every contact              build_local_problem
+    v_free = v + h M⁻¹ F(t + θh)                   free_velocity
+    v = v_free + M⁻¹ H r_prev (matched ids)        warm_start
+    nonlinear Gauss–Seidel on (W, u_free, μ)       nlgs
+    q⁺ = q_m + θ h v⁺                               update_positions
+    keep (pair, feature) → r for the next step     store_impulses
+
+Unilateral constraint. A contact's gap at the end of the step is, to first order,
+g⁺ = g_m + θ h u_n⁺. We impose velocity-level Signorini with the gap,
+
+    0 ≤ r_n  ⊥  ũ_n = u_n + s(g_m) / (θ h) ≥ 0,
+    s(g) = g if g > 0;  0 if −slop < g ≤ 0;  β (g + slop) if g ≤ −slop,
+
+so a contact whose predicted gap stays open carries no impulse and a closing one stops exactly at
+contact (g⁺ = 0). An overlap (g_m < 0, left by the θ-prediction after an impact: up to
+(1−θ) h |u_n|) beyond the slop is removed by the fraction β per step; with β < θ this decays
+without the two-step velocity-flip mode that a full correction (β = 1) excites at θ = 0.5.
+Overlaps below the slop get no correction velocity, so a resting pile is not kept jittering by
+the correction of its round-off overlaps (β = 0 is LMGC90's plain velocity Signorini). Friction: exact Coulomb,
+|r_t| ≤ μ r_n, r_t = −μ r_n sign(u_t) when sliding. Each contact's 2×2 problem
+ũ = W_αα r + b is solved exactly by cases (open / stick / slide+ / slide−).
+
+Convergence ('Quad', as LMGC90), over the active contacts (r_n > 0), ΔV the change of a
+contact's local velocity between two sweeps and WR = W_αα r:
+
+    QuadWR   = √(Σ|WR|²/N)          QuadDV  = √(Σ|ΔV|²/N) / (QuadWR · tol)
+    MeanWRR  = Σ WR·R / N            QuadDVR = √(Σ|ΔV|²|R|²/N) / (MeanWRR · tol)
+    MeanDVoR = |Σ R·ΔV| / (Σ WR·R · tol)
+    converged when all three are below 1.
+"""
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .detect import detect_contacts, transform_vertices
+from .layout import (GAP, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_OMEGA,
+                     P_SLOP, P_T, P_THETA, P_TOL, ST_NC, ST_OVERLAP)
+from .solve import (build_local_problem, contact_reactions, nlgs, store_impulses, warm_start)
+
+
+# ----------------------------------------------------------------------------- kinematics
+@njit(cache=True)
+def predict_positions(q, v, h, theta, qm):
+    """q_m = q + (1−θ) h v."""
+    c = (1.0 - theta) * h
+    for i in range(q.shape[0]):
+        for k in range(3):
+            qm[i, k] = q[i, k] + c * v[i, k]
+
+
+@njit(cache=True)
+def update_positions(qm, v, h, theta, q):
+    """q⁺ = q_m + θ h v⁺."""
+    c = theta * h
+    for i in range(q.shape[0]):
+        for k in range(3):
+            q[i, k] = qm[i, k] + c * v[i, k]
+
+
+@njit(cache=True)
+def free_velocity(v, invm, fext, h, driven, fdrive):
+    """v_free = v + h M⁻¹ F; F = fext plus the drive force fdrive (N, along +x) on `driven`."""
+    for i in range(v.shape[0]):
+        for k in range(3):
+            v[i, k] += h * invm[i, k] * fext[i, k]
+    if driven >= 0:
+        v[driven, 0] += h * invm[driven, 0] * fdrive
+
+
+@njit(cache=True)
+def drive_force(t, fmean, famp, omega):
+    """f(t) = (fmax+fmin)/2 − (fmax−fmin)/2 · sin(ω t): compressive force on the driven wall."""
+    return fmean - famp * math.sin(omega * t)
+
+
+# ----------------------------------------------------------------------------- the step
+@njit(cache=True)
+def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
+         qm, vworld, cint, cflt, wkeys, wr, wcount, react, stats):
+    """One Moreau–Jean step from t = par[P_T]; returns the number of contacts, or −n when the
+    contact arrays (capacity) were too small for the n contacts (nothing is advanced then)."""
+    h = par[P_H]
+    theta = par[P_THETA]
+    margin = par[P_MARGIN]
+    predict_positions(q, v, h, theta, qm)
+    transform_vertices(qm, kind, voff, vbody, vworld)
+    nc = detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt)
+    if nc > cint.shape[0]:
+        return -nc
+    build_local_problem(qm, invm, cint, cflt, nc)
+    fdrive = -drive_force(par[P_T] + theta * h, par[P_FMEAN], par[P_FAMP], par[P_OMEGA])
+    free_velocity(v, invm, fext, h, int(par[P_DRIVEN]), fdrive)
+    warm_start(v, invm, cint, cflt, nc, wkeys, wr, wcount[0])
+    nlgs(v, invm, cint, cflt, nc, h, theta, par[P_BETA], par[P_SLOP], par[P_TOL], int(par[P_MINIT]),
+         int(par[P_MAXIT]), stats)
+    update_positions(qm, v, h, theta, q)
+    wcount[0] = store_impulses(cint, cflt, nc, q.shape[0], wkeys, wr)
+    contact_reactions(cint, cflt, nc, react)
+    overlap = 0.0
+    for c in range(nc):
+        overlap = max(overlap, -cflt[c, GAP])
+    stats[ST_NC] = nc
+    stats[ST_OVERLAP] = overlap
+    par[P_T] += h
+    return nc

@@ -1,0 +1,251 @@
+"""The local problem and its solution: the middle stages of the step (maths in kernels.py).
+
+    build_local_problem  lever arms and the Delassus blocks W_αα of every contact
+    warm_start           last step's impulses on the same (pair, feature), added to v
+    nlgs                 nonlinear Gauss–Seidel: solve_local on each contact in turn, until 'Quad'
+    contact_reactions    Σ of the impulses on each body (wall forces)
+    store_impulses       (pair, feature) → r, for the next step's warm start
+
+Body velocities carry Σ M⁻¹ Hᵀ r, so a contact's u is read from them in O(1) (local_velocity)
+and each impulse change is pushed back (apply_impulse).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, MU, NX, NY, OPEN, PX, PY, RN, RT,
+                     SLIDE, SLIDE_TOL, STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ITER, ST_MDVOR,
+                     ST_NACT, ST_QDV, ST_QDVR, contact_key as _contact_key)
+
+# The NLGS inner loop (nlgs, solve_local, local_velocity, apply_impulse) is compiled with
+# fastmath: reassociation cuts a local solve from 18 to 15 ns; results stay deterministic.
+contact_key = njit(cache=True)(_contact_key)
+
+
+# ----------------------------------------------------------------------------- local problem
+@njit(cache=True)
+def build_local_problem(qm, invm, cint, cflt, nc):
+    """Lever arms and the Delassus block W_αα = Σ_bodies J M⁻¹ Jᵀ of every contact.
+
+    With t = (−n_y, n_x) and r the arm from a body's centre to the contact point, the local
+    velocity is u = (v_B + ω_B × r_B − v_A − ω_A × r_A)·(n, t).
+    """
+    for c in range(nc):
+        a = cint[c, A]
+        b = cint[c, B]
+        nx = cflt[c, NX]
+        ny = cflt[c, NY]
+        tx = -ny
+        ty = nx
+        rax = cflt[c, PX] - qm[a, 0]
+        ray = cflt[c, PY] - qm[a, 1]
+        rbx = cflt[c, PX] - qm[b, 0]
+        rby = cflt[c, PY] - qm[b, 1]
+        cna = rax * ny - ray * nx
+        cta = rax * ty - ray * tx
+        cnb = rbx * ny - rby * nx
+        ctb = rbx * ty - rby * tx
+        cflt[c, CNA] = cna
+        cflt[c, CTA] = cta
+        cflt[c, CNB] = cnb
+        cflt[c, CTB] = ctb
+        ma = invm[a]
+        mb = invm[b]
+        cflt[c, WNN] = (ma[0] + mb[0]) * nx * nx + (ma[1] + mb[1]) * ny * ny \
+            + ma[2] * cna * cna + mb[2] * cnb * cnb
+        cflt[c, WNT] = (ma[0] + mb[0]) * nx * tx + (ma[1] + mb[1]) * ny * ty \
+            + ma[2] * cna * cta + mb[2] * cnb * ctb
+        cflt[c, WTT] = (ma[0] + mb[0]) * tx * tx + (ma[1] + mb[1]) * ty * ty \
+            + ma[2] * cta * cta + mb[2] * ctb * ctb
+
+
+@njit(cache=True, fastmath=True)
+def apply_impulse(v, invm, cint, cflt, c, drn, drt):
+    """v += M⁻¹ Hᵀ Δr for contact c (impulse +Δr on B, −Δr on A)."""
+    a = cint[c, A]
+    b = cint[c, B]
+    nx = cflt[c, NX]
+    ny = cflt[c, NY]
+    px = nx * drn - ny * drt
+    py = ny * drn + nx * drt
+    v[a, 0] -= invm[a, 0] * px
+    v[a, 1] -= invm[a, 1] * py
+    v[a, 2] -= invm[a, 2] * (cflt[c, CNA] * drn + cflt[c, CTA] * drt)
+    v[b, 0] += invm[b, 0] * px
+    v[b, 1] += invm[b, 1] * py
+    v[b, 2] += invm[b, 2] * (cflt[c, CNB] * drn + cflt[c, CTB] * drt)
+
+
+@njit(cache=True)
+def warm_start(v, invm, cint, cflt, nc, wkeys, wr, nw):
+    """Start every contact from last step's impulse on the same (pair, feature), and add it to v.
+
+    wkeys[:nw] are sorted; unmatched contacts start from zero."""
+    nb = v.shape[0]
+    for c in range(nc):
+        key = contact_key(cint[c, A], cint[c, B], cint[c, FID], nb)
+        k = np.searchsorted(wkeys[:nw], key)
+        if k < nw and wkeys[k] == key:
+            cflt[c, RN] = wr[k, 0]
+            cflt[c, RT] = wr[k, 1]
+            apply_impulse(v, invm, cint, cflt, c, wr[k, 0], wr[k, 1])
+        else:
+            cflt[c, RN] = 0.0
+            cflt[c, RT] = 0.0
+
+
+@njit(cache=True, fastmath=True)
+def local_velocity(v, cint, cflt, c):
+    """(u_n, u_t) of contact c from the body velocities."""
+    a = cint[c, A]
+    b = cint[c, B]
+    nx = cflt[c, NX]
+    ny = cflt[c, NY]
+    dvx = v[b, 0] - v[a, 0]
+    dvy = v[b, 1] - v[a, 1]
+    un = nx * dvx + ny * dvy + cflt[c, CNB] * v[b, 2] - cflt[c, CNA] * v[a, 2]
+    ut = -ny * dvx + nx * dvy + cflt[c, CTB] * v[b, 2] - cflt[c, CTA] * v[a, 2]
+    return un, ut
+
+
+@njit(cache=True, fastmath=True)
+def solve_local(wnn, wnt, wtt, mu, bn, bt):
+    """Exact solution r of the 2D Signorini–Coulomb problem u = W r + b:
+
+        0 ≤ r_n ⊥ u_n ≥ 0,   |r_t| ≤ μ r_n,   u_t ≠ 0 ⇒ r_t = −μ r_n sign(u_t).
+
+    Cases in order: open (b_n ≥ 0), stick (u = 0 inside the cone), slide in the direction the
+    stick solution leaves the cone, then the other. Returns (r_n, r_t, status)."""
+    if bn >= 0.0:
+        return 0.0, 0.0, OPEN
+    det = wnn * wtt - wnt * wnt
+    s = 1.0
+    if det > 1e-12 * wnn * wtt:
+        rn = (wnt * bt - wtt * bn) / det
+        rt = (wnt * bn - wnn * bt) / det
+        if rn > 0.0 and abs(rt) <= mu * rn:
+            return rn, rt, STICK
+        s = 1.0 if rt < 0.0 else -1.0   # r_t = −s μ r_n
+    for _ in range(2):
+        den = wnn - s * mu * wnt
+        if den > 0.0:
+            rn = -bn / den
+            rt = -s * mu * rn
+            ut = wnt * rn + wtt * rt + bt
+            # on the cone's edge stick and slide coincide: allow round-off in the slip's sign
+            if s * ut >= -SLIDE_TOL * (abs(wnt * rn) + abs(wtt * rt) + abs(bt)):
+                return rn, rt, SLIDE
+        s = -s
+    rn = -bn / wnn   # not reached for a positive definite W (tested on cone-edge problems)
+    return rn, 0.0, SLIDE
+
+
+@njit(cache=True, fastmath=True)
+def nlgs(v, invm, cint, cflt, nc, h, theta, beta, slop, tol, min_iter, max_iter, stats):
+    """Nonlinear Gauss–Seidel over the contacts until 'Quad' convergence or max_iter sweeps.
+
+    Body velocities carry Σ M⁻¹ H r, so each local solve reads its u from them (O(1) per
+    contact) and pushes its impulse change back. Writes iterations, convergence and the three
+    norms into stats; returns True when converged."""
+    inv_th = 1.0 / (theta * h)
+    shift = np.empty(nc)
+    for c in range(nc):
+        g = cflt[c, GAP]
+        shift[c] = (g if g > 0.0 else beta * min(0.0, g + slop)) * inv_th
+        un, ut = local_velocity(v, cint, cflt, c)
+        cflt[c, UN] = un
+        cflt[c, UT] = ut
+    it = 0
+    converged = nc == 0
+    qdv = 0.0
+    qdvr = 0.0
+    mdvor = 0.0
+    nact = 0
+    while not converged and it < max_iter:
+        it += 1
+        s_dvdv = 0.0
+        s_wrwr = 0.0
+        s_dvdvrr = 0.0
+        s_wrr = 0.0
+        s_dvor = 0.0
+        nact = 0
+        for c in range(nc):
+            wnn = cflt[c, WNN]
+            wnt = cflt[c, WNT]
+            wtt = cflt[c, WTT]
+            rn0 = cflt[c, RN]
+            rt0 = cflt[c, RT]
+            un, ut = local_velocity(v, cint, cflt, c)
+            bn = un - wnn * rn0 - wnt * rt0
+            bt = ut - wnt * rn0 - wtt * rt0
+            rn, rt, st = solve_local(wnn, wnt, wtt, cflt[c, MU], bn + shift[c], bt)
+            apply_impulse(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
+            cflt[c, RN] = rn
+            cflt[c, RT] = rt
+            cint[c, 3] = st
+            wrn = wnn * rn + wnt * rt
+            wrt = wnt * rn + wtt * rt
+            un = wrn + bn
+            ut = wrt + bt
+            dvn = un - cflt[c, UN]
+            dvt = ut - cflt[c, UT]
+            cflt[c, UN] = un
+            cflt[c, UT] = ut
+            if rn > 0.0:
+                nact += 1
+                dv2 = dvn * dvn + dvt * dvt
+                s_dvdv += dv2
+                s_wrwr += wrn * wrn + wrt * wrt
+                s_dvdvrr += dv2 * (rn * rn + rt * rt)
+                s_wrr += wrn * rn + wrt * rt
+                s_dvor += rn * dvn + rt * dvt
+        if nact == 0:
+            qdv = qdvr = mdvor = 0.0
+            converged = it >= min_iter
+            continue
+        quad_wr = math.sqrt(s_wrwr / nact)
+        mean_wrr = s_wrr / nact
+        qdv = math.sqrt(s_dvdv / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
+        qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
+        mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
+        converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
+    stats[ST_ITER] = it
+    stats[ST_CONV] = 1.0 if converged else 0.0
+    stats[ST_QDV] = qdv
+    stats[ST_QDVR] = qdvr
+    stats[ST_MDVOR] = mdvor
+    stats[ST_NACT] = nact
+    return converged
+
+
+@njit(cache=True)
+def contact_reactions(cint, cflt, nc, react):
+    """react[i] = Σ of the contact impulses (x, y) on body i over the step [N·s]."""
+    react[:, :] = 0.0
+    for c in range(nc):
+        nx = cflt[c, NX]
+        ny = cflt[c, NY]
+        px = nx * cflt[c, RN] - ny * cflt[c, RT]
+        py = ny * cflt[c, RN] + nx * cflt[c, RT]
+        react[cint[c, B], 0] += px
+        react[cint[c, B], 1] += py
+        react[cint[c, A], 0] -= px
+        react[cint[c, A], 1] -= py
+
+
+@njit(cache=True)
+def store_impulses(cint, cflt, nc, nb, wkeys, wr):
+    """Keep (pair, feature) → (r_n, r_t) of this step, sorted by key; returns their number."""
+    keys = np.empty(nc, np.int64)
+    for c in range(nc):
+        keys[c] = contact_key(cint[c, A], cint[c, B], cint[c, FID], nb)
+    order = np.argsort(keys)
+    for k in range(nc):
+        c = order[k]
+        wkeys[k] = keys[c]
+        wr[k, 0] = cflt[c, RN]
+        wr[k, 1] = cflt[c, RT]
+    return nc
