@@ -60,6 +60,7 @@ def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float
     solve.build_local_problem(qm, sim.invm, cint, cflt, nc)
     v0 = sim.v.copy()
     kernels.free_velocity(v0, sim.invm, sim.fext, p[L.P_H], -1, 0.0)
+    solve.free_local_velocity(v0, cint, cflt, nc, p[L.P_H], p[L.P_THETA], p[L.P_BETA], p[L.P_SLOP])
     stats = np.zeros_like(sim.stats)
     times = []
     for _ in range(repeats + 1):          # the first call may compile
@@ -67,8 +68,7 @@ def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float
         cflt[:nc, L.RN] = 0.0
         cflt[:nc, L.RT] = 0.0
         t0 = time.perf_counter_ns()
-        solve.nlgs(v, sim.invm, cint, cflt, nc, p[L.P_H], p[L.P_THETA], p[L.P_BETA], p[L.P_SLOP],
-               1e-300, sweeps, sweeps, stats)
+        solve.nlgs(v, sim.invm, cint, cflt, nc, 1e-300, sweeps, sweeps, 0.0, 1.0, stats)
         times.append(time.perf_counter_ns() - t0)
     return float(np.median(times[1:]) / (nc * sweeps))
 

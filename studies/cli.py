@@ -96,6 +96,9 @@ RUN_OPTIONS = [
     ("--tol", "tol", finite("pos"), "NLGS 'Quad' tolerance (1.666e-4)"),
     ("--max-iter", "max_iter", count, "NLGS sweeps per step at most (2000)"),
     ("--min-iter", "min_iter", count, "NLGS sweeps before convergence is checked (50)"),
+    ("--error-tol", "error_tol", finite("nonneg"),
+     "NLGS also stops only when the step's natural-map error (column error) is at most this "
+     "(0: the Quad rule alone) (0)"),
     ("--wall-mass", "wall_mass", finite("pos"), "mass of wall D [kg] (15)"),
     ("--mu", "mu_gg", finite("nonneg"), "grain–grain friction (0.4)"),
     ("--mu-hwall", "mu_hwall", finite("nonneg"), "grain–floor/lid friction (0.4)"),

@@ -56,8 +56,9 @@ def test_no_module_over_500_lines(package):
     assert not long, "modules over 500 lines: " + "; ".join(long)
 
 
-def test_reference_shares_only_the_layout_with_the_kernels():
-    bad = imported(ROOT / "incore" / "mechanics" / "reference.py") & {
+@pytest.mark.parametrize("module", ["reference.py", "reference_detect.py"])
+def test_reference_shares_only_the_layout_with_the_kernels(module):
+    bad = imported(ROOT / "incore" / "mechanics" / module) & {
         "incore.mechanics.kernels", "incore.mechanics.detect", "incore.mechanics.solve", "numba"}
     assert not bad, bad
 

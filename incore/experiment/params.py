@@ -25,6 +25,8 @@ class RunParams:
     tol: float = 1.666e-4
     max_iter: int = 2000
     min_iter: int = 50           # NLGS sweeps before the first convergence check
+    error_tol: float = 0.0       # NLGS also needs the natural-map error ≤ this; 0: Quad alone
+    relax: float = 1.0           # NLGS over-relaxation ω in (0, 2)
     margin: float = 1.0e-3       # m
     beta: float = 0.05           # fraction of an overlap removed per step
     slop: float = 5.0e-7         # m, overlaps below this are not corrected
@@ -39,7 +41,7 @@ class RunParams:
         for name in ("nu", "duration", "wall_mass", "dt", "tol", "margin"):
             pos(name)
         for name in ("fmax", "fmin", "g", "mu_gg", "mu_hwall", "mu_vwall", "snapshot_every",
-                     "beta", "slop"):
+                     "beta", "slop", "error_tol"):
             val = getattr(self, name)
             if not (isinstance(val, (int, float)) and math.isfinite(val) and val >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {val!r}")
@@ -57,7 +59,8 @@ class RunParams:
 
     def solver(self) -> SolverParams:
         return SolverParams(dt=self.dt, theta=self.theta, tol=self.tol, max_iter=self.max_iter,
-                            min_iter=self.min_iter,
+                            min_iter=self.min_iter, error_tol=self.error_tol,
+                            relax=self.relax,
                             margin=self.margin, beta=self.beta, slop=self.slop)
 
     def friction(self) -> Friction:

@@ -5,13 +5,13 @@ import numpy as np
 
 from ..mechanics.geometry import polygon_area_centroid
 from ..mechanics.layout import (A, B, NX, NY, PX, PY, RN, RT, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT,
-                                ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR)
+                                ST_ERROR, ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR)
 from ..mechanics.system import Drive, Simulation
 from .box import cv_at, cv_fraction
 from .params import RunParams
 
 COLUMNS = ["t", "x", "v", "f", "f_g", "phi", "phi_box", "p", "n_contacts", "n_active",
-           "iterations", "residual", "converged", "max_overlap", "f_floor", "f_lid"]
+           "iterations", "residual", "error", "converged", "max_overlap", "f_floor", "f_lid"]
 COLUMN_DOC = {
     "t": "s, time since the drive started",
     "x": "m, displacement of wall D's inner face since t = 0, positive outward (extension)",
@@ -24,6 +24,9 @@ COLUMN_DOC = {
     "n_contacts": "contact points detected", "n_active": "contacts with r_n > 0",
     "iterations": "NLGS sweeps of the step", "converged": "1 if NLGS reached 'Quad' tol",
     "residual": "max(QuadDV, QuadDVR, MeanDVoR) at the last sweep (< 1 is converged)",
+    "error": "natural-map residual of the step's local problem (W, q, mu) at NLGS's answer, as "
+             "Siconos's fc2d error: ||r - proj_K(r - (w_n + mu|w_t|, w_t))|| / (||q|| + 1), "
+             "w = W r + q, r in N s and w in m/s (rho = 1); independent of the stopping rule",
     "max_overlap": "m, largest overlap at the step's predicted configuration",
     "f_floor": "N, vertical force of the grains on the floor", "f_lid": "N, upward force on the lid",
 }
@@ -70,7 +73,8 @@ class Recorder:
         return [sim.t, xd - self.x0, float(sim.v[self.d, 0]), float(self.drive.force(sim.t)),
                 float(sim.wall_force("right")[0]), cv_fraction(sim, cv_at(self.cv, self.x0, xd)),
                 self.grain_area / area, mean_pressure(sim, area), int(st[ST_NC]),
-                int(st[ST_NACT]), int(st[ST_ITER]), float(max(st[ST_QDV], st[ST_QDVR], st[ST_MDVOR])),
+                int(st[ST_NACT]), int(st[ST_ITER]),
+                float(max(st[ST_QDV], st[ST_QDVR], st[ST_MDVOR])), float(st[ST_ERROR]),
                 int(st[ST_CONV]), float(st[ST_OVERLAP]), float(-sim.wall_force("floor")[1]),
                 float(sim.wall_force("lid")[1])]
 

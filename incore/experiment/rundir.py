@@ -188,7 +188,7 @@ def execute(sample: dict, run: RunParams, out, sample_path=None, progress=None,
 def _initial_row(rec: Recorder) -> list:
     """The row at t = 0, before the first step: the forces over a step are not known yet (NaN)."""
     row = rec.row()
-    for k in ("f_g", "p", "f_floor", "f_lid"):
+    for k in ("f_g", "p", "f_floor", "f_lid", "error"):
         row[COLUMNS.index(k)] = float("nan")
     return row
 

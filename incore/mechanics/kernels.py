@@ -10,8 +10,10 @@ The step (θ-method, Jean 1999; as in LMGC90):
     contacts detected at q_m                       transform_vertices, detect_contacts
     W_αα, lever arms of every contact              build_local_problem
     v_free = v + h M⁻¹ F(t + θh)                   free_velocity
+    q = Hᵀ v_free + (s(g)/(θh), 0)                 free_local_velocity
     v = v_free + M⁻¹ H r_prev (matched ids)        warm_start
-    nonlinear Gauss–Seidel on (W, u_free, μ)       nlgs
+    nonlinear Gauss–Seidel on (W, q, μ)            nlgs
+    natural-map residual of (W, q, μ; r)           natural_map_error
     q⁺ = q_m + θ h v⁺                               update_positions
     keep (pair, feature) → r for the next step     store_impulses
 
@@ -45,9 +47,10 @@ import math
 from numba import njit
 
 from .detect import detect_contacts, transform_vertices
-from .layout import (GAP, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_OMEGA,
-                     P_SLOP, P_T, P_THETA, P_TOL, ST_NC, ST_OVERLAP)
-from .solve import (build_local_problem, contact_reactions, nlgs, store_impulses, warm_start)
+from .layout import (GAP, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX,
+                     P_SLOP, P_T, P_THETA, P_TOL, ST_ERROR, ST_NC, ST_OVERLAP)
+from .solve import (build_local_problem, contact_reactions, free_local_velocity,
+                    natural_map_error, nlgs, store_impulses, warm_start)
 
 
 # ----------------------------------------------------------------------------- kinematics
@@ -102,9 +105,11 @@ def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
     build_local_problem(qm, invm, cint, cflt, nc)
     fdrive = -drive_force(par[P_T] + theta * h, par[P_FMEAN], par[P_FAMP], par[P_OMEGA])
     free_velocity(v, invm, fext, h, int(par[P_DRIVEN]), fdrive)
+    free_local_velocity(v, cint, cflt, nc, h, theta, par[P_BETA], par[P_SLOP])
     warm_start(v, invm, cint, cflt, nc, wkeys, wr, wcount[0])
-    nlgs(v, invm, cint, cflt, nc, h, theta, par[P_BETA], par[P_SLOP], par[P_TOL], int(par[P_MINIT]),
-         int(par[P_MAXIT]), stats)
+    nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]), par[P_ETOL],
+         par[P_RELAX], stats)
+    stats[ST_ERROR] = natural_map_error(v, cint, cflt, nc)
     update_positions(qm, v, h, theta, q)
     wcount[0] = store_impulses(cint, cflt, nc, q.shape[0], wkeys, wr)
     contact_reactions(cint, cflt, nc, react)

@@ -39,24 +39,28 @@ WNN, WNT, WTT = 9, 10, 11          # Delassus block W = H^T M^-1 H of this conta
 MU = 12                  # friction coefficient of the pair
 RN, RT = 13, 14          # impulse (normal, tangential) [N·s]
 UN, UT = 15, 16          # local relative velocity after the last local solve [m/s]
-NCF = 17
+SHIFT = 17               # gap term s(g)/(θh) of the normal velocity [m/s] (kernels docstring)
+QN, QT = 18, 19          # the local problem's free term q = Hᵀ v_free + (SHIFT, 0) [m/s]
+NCF = 20
 
 # feature ids: polygon–polygon ((ref edge·8 + incident edge)·2 + clip end); polygon–wall: vertex
 FID_BASE = 128           # every feature id is < FID_BASE
 
-# step statistics returned by the step kernel, one float array
-ST_NC, ST_NACT, ST_ITER, ST_CONV, ST_QDV, ST_QDVR, ST_MDVOR, ST_OVERLAP = range(8)
-NSTAT = 8
+# step statistics returned by the step kernel, one float array; ST_ERROR is the natural-map
+# residual of the step's local problem (solve.natural_map_error), independent of the stopping rule
+ST_NC, ST_NACT, ST_ITER, ST_CONV, ST_QDV, ST_QDVR, ST_MDVOR, ST_OVERLAP, ST_ERROR = range(9)
+NSTAT = 9
 
 # Parameter vector of a step (floats), filled by the Python wrapper (system.Simulation).
 (P_H, P_THETA, P_TOL, P_MAXIT, P_MARGIN, P_T, P_FMEAN, P_FAMP, P_OMEGA, P_DRIVEN, P_BETA, P_SLOP,
- P_MINIT) = range(13)
-NPAR = 13
+ P_MINIT, P_ETOL, P_RELAX) = range(15)
+NPAR = 15
 
 # Constants of the algorithm that both backends must share to find the same contacts.
 FLIP_TOL = 1.0e-6    # m: prefer polygon A as reference unless B separates by more (stable ids)
 SLIDE_TOL = 1.0e-12  # round-off allowance of the slide test, relative to the terms of u_t
 MAX_VERTICES = 8     # feature ids (ref edge · 8 + incident edge) need at most 8 vertices
+ERROR_EVERY = 5      # NLGS checks its error tolerance at every ERROR_EVERY-th sweep
 
 
 # Warm-start keys: one int64 per (pair, feature). Plain arithmetic, so the same function serves

@@ -58,14 +58,16 @@ import math
 
 import numpy as np
 
-from .layout import (A, B, CNA, CNB, CTA, CTB, FID, FLIP_TOL, GAP, GRAIN, MU, NX, NY, OPEN, P_BETA,
-                     P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_OMEGA, P_SLOP,
-                     P_T, P_THETA, P_TOL, PX, PY, RN, RT, SLIDE, SLIDE_TOL, STATUS, STICK, UN, UT,
-                     WALL, WNN, WNT, WTT, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_NC, ST_OVERLAP,
-                     ST_QDV, ST_QDVR, contact_key, split_key)
+from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, MU, NX, NY, OPEN, P_BETA, P_DRIVEN,
+                     P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX, P_SLOP, P_T,
+                     P_THETA, P_TOL, PX, PY, QN, QT, RN, RT, SHIFT, SLIDE, SLIDE_TOL, STATUS,
+                     STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ERROR, ST_ITER, ST_MDVOR, ST_NACT,
+                     ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR, ERROR_EVERY, contact_key, split_key)
+# stage 1 (detection) lives in reference_detect.py; its functions are this backend's too
+from .reference_detect import (collide_polygons, collide_wall, detect_contacts,  # noqa: F401
+                               transform_vertices)
 
 STICK_DET = 1e-12    # stick candidate only when det W > STICK_DET · W_nn W_tt (as the kernel)
-CLIP_SPAN = 1e-12    # m: an incident edge shorter than this along the reference face is not clipped
 
 
 # ----------------------------------------------------------------------------- kinematics
@@ -77,153 +79,6 @@ def predict_positions(q, v, h, theta, qm):
 def update_positions(qm, v, h, theta, q):
     """q⁺ = q_m + θ h v⁺."""
     q[:] = qm + (theta * h) * v
-
-
-def transform_vertices(qm, kind, voff, vbody, vworld):
-    """World coordinates of every grain vertex at qm: x = x_c + R(θ) x_body."""
-    owner = np.repeat(np.arange(len(kind)), np.diff(voff))     # body of every vertex
-    k = np.flatnonzero(kind[owner] == GRAIN)
-    x, y, theta = qm[owner[k], 0], qm[owner[k], 1], qm[owner[k], 2]
-    c, s = np.cos(theta), np.sin(theta)
-    vworld[k, 0] = x + c * vbody[k, 0] - s * vbody[k, 1]
-    vworld[k, 1] = y + s * vbody[k, 0] + c * vbody[k, 1]
-
-
-# ----------------------------------------------------------------------------- narrow phase
-# A contact point, as the narrow phase returns it:
-#     (a, b, fid, nx, ny, gap, px, py, mu)   normal from a to b, gap [m], point (px, py) [m]
-
-def _edges(poly):
-    """Lengths and outward unit normals of the edges v_i → v_i+1 of a CCW polygon (n, 2)."""
-    e = np.roll(poly, -1, axis=0) - poly
-    length = np.hypot(e[:, 0], e[:, 1])
-    return length, np.column_stack([e[:, 1], -e[:, 0]]) / length[:, None]
-
-
-def _max_separation(pa, pb):
-    """Separating-axis test: for every edge of pa the smallest distance of pb's vertices along
-    its outward normal; returns the largest of these and its edge (first one on a tie)."""
-    _, normal = _edges(pa)
-    d = ((pb[None, :, :] - pa[:, None, :]) * normal[:, None, :]).sum(axis=2)   # (edge, vertex)
-    sep = d.min(axis=1)
-    edge = int(np.argmax(sep))
-    return float(sep[edge]), edge
-
-
-def collide_polygons(ia, ib, pa, pb, margin, mu):
-    """Contact points of convex polygons ia, ib with world vertices pa, pb (CCW): Box2D's
-    reference-face clipping, as documented in detect.collide_polygons.
-
-    1. Reference face: the edge of largest SAT separation over both polygons, on A unless B's
-       is larger by more than FLIP_TOL. Nothing if either separation exceeds the margin.
-    2. Incident face: the other polygon's edge whose outward normal is most anti-parallel.
-    3. Clip the incident edge to the reference edge's extent [0, length] along its tangent;
-       each clipped end closer than the margin becomes a point, placed midway between the
-       incident point and the reference face, FID = (ref edge·8 + incident edge)·2 + end
-       (end 0 at the lower abscissa). The normal points from the reference polygon to the other.
-    Returns a list of 0, 1 or 2 contact tuples.
-    """
-    sa, ea = _max_separation(pa, pb)
-    sb, eb = _max_separation(pb, pa)
-    if sa > margin or sb > margin:
-        return []
-    if sb > sa + FLIP_TOL:
-        ref, inc, iref, iinc, eref = pb, pa, ib, ia, eb
-    else:
-        ref, inc, iref, iinc, eref = pa, pb, ia, ib, ea
-    ref_len, ref_normal = _edges(ref)
-    n = ref_normal[eref]
-    tangent = np.array([-n[1], n[0]])          # along the reference edge v1 → v2
-    length = ref_len[eref]
-    v1 = ref[eref]
-
-    _, inc_normal = _edges(inc)
-    einc = int(np.argmin(inc_normal @ n))
-    i1, i2 = inc[einc], inc[(einc + 1) % len(inc)]
-    # an anti-parallel incident edge runs against the reference edge: i2 is at the lower abscissa
-    u_hi = float(tangent @ (i1 - v1))
-    u_lo = float(tangent @ (i2 - v1))
-    span = u_hi - u_lo
-    lo, hi = i2, i1
-    if span > CLIP_SPAN:
-        if u_lo < 0.0:
-            lo = i2 + ((0.0 - u_lo) / span) * (i1 - i2)
-        if u_hi > length:
-            hi = i2 + ((length - u_lo) / span) * (i1 - i2)
-
-    out = []
-    base = (eref * 8 + einc) * 2
-    for end, p in enumerate((lo, hi)):
-        gap = float(n @ (p - v1))
-        if gap < margin:
-            point = p - 0.5 * gap * n
-            out.append((iref, iinc, base + end, float(n[0]), float(n[1]), gap,
-                        float(point[0]), float(point[1]), mu))
-    return out
-
-
-def collide_wall(iw, ig, wall_point, wall_normal, poly, margin, mu):
-    """Contact points of grain ig (world vertices poly) with the half-plane wall iw: its two
-    vertices closest to the face (closest first; the lower index on a tie), when closer than
-    the margin. FID = vertex index; normal = the wall's inward normal, taken as a world
-    direction (walls do not turn with q[w, θ]; the kernel does the same)."""
-    n = wall_normal
-    gap = n[0] * (poly[:, 0] - wall_point[0]) + n[1] * (poly[:, 1] - wall_point[1])
-    out = []
-    for k in np.argsort(gap, kind="stable")[:2]:
-        if gap[k] < margin:
-            point = poly[k] - 0.5 * gap[k] * n
-            out.append((iw, ig, int(k), float(n[0]), float(n[1]), float(gap[k]),
-                        float(point[0]), float(point[1]), mu))
-    return out
-
-
-# ----------------------------------------------------------------------------- broad phase
-def _canonical_key(contact, kind):
-    """Sort key of a contact tuple: polygon pairs first by unordered pair, then FID; then wall
-    contacts by (wall, grain, gap, FID). See the module docstring."""
-    a, b, fid, _, _, gap = contact[:6]
-    if kind[a] == WALL:
-        return (1, a, b, gap, fid)
-    return (0, min(a, b), max(a, b), 0.0, fid)
-
-
-def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt):
-    """All contact points at configuration qm, written to cint/cflt in canonical order (see the
-    module docstring); returns their number, which may exceed the capacity (then only the first
-    rows are written).
-
-    Broad phase: every pair of grains whose bounding circles come closer than the margin,
-    |x_i − x_j| < r_i + r_j + margin (numpy distance matrix, O(N²)), and every grain whose centre
-    is closer than r_i + margin to a wall face. Friction: mutab[mat[lower index], mat[higher]].
-    """
-    grains = np.flatnonzero(kind == GRAIN)
-    walls = np.flatnonzero(kind == WALL)
-    poly = {i: vworld[voff[i]: voff[i + 1]] for i in grains}
-    contacts = []
-
-    x = qm[grains, :2]
-    d = x[None, :, :] - x[:, None, :]
-    dist2 = d[:, :, 0] * d[:, :, 0] + d[:, :, 1] * d[:, :, 1]
-    reach = radius[grains][:, None] + radius[grains][None, :] + margin
-    near = np.triu(dist2 < reach * reach, k=1)
-    for k, l in zip(*np.nonzero(near)):
-        i, j = int(grains[k]), int(grains[l])
-        contacts += collide_polygons(i, j, poly[i], poly[j], margin, mutab[mat[i], mat[j]])
-
-    for w in walls:
-        n = wnorm[w]
-        dist = n[0] * (x[:, 0] - qm[w, 0]) + n[1] * (x[:, 1] - qm[w, 1])
-        for i in grains[dist < radius[grains] + margin]:
-            contacts += collide_wall(int(w), int(i), qm[w, :2], n, poly[i], margin,
-                                     mutab[mat[w], mat[i]])
-
-    contacts.sort(key=lambda c: _canonical_key(c, kind))
-    cap = cint.shape[0]
-    for row, (a, b, fid, nx, ny, gap, px, py, mu) in enumerate(contacts[:cap]):
-        cint[row, [A, B, FID, STATUS]] = (a, b, fid, OPEN)
-        cflt[row, [NX, NY, GAP, PX, PY, MU]] = (nx, ny, gap, px, py, mu)
-    return len(contacts)
 
 
 # ----------------------------------------------------------------------------- local problem
@@ -346,31 +201,69 @@ def _gap_shift(g, beta, slop):
     return beta * (g + slop)
 
 
-def nlgs(v, invm, cint, cflt, nc, h, theta, beta, slop, tol, min_iter, max_iter, stats):
+def local_velocities(v, cint, cflt, nc):
+    """(u_n, u_t) of every contact from the body velocities, shape (nc, 2): u = H_A v_A + H_B v_B."""
+    ha, hb = _jacobians(cflt, nc)
+    return (np.einsum("cik,ck->ci", ha, v[cint[:nc, A]])
+            + np.einsum("cik,ck->ci", hb, v[cint[:nc, B]]))
+
+
+def free_local_velocity(v, cint, cflt, nc, h, theta, beta, slop):
+    """q = Hᵀ v_free + (s(g)/(θh), 0) from v = v_free, as solve.free_local_velocity: writes
+    SHIFT = s(g)/(θh), QN, QT. The gap shift
+
+        s(g) = g             if g > 0          (stop exactly at contact)
+               0             if −slop < g ≤ 0  (round-off overlaps left alone)
+               β (g + slop)  if g ≤ −slop      (remove the fraction β of a deeper overlap)"""
+    shift = np.array([_gap_shift(g, beta, slop) for g in cflt[:nc, GAP]]) / (theta * h)
+    u = local_velocities(v, cint, cflt, nc)
+    cflt[:nc, SHIFT] = shift
+    cflt[:nc, QN] = u[:, 0] + shift
+    cflt[:nc, QT] = u[:, 1]
+
+
+def natural_map_error(v, cint, cflt, nc):
+    """Siconos's fc2d error of the solution r with w = W r + q = Hᵀ v + (SHIFT, 0):
+    ‖r − proj_K(r − (w_n + μ|w_t|, w_t))‖ / (‖q‖ + 1), K the Coulomb cones (as
+    solve.natural_map_error, vectorised: the projection by the cone's normal and polar parts)."""
+    if nc == 0:
+        return 0.0
+    r = cflt[:nc, [RN, RT]]
+    mu = cflt[:nc, MU]
+    w = local_velocities(v, cint, cflt, nc)
+    w[:, 0] += cflt[:nc, SHIFT]
+    x = r - np.column_stack([w[:, 0] + mu * np.abs(w[:, 1]), w[:, 1]])
+    # projection onto K = {|x_t| ≤ μ x_n}: x itself inside, 0 in the polar cone, else the
+    # nearest point of the edge μ-line on x_t's side
+    inside = np.abs(x[:, 1]) <= mu * x[:, 0]
+    polar = mu * np.abs(x[:, 1]) <= -x[:, 0]
+    edge_n = (mu * np.abs(x[:, 1]) + x[:, 0]) / (1.0 + mu ** 2)
+    proj = np.column_stack([edge_n, mu * edge_n * np.sign(x[:, 1])])
+    proj[inside] = x[inside]
+    proj[polar & ~inside] = 0.0
+    q = cflt[:nc, [QN, QT]]
+    return float(np.linalg.norm(r - proj) / (np.linalg.norm(q) + 1.0))
+
+
+def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax, stats):
     """Nonlinear Gauss–Seidel over the contacts in their order, at least min_iter and at most
-    max_iter sweeps, until 'Quad' convergence. Over the contacts active in a sweep (r_n > 0, N of them), ΔV the change of
+    max_iter sweeps, until 'Quad' convergence (and, when error_tol > 0, natural_map_error ≤
+    error_tol at a sweep that is a multiple of ERROR_EVERY). Over the contacts active in a sweep (r_n > 0, N of them), ΔV the change of
     a contact's local velocity over the sweep and WR = W_αα r:
 
         QuadDV = √(Σ|ΔV|²/N) / (√(Σ|WR|²/N) · tol),  QuadDVR = √(Σ|ΔV|²|R|²/N) / (Σ WR·R/N · tol),
         MeanDVoR = |Σ R·ΔV| / (Σ WR·R · tol);        converged when all three are below 1
                                                      (or when no contact is active).
 
-    Contact α solves
-    ũ = W_αα r + b_α + (s(g)/(θh), 0), with b_α = u_α − W_αα r_α read from the current body
-    velocities and the gap shift
-
-        s(g) = g             if g > 0          (stop exactly at contact)
-               0             if −slop < g ≤ 0  (round-off overlaps left alone)
-               β (g + slop)  if g ≤ −slop      (remove the fraction β of a deeper overlap)
-
+    Contact α solves ũ = W_αα r + b_α + (SHIFT_α, 0), with b_α = u_α − W_αα r_α read from the
+    current body velocities and SHIFT the gap term of free_local_velocity.
     Writes RN, RT, UN, UT, STATUS and the stats; returns True when converged."""
     ha, hb = (x.tolist() for x in _jacobians(cflt, nc))
     a_of, b_of = cint[:nc, A].tolist(), cint[:nc, B].tolist()
     w = cflt[:nc, [WNN, WNT, WTT]].tolist()
     mu = cflt[:nc, MU].tolist()
     r = cflt[:nc, [RN, RT]].tolist()
-    gap = cflt[:nc, GAP].tolist()
-    shift = [_gap_shift(g, beta, slop) / (theta * h) for g in gap]
+    shift = cflt[:nc, SHIFT].tolist()
     vel = v.tolist()                 # body velocities, carry Σ M⁻¹ Hᵀ r
     im = invm.tolist()
     status = [OPEN] * nc
@@ -385,6 +278,13 @@ def nlgs(v, invm, cint, cflt, nc, h, theta, beta, slop, tol, min_iter, max_iter,
                 vel[body][k] += im[body][k] * (hh[0][k] * dr[0] + hh[1][k] * dr[1])
 
     u = [local_velocity(c) for c in range(nc)]
+
+    def _error_now(vel_now, r_now):
+        cf = cflt.copy()
+        cf[:nc, RN] = [x[0] for x in r_now]
+        cf[:nc, RT] = [x[1] for x in r_now]
+        return natural_map_error(np.array(vel_now), cint, cf, nc)
+
     it, converged = 0, nc == 0
     qdv = qdvr = mdvor = 0.0
     nact = 0
@@ -398,6 +298,9 @@ def nlgs(v, invm, cint, cflt, nc, h, theta, beta, slop, tol, min_iter, max_iter,
             bn = u_now[0] - (wnn * r_old[0] + wnt * r_old[1])
             bt = u_now[1] - (wnt * r_old[0] + wtt * r_old[1])
             rn, rt, status[c] = solve_local(wnn, wnt, wtt, mu[c], bn + shift[c], bt)
+            if relax != 1.0:   # over-relaxed step from r_old, then the nearest point of the cone
+                rn = max(0.0, r_old[0] + relax * (rn - r_old[0]))
+                rt = float(np.clip(r_old[1] + relax * (rt - r_old[1]), -mu[c] * rn, mu[c] * rn))
             push(c, (rn - r_old[0], rt - r_old[1]))
             r[c] = [rn, rt]
             wr = (wnn * rn + wnt * rt, wnt * rn + wtt * rt)
@@ -422,6 +325,8 @@ def nlgs(v, invm, cint, cflt, nc, h, theta, beta, slop, tol, min_iter, max_iter,
         qdvr = math.sqrt(sum_dv2r2 / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
         mdvor = abs(sum_rdv) / (sum_wrr * tol) if sum_wrr > 0.0 else 0.0
         converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
+        if converged and error_tol > 0.0:
+            converged = it % ERROR_EVERY == 0 and _error_now(vel, r) <= error_tol
 
     v[:] = vel
     if nc:
@@ -470,9 +375,11 @@ def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
     build_local_problem(qm, invm, cint, cflt, nc)
     fdrive = -drive_force(par[P_T] + theta * h, par[P_FMEAN], par[P_FAMP], par[P_OMEGA])
     free_velocity(v, invm, fext, h, int(par[P_DRIVEN]), fdrive)
+    free_local_velocity(v, cint, cflt, nc, h, theta, par[P_BETA], par[P_SLOP])
     warm_start(v, invm, cint, cflt, nc, wkeys, wr, int(wcount[0]))
-    nlgs(v, invm, cint, cflt, nc, h, theta, par[P_BETA], par[P_SLOP], par[P_TOL],
-         int(par[P_MINIT]), int(par[P_MAXIT]), stats)
+    nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
+         par[P_ETOL], par[P_RELAX], stats)
+    stats[ST_ERROR] = natural_map_error(v, cint, cflt, nc)
     update_positions(qm, v, h, theta, q)
     wcount[0] = store_impulses(cint, cflt, nc, q.shape[0], wkeys, wr)
     contact_reactions(cint, cflt, nc, react)

@@ -1,10 +1,12 @@
 """The local problem and its solution: the middle stages of the step (maths in kernels.py).
 
     build_local_problem  lever arms and the Delassus blocks W_αα of every contact
+    free_local_velocity  the problem's free term q = Hᵀ v_free + (s(g)/(θh), 0), per contact
     warm_start           last step's impulses on the same (pair, feature), added to v
     nlgs                 nonlinear Gauss–Seidel: solve_local on each contact in turn, until 'Quad'
     contact_reactions    Σ of the impulses on each body (wall forces)
     store_impulses       (pair, feature) → r, for the next step's warm start
+    natural_map_error    the residual of the solution, independent of NLGS's stopping rule
 
 Body velocities carry Σ M⁻¹ Hᵀ r, so a contact's u is read from them in O(1) (local_velocity)
 and each impulse change is pushed back (apply_impulse).
@@ -16,9 +18,9 @@ import math
 import numpy as np
 from numba import njit
 
-from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, MU, NX, NY, OPEN, PX, PY, RN, RT,
-                     SLIDE, SLIDE_TOL, STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ITER, ST_MDVOR,
-                     ST_NACT, ST_QDV, ST_QDVR, contact_key as _contact_key)
+from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, MU, NX, NY, OPEN, PX, PY, QN, QT, RN,
+                     RT, SHIFT, SLIDE, SLIDE_TOL, ERROR_EVERY, STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ITER,
+                     ST_MDVOR, ST_NACT, ST_QDV, ST_QDVR, contact_key as _contact_key)
 
 # The NLGS inner loop (nlgs, solve_local, local_velocity, apply_impulse) is compiled with
 # fastmath: reassociation cuts a local solve from 18 to 15 ns; results stay deterministic.
@@ -111,6 +113,25 @@ def local_velocity(v, cint, cflt, c):
     return un, ut
 
 
+@njit(cache=True)
+def free_local_velocity(v, cint, cflt, nc, h, theta, beta, slop):
+    """The free term of the local problem ũ = W r + q, from v = v_free (before the warm start):
+
+        q = Hᵀ v_free + (s(g)/(θh), 0),   s(g) = g if g > 0;  0 if −slop < g ≤ 0;
+                                                 β (g + slop) if g ≤ −slop,
+
+    so q carries the gap and relaxation terms the solver really solves with (kernels docstring).
+    Writes SHIFT = s(g)/(θh) and QN, QT [m/s]."""
+    inv_th = 1.0 / (theta * h)
+    for c in range(nc):
+        g = cflt[c, GAP]
+        shift = (g if g > 0.0 else beta * min(0.0, g + slop)) * inv_th
+        un, ut = local_velocity(v, cint, cflt, c)
+        cflt[c, SHIFT] = shift
+        cflt[c, QN] = un + shift
+        cflt[c, QT] = ut
+
+
 @njit(cache=True, fastmath=True)
 def solve_local(wnn, wnt, wtt, mu, bn, bt):
     """Exact solution r of the 2D Signorini–Coulomb problem u = W r + b:
@@ -144,17 +165,18 @@ def solve_local(wnn, wnt, wtt, mu, bn, bt):
 
 
 @njit(cache=True, fastmath=True)
-def nlgs(v, invm, cint, cflt, nc, h, theta, beta, slop, tol, min_iter, max_iter, stats):
-    """Nonlinear Gauss–Seidel over the contacts until 'Quad' convergence or max_iter sweeps.
+def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax, stats):
+    """Nonlinear Gauss–Seidel over the contacts until converged or max_iter sweeps.
+
+    Converged: at least min_iter sweeps, 'Quad' below tol, and, when error_tol > 0, the
+    natural-map error (natural_map_error) at most error_tol, checked at every ERROR_EVERY-th
+    sweep once the rest holds (a check costs about half a sweep).
 
     Body velocities carry Σ M⁻¹ H r, so each local solve reads its u from them (O(1) per
-    contact) and pushes its impulse change back. Writes iterations, convergence and the three
-    norms into stats; returns True when converged."""
-    inv_th = 1.0 / (theta * h)
-    shift = np.empty(nc)
+    contact) and pushes its impulse change back; the gap term SHIFT comes from
+    free_local_velocity. Writes iterations, convergence and the three norms into stats; returns
+    True when converged."""
     for c in range(nc):
-        g = cflt[c, GAP]
-        shift[c] = (g if g > 0.0 else beta * min(0.0, g + slop)) * inv_th
         un, ut = local_velocity(v, cint, cflt, c)
         cflt[c, UN] = un
         cflt[c, UT] = ut
@@ -181,7 +203,11 @@ def nlgs(v, invm, cint, cflt, nc, h, theta, beta, slop, tol, min_iter, max_iter,
             un, ut = local_velocity(v, cint, cflt, c)
             bn = un - wnn * rn0 - wnt * rt0
             bt = ut - wnt * rn0 - wtt * rt0
-            rn, rt, st = solve_local(wnn, wnt, wtt, cflt[c, MU], bn + shift[c], bt)
+            mu = cflt[c, MU]
+            rn, rt, st = solve_local(wnn, wnt, wtt, mu, bn + cflt[c, SHIFT], bt)
+            if relax != 1.0:      # over-relaxation, projected back onto the Coulomb cone
+                rn = max(0.0, rn0 + relax * (rn - rn0))
+                rt = min(mu * rn, max(-mu * rn, rt0 + relax * (rt - rt0)))
             apply_impulse(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
             cflt[c, RN] = rn
             cflt[c, RT] = rt
@@ -202,7 +228,7 @@ def nlgs(v, invm, cint, cflt, nc, h, theta, beta, slop, tol, min_iter, max_iter,
                 s_dvdvrr += dv2 * (rn * rn + rt * rt)
                 s_wrr += wrn * rn + wrt * rt
                 s_dvor += rn * dvn + rt * dvt
-        if nact == 0:
+        if nact == 0:     # nothing pushes: every contact open, r = 0 solves the problem
             qdv = qdvr = mdvor = 0.0
             converged = it >= min_iter
             continue
@@ -212,6 +238,9 @@ def nlgs(v, invm, cint, cflt, nc, h, theta, beta, slop, tol, min_iter, max_iter,
         qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
         mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
         converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
+        if converged and error_tol > 0.0:
+            converged = (it % ERROR_EVERY == 0
+                         and natural_map_error(v, cint, cflt, nc) <= error_tol)
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0
     stats[ST_QDV] = qdv
@@ -249,3 +278,41 @@ def store_impulses(cint, cflt, nc, nb, wkeys, wr):
         wr[k, 0] = cflt[c, RN]
         wr[k, 1] = cflt[c, RT]
     return nc
+
+
+@njit(cache=True)
+def natural_map_error(v, cint, cflt, nc):
+    """Residual of the step's 2D frictional contact problem, as Siconos's fc2d error defines it
+    (De Saxcé's modified velocity, natural map with ρ = 1; Acary & Brogliato 2008, A.13):
+
+        w  = W r + q = Hᵀ v + (SHIFT, 0)       from the final body velocities, O(contacts)
+        w̃  = (w_n + μ |w_t|, w_t)             the modified velocity
+        error = ‖r − proj_K(r − w̃)‖ / (‖q‖ + 1),   K = {|r_t| ≤ μ r_n} per contact,
+
+    with r [N·s] and w [m/s] mixed as Siconos mixes them (ρ = 1 in SI). Zero exactly when every
+    contact satisfies Signorini–Coulomb; needs no W and reads no NLGS state but r and v."""
+    err2 = 0.0
+    q2 = 0.0
+    for c in range(nc):
+        mu = cflt[c, MU]
+        rn = cflt[c, RN]
+        rt = cflt[c, RT]
+        un, ut = local_velocity(v, cint, cflt, c)
+        wn = un + cflt[c, SHIFT]
+        xn = rn - (wn + mu * abs(ut))
+        xt = rt - ut
+        at = abs(xt)
+        if mu * at <= -xn:            # in the polar cone: projects to the apex
+            pn = 0.0
+            pt = 0.0
+        elif at > mu * xn:            # outside K: onto its edge
+            pn = (mu * at + xn) / (mu * mu + 1.0)
+            pt = mu * pn * (1.0 if xt > 0.0 else (-1.0 if xt < 0.0 else 0.0))
+        else:                         # inside K
+            pn = xn
+            pt = xt
+        dn = rn - pn
+        dt = rt - pt
+        err2 += dn * dn + dt * dt
+        q2 += cflt[c, QN] * cflt[c, QN] + cflt[c, QT] * cflt[c, QT]
+    return math.sqrt(err2) / (math.sqrt(q2) + 1.0)

@@ -12,7 +12,7 @@ import numpy as np
 
 from . import kernels, reference
 from .layout import (GRAIN, MAX_VERTICES, NCF, NPAR, NSTAT, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN,
-                     P_H, P_MARGIN, P_MAXIT, P_MINIT, P_OMEGA, P_SLOP, P_T, P_THETA, P_TOL,
+                     P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX, P_SLOP, P_T, P_THETA, P_TOL,
                      ST_CONV, WALL)
 
 # Materials (index into the friction table).
@@ -33,6 +33,8 @@ class SolverParams:
     margin: float = 1.0e-3      # m, contacts are detected up to this gap (speculative)
     beta: float = 0.05          # fraction of a predicted overlap removed per step, in [0, θ)
     slop: float = 5.0e-7        # m, overlaps below this get no correction velocity
+    error_tol: float = 0.0      # NLGS also needs natural-map error ≤ this (0: Quad alone)
+    relax: float = 1.0          # NLGS relaxation ω: r ← proj_K(r + ω (r_local − r)), in (0, 2)
 
     def validate(self):
         if not (np.isfinite(self.dt) and self.dt > 0):
@@ -49,6 +51,10 @@ class SolverParams:
             raise ValueError(f"beta must lie in [0, theta), got {self.beta}")
         if not (np.isfinite(self.slop) and self.slop >= 0):
             raise ValueError(f"slop must be a length >= 0, got {self.slop}")
+        if not (np.isfinite(self.relax) and 0.0 < self.relax < 2.0):
+            raise ValueError(f"relax must lie in (0, 2), got {self.relax}")
+        if not (np.isfinite(self.error_tol) and self.error_tol >= 0):
+            raise ValueError(f"error_tol must be a number >= 0, got {self.error_tol}")
         if not (np.isfinite(self.margin) and self.margin > 0):
             raise ValueError(f"margin must be positive, got {self.margin}")
 
@@ -184,6 +190,8 @@ class Simulation:
         self.par[P_TOL] = params.tol
         self.par[P_MAXIT] = params.max_iter
         self.par[P_MINIT] = params.min_iter
+        self.par[P_ETOL] = params.error_tol
+        self.par[P_RELAX] = params.relax
         self.par[P_MARGIN] = params.margin
         self.par[P_BETA] = params.beta
         self.par[P_SLOP] = params.slop
