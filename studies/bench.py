@@ -18,6 +18,7 @@ import numpy as np
 from incore.experiment.box import build_run
 from incore.experiment.params import RunParams
 from incore.experiment.sample import validate_sample
+from incore.mechanics.layout import ST_CONV, ST_ERROR, ST_ITER, ST_NC
 
 FIRST_STEP = """
 import json, sys, time
@@ -84,11 +85,12 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
     nc = np.zeros(n)
     it = np.zeros(n)
     conv = np.zeros(n)
+    err = np.zeros(n)
     for k in range(n):
         t0 = time.perf_counter_ns()
         st = sim.step()
         t_ns[k] = time.perf_counter_ns() - t0
-        nc[k], it[k], conv[k] = st[0], st[2], st[3]
+        nc[k], it[k], conv[k], err[k] = st[ST_NC], st[ST_ITER], st[ST_CONV], st[ST_ERROR]
     updates = nc * it
     nlgs_ns = nlgs_ns_per_contact_sweep(sim)
     return {
@@ -103,7 +105,11 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         "nlgs_ns_per_contact_sweep": nlgs_ns,
         "converged_fraction": float(conv.mean()),
         "unconverged_steps": int(n - conv.sum()),
+        "error_median": float(np.median(err)),
+        "error_max": float(err.max()),
         "first_step_s": float(first_inner),
         "first_process_s": float(first_total),
-        "tol": run.tol, "max_iter": run.max_iter, "dt": run.dt,
+        "tol": run.tol, "max_iter": run.max_iter, "min_iter": run.min_iter,
+        "error_tol": run.error_tol, "relax": run.relax, "beta": run.beta, "slop": run.slop,
+        "dt": run.dt,
     }

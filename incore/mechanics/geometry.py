@@ -15,6 +15,8 @@ the paper):
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -44,13 +46,20 @@ def polygon_polar_moment(verts: np.ndarray) -> float:
     xn, yn = np.roll(x, -1), np.roll(y, -1)
     cross = x * yn - xn * y
     j_o = (cross * (x * x + x * xn + xn * xn + y * y + y * yn + yn * yn)).sum() / 12.0
-    return float(j_o - area * (c @ c))
+    return float(j_o - area * (c[0] * c[0] + c[1] * c[1]))   # no BLAS: same bits on every CPU
+
+
+def on_circle(angles, d: float) -> np.ndarray:
+    """Points at these angles on a circle of diameter d centred on the origin, shape (n, 2).
+
+    libm's cos and sin per angle, not numpy's: numpy's SIMD variants (AVX-512 and others) may
+    differ in the last bit between CPUs, and a prepared packing must be the same everywhere."""
+    return np.array([[0.5 * d * math.cos(a), 0.5 * d * math.sin(a)] for a in np.asarray(angles, float)])
 
 
 def regular_polygon(n: int, d: float, phase: float = 0.0) -> np.ndarray:
     """n vertices evenly spaced on a circle of diameter d, CCW, centred on the origin."""
-    a = phase + 2.0 * np.pi * np.arange(n) / n
-    return 0.5 * d * np.column_stack([np.cos(a), np.sin(a)])
+    return on_circle(phase + 2.0 * np.pi * np.arange(n) / n, d)
 
 
 def irregular_polygon(rng: np.random.Generator, n: int, d: float,
@@ -68,7 +77,7 @@ def irregular_polygon(rng: np.random.Generator, n: int, d: float,
         if gaps.max() < np.pi:
             break
     a = rng.uniform(0.0, 2.0 * np.pi) + np.concatenate([[0.0], np.cumsum(gaps[:-1])])
-    return 0.5 * d * np.column_stack([np.cos(a), np.sin(a)])
+    return on_circle(a, d)
 
 
 def centred(verts: np.ndarray) -> np.ndarray:

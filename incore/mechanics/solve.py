@@ -22,8 +22,10 @@ from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, MU, NX, NY, OPEN, PX, P
                      RT, SHIFT, SLIDE, SLIDE_TOL, ERROR_EVERY, STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ITER,
                      ST_MDVOR, ST_NACT, ST_QDV, ST_QDVR, contact_key as _contact_key)
 
-# The NLGS inner loop (nlgs, solve_local, local_velocity, apply_impulse) is compiled with
-# fastmath: reassociation cuts a local solve from 18 to 15 ns; results stay deterministic.
+# No fastmath anywhere: reassociation (and FMA contraction) would let the host CPU's vector
+# width change the last bits, which the chaotic dynamics amplify into different runs on
+# different machines. Measured on the NLGS inner loop (packaged box, 200 sweeps, min of 59
+# repeats, three alternations): 15.5 ns per contact-sweep with fastmath, 16.9 ns without (+9 %).
 contact_key = njit(cache=True)(_contact_key)
 
 
@@ -64,7 +66,7 @@ def build_local_problem(qm, invm, cint, cflt, nc):
             + ma[2] * cta * cta + mb[2] * ctb * ctb
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def apply_impulse(v, invm, cint, cflt, c, drn, drt):
     """v += M⁻¹ Hᵀ Δr for contact c (impulse +Δr on B, −Δr on A)."""
     a = cint[c, A]
@@ -99,7 +101,7 @@ def warm_start(v, invm, cint, cflt, nc, wkeys, wr, nw):
             cflt[c, RT] = 0.0
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def local_velocity(v, cint, cflt, c):
     """(u_n, u_t) of contact c from the body velocities."""
     a = cint[c, A]
@@ -132,7 +134,7 @@ def free_local_velocity(v, cint, cflt, nc, h, theta, beta, slop):
         cflt[c, QT] = ut
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def solve_local(wnn, wnt, wtt, mu, bn, bt):
     """Exact solution r of the 2D Signorini–Coulomb problem u = W r + b:
 
@@ -164,7 +166,7 @@ def solve_local(wnn, wnt, wtt, mu, bn, bt):
     return rn, 0.0, SLIDE
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax, stats):
     """Nonlinear Gauss–Seidel over the contacts until converged or max_iter sweeps.
 

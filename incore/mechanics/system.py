@@ -6,6 +6,7 @@ the same tests run on both backends.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -112,7 +113,11 @@ class Drive:
     nu: float = 1.0
 
     def force(self, t):
-        return 0.5 * (self.fmax + self.fmin) - 0.5 * (self.fmax - self.fmin) * np.sin(2 * np.pi * self.nu * t)
+        """f(t) [N]; a scalar t goes through libm's sin (as the kernels do), not numpy's, whose
+        SIMD variants differ between CPUs in the last bit."""
+        phase = 2 * np.pi * self.nu * t
+        s = math.sin(phase) if np.isscalar(phase) else np.sin(phase)
+        return 0.5 * (self.fmax + self.fmin) - 0.5 * (self.fmax - self.fmin) * s
 
 
 class Simulation:
@@ -310,6 +315,7 @@ class Simulation:
         return self.react[self.wall_index[name]] / self.dt
 
     def world_vertices(self, i) -> np.ndarray:
-        c, s = np.cos(self.q[i, 2]), np.sin(self.q[i, 2])
+        c, s = math.cos(self.q[i, 2]), math.sin(self.q[i, 2])   # libm, no BLAS: same bits on any CPU
         vb = self.vbody[self.voff[i]: self.voff[i + 1]]
-        return self.q[i, :2] + vb @ np.array([[c, s], [-s, c]])
+        return np.column_stack([self.q[i, 0] + c * vb[:, 0] - s * vb[:, 1],
+                                self.q[i, 1] + s * vb[:, 0] + c * vb[:, 1]])

@@ -1,0 +1,51 @@
+"""The same seed gives the same bits: a short run's timeseries.csv pinned by its SHA-256.
+
+As Box2D v3 tests its cross-platform determinism: the kernels are compiled without fastmath (no
+reassociation, no FMA contraction, so the CPU's vector width cannot change a sum), and the
+Python side takes cos/sin from libm and avoids BLAS for the numbers that enter the dynamics or
+the recorded columns. The hash below was made on x86-64 (AVX-512 machine) with
+
+    Python 3.11.7, numpy 2.4.6, numba 0.68.1 / llvmlite 0.50.0, glibc 2.36
+
+and holds wherever the same libm results and the same compiled arithmetic are had; a change of
+the solver's defaults or of the recorded columns changes it on purpose (then update it here,
+with the reason in the commit). A mismatch on another machine with these versions is a bug.
+"""
+import hashlib
+import json
+from importlib import resources
+
+import numba
+import numpy as np
+import pytest
+
+from incore.experiment.params import RunParams
+from incore.experiment.rundir import execute
+
+PINNED_SHA256 = "02e6bba4f7b99a8bf950bcd6defb489f907a49687d93beee0be99d4990a26776"
+RUN = dict(duration=0.2)           # 800 steps of the packaged box at the paper's defaults
+
+
+def sha256(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    sample = json.loads(resources.files("incore").joinpath("data/paper_box_seed0.json").read_text())
+    out = tmp_path_factory.mktemp("det")
+    execute(sample, RunParams(**RUN), out)
+    return sample, out
+
+
+def test_same_run_twice_same_bits(short_run, tmp_path):
+    sample, out = short_run
+    execute(sample, RunParams(**RUN), tmp_path / "again")
+    assert sha256(tmp_path / "again" / "timeseries.csv") == sha256(out / "timeseries.csv")
+
+
+def test_timeseries_hash_is_pinned(short_run):
+    _, out = short_run
+    got = sha256(out / "timeseries.csv")
+    versions = f"numpy {np.__version__}, numba {numba.__version__}"
+    assert got == PINNED_SHA256, f"timeseries.csv of {RUN} hashes to {got} ({versions})"
