@@ -95,10 +95,15 @@ RUN_OPTIONS = [
     ("--dt", "dt", finite("pos"), "time step h [s] (2.5e-4)"),
     ("--tol", "tol", finite("pos"), "NLGS 'Quad' tolerance (1.666e-4)"),
     ("--max-iter", "max_iter", count, "NLGS sweeps per step at most (2000)"),
-    ("--min-iter", "min_iter", count, "NLGS sweeps before convergence is checked (50)"),
+    ("--min-iter", "min_iter", count, "NLGS sweeps before convergence is checked (200)"),
     ("--error-tol", "error_tol", finite("nonneg"),
      "NLGS also stops only when the step's natural-map error (column error) is at most this "
-     "(0: the Quad rule alone) (0)"),
+     "(0: the Quad rule alone) (1e-4)"),
+    ("--relax", "relax", finite("pos"), "NLGS over-relaxation ω in (0, 2) (1)"),
+    ("--theta", "theta", finite("pos"), "θ of the Moreau–Jean scheme, in (0, 1] (0.5)"),
+    ("--beta", "beta", finite("nonneg"), "fraction of an overlap beyond the slop removed per step, "
+     "in [0, θ) (0.05)"),
+    ("--slop", "slop", finite("nonneg"), "overlap left uncorrected [m] (0)"),
     ("--wall-mass", "wall_mass", finite("pos"), "mass of wall D [kg] (15)"),
     ("--mu", "mu_gg", finite("nonneg"), "grain–grain friction (0.4)"),
     ("--mu-hwall", "mu_hwall", finite("nonneg"), "grain–floor/lid friction (0.4)"),

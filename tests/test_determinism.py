@@ -22,7 +22,7 @@ import pytest
 from incore.experiment.params import RunParams
 from incore.experiment.rundir import execute
 
-PINNED_SHA256 = "02e6bba4f7b99a8bf950bcd6defb489f907a49687d93beee0be99d4990a26776"
+PINNED_SHA256 = "d41fcadfb43ccc21d043f2e3eb9233b6fe156949ed981baf37ae0e1fe01f3614"
 RUN = dict(duration=0.2)           # 800 steps of the packaged box at the paper's defaults
 
 

@@ -24,12 +24,12 @@ class RunParams:
     theta: float = 0.5
     tol: float = 1.666e-4
     max_iter: int = 2000
-    min_iter: int = 50           # NLGS sweeps before the first convergence check
-    error_tol: float = 0.0       # NLGS also needs the natural-map error ≤ this; 0: Quad alone
+    min_iter: int = 200          # NLGS sweeps before the first convergence check
+    error_tol: float = 1.0e-4    # NLGS also needs the natural-map error ≤ this; 0: Quad alone
     relax: float = 1.0           # NLGS over-relaxation ω in (0, 2)
     margin: float = 1.0e-3       # m
     beta: float = 0.05           # fraction of an overlap removed per step
-    slop: float = 5.0e-7         # m, overlaps below this are not corrected
+    slop: float = 0.0            # m, overlaps below this are not corrected
     stride: int = 1              # record every stride-th step
     snapshot_every: float = 0.0  # s between snapshots; 0 means 1/(20 ν)
 

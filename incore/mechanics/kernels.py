@@ -43,9 +43,13 @@ contact's local velocity between two sweeps and WR = W_αα r:
 from __future__ import annotations
 
 import math
+import sys
+from pathlib import Path
 
 from numba import njit
+from numba.core.registry import CPUDispatcher as Dispatcher
 
+from . import detect, layout, solve
 from .detect import detect_contacts, transform_vertices
 from .layout import (GAP, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX,
                      P_SLOP, P_T, P_THETA, P_TOL, ST_ERROR, ST_NC, ST_OVERLAP)
@@ -120,3 +124,25 @@ def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
     stats[ST_OVERLAP] = overlap
     par[P_T] += h
     return nc
+
+
+
+def _drop_stale_cache(dispatcher, modules):
+    """numba's on-disk cache of a function is keyed on its own file alone, but `step` inlines
+    the stages of detect.py and solve.py, and every kernel freezes the constants of layout.py:
+    after an edit there, a cached kernel would keep running the old code (seen: `step` kept the
+    fastmath callees after they were recompiled without). Drop a cache older than a dependency."""
+    try:
+        index = Path(dispatcher._cache._cache_file._index_path)   # numba internals
+    except AttributeError:
+        return
+    newest = max(Path(m.__file__).stat().st_mtime for m in modules)
+    if index.exists() and index.stat().st_mtime < newest:
+        dispatcher._cache.flush()
+
+
+for _mod, _deps in ((detect, (layout,)), (solve, (layout,)),
+                    (sys.modules[__name__], (detect, solve, layout))):
+    for _f in list(vars(_mod).values()):
+        if isinstance(_f, Dispatcher) and _f.__module__ == _mod.__name__:
+            _drop_stale_cache(_f, (_mod,) + _deps)

@@ -30,11 +30,12 @@ class SolverParams:
     theta: float = 0.5          # θ of the θ-method, in (0, 1]
     tol: float = 1.666e-4       # 'Quad' tolerance of NLGS (LMGC90's usual value)
     max_iter: int = 2000        # sweeps per step before a step is counted as not converged
-    min_iter: int = 50          # sweeps per step before convergence is checked (LMGC90 gs_it1)
+    min_iter: int = 200         # sweeps per step before convergence is checked (measured:
+                                # README, 'Convergence'; LMGC90's gs_it1 is 50)
     margin: float = 1.0e-3      # m, contacts are detected up to this gap (speculative)
     beta: float = 0.05          # fraction of a predicted overlap removed per step, in [0, θ)
-    slop: float = 5.0e-7        # m, overlaps below this get no correction velocity
-    error_tol: float = 0.0      # NLGS also needs natural-map error ≤ this (0: Quad alone)
+    slop: float = 0.0           # m, overlaps below this get no correction velocity
+    error_tol: float = 1.0e-4   # NLGS also needs natural-map error ≤ this (0: Quad alone)
     relax: float = 1.0          # NLGS relaxation ω: r ← proj_K(r + ω (r_local − r)), in (0, 2)
 
     def validate(self):
