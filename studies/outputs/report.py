@@ -52,6 +52,7 @@ def _ours(entry):
 
 ROWS = [   # (summary key, quantity, paper value, what it is measured on)
     ("dx_max_exponent_nu", "exponent of Δx_max in ν", "−2", "ν sweep, fmax 2e4 N, g 9.81"),
+    ("dx_max_ratio_hi_lo", "Δx_max(60 Hz) / Δx_max(20 Hz), per packing", "1/9 (ν⁻²)", "ν sweep"),
     ("v_max_exponent_nu", "exponent of v_max in ν", "−1", "ν sweep"),
     ("dx_max_exponent_fmax", "exponent of Δx_max in fmax", "−1", "fmax sweep, ν 5 Hz"),
     ("dx_max_exponent_g", "exponent of Δx_max in g", "+2", "g sweep, ν 5 Hz"),
@@ -158,9 +159,13 @@ def notes(s, res) -> list:
         if len(above):
             m = above.groupby("nu")["dx_max"].mean()
             out.append("- Above the fit range, Δx_max is " + ", ".join(
-                f"{1e6 * val:.0f} µm at {nu:g} Hz" for nu, val in m.items()) +
-                " (the jammed wall creeps at about 1 mm/s at the NLGS tolerance, i.e. "
-                f"{1e6 * 1e-3 * 0.5 / m.index.max():.0f} µm over half a period at {m.index.max():g} Hz).")
+                f"{1e6 * val:.0f} µm at {nu:g} Hz" for nu, val in m.items()) + ".")
+    q = s.get("dx_max_ratio_hi_lo")
+    if q and q.get("value") is not None:
+        hi, lo = q["nu"]
+        out.append(f"- Δx_max({hi:g} Hz)/Δx_max({lo:g} Hz) = {q['value']:.3g} "
+                   f"[{_fmt(q['interval'][0])}, {_fmt(q['interval'][1])}] over {q['n']} packings; "
+                   f"ν⁻² gives {q['nu_minus2']:.3g}.")
     c = v("C")
     if c is not None and s["C"].get("slope") is not None:
         word = f"{0.04 / c:.1f}× smaller than" if c < 0.04 else f"{c / 0.04:.1f}× larger than"

@@ -191,6 +191,19 @@ def _fit_entry(fit, paper=None, **extra):
     return {"value": fit["exponent"], "interval": [lo, hi], "n": fit["n"], "r2": fit["r2"], **extra}
 
 
+def floor_ratio(nu_runs: pd.DataFrame, nu_lo: float, nu_hi: float) -> dict:
+    """{'dx_max_ratio_hi_lo': ...}: Δx_max(ν_hi)/Δx_max(ν_lo) per packing (same seed), its mean
+    and 95 % interval, beside ν⁻²'s (ν_lo/ν_hi)². {} when either frequency was not run."""
+    a = nu_runs[np.isclose(nu_runs["nu"], nu_lo)].set_index("seed")["dx_max"]
+    b = nu_runs[np.isclose(nu_runs["nu"], nu_hi)].set_index("seed")["dx_max"]
+    q = (b / a.reindex(b.index)).dropna()
+    if not len(q):
+        return {}
+    return {"dx_max_ratio_hi_lo": _iv(cycle.mean_interval(q.to_numpy()), n=int(len(q)),
+                                      nu=[float(nu_hi), float(nu_lo)],
+                                      nu_minus2=float((nu_lo / nu_hi) ** 2))}
+
+
 def summary(res: Results, study_analysis: dict) -> dict:
     """The headline numbers with their 95 % intervals (summary.json)."""
     runs = res.runs
@@ -202,6 +215,7 @@ def summary(res: Results, study_analysis: dict) -> dict:
     rng = {"nu_range_hz": [float(nu_fit["nu"].min()), float(nu_fit["nu"].max())]} if len(nu_fit) else {}
     out["dx_max_exponent_nu"] = _fit_entry(scaling.power_law(nu_fit["nu"], nu_fit["dx_max"]), **rng)
     out["v_max_exponent_nu"] = _fit_entry(scaling.power_law(nu_fit["nu"], nu_fit["v_max"]), **rng)
+    out.update(floor_ratio(nu_runs, *study_analysis.get("floor_ratio", [20.0, 60.0])))
     fr = in_sweep(runs, "fmax")
     out["dx_max_exponent_fmax"] = _fit_entry(scaling.power_law(fr["fmax"], fr["dx_max"]))
     out["f2_exponent_fmax"] = _fit_entry(scaling.power_law(fr["fmax"], fr["f2"]))
