@@ -75,7 +75,14 @@ def square_network(cfg: PrepConfig, seed: int) -> tuple[list[Grain], np.ndarray,
     return grains, d, rows * cfg.pitch
 
 
-def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams = SolverParams(),
+# The preparation's own solver settings: it needs a jammed packing brought to rest, not the
+# converged wall velocity of a driven run, so it keeps the cheaper settings it was made with
+# before the run defaults changed (issue 11: min_iter 200, error_tol 1e-4, slop 0 cost 4x the
+# sweeps); sample.json records them under "solver".
+PREP_SOLVER = SolverParams(min_iter=50, error_tol=0.0, slop=5.0e-7)
+
+
+def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams = PREP_SOLVER,
             friction: Friction = Friction(), progress=None) -> dict:
     """Prepare one packing and return its sample dictionary (the content of sample.json).
 
