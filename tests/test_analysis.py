@@ -302,3 +302,16 @@ def test_elastic_give_of_the_jammed_wall():
     soft = ts.assign(x=ts["x"] - c * ts["f"], v=ts["v"] - c * np.gradient(ts["f"], ts["t"]))
     per = cycle.period_table(soft, NU, t_skip=0.0)
     assert per["elastic"].iloc[1:].to_numpy() == pytest.approx(np.full(4, c * 2e4), rel=0.02)
+
+
+def test_floor_ratio_is_per_packing():
+    """Δx_max(60)/Δx_max(20) per seed, then the mean: a packing that extends more at both ν
+    weighs no more than another; a seed run at one frequency only is left out."""
+    from studies.outputs.results import floor_ratio
+    runs = pd.DataFrame({"seed": [0, 0, 1, 1, 2], "nu": [20.0, 60.0, 20.0, 60.0, 20.0],
+                         "dx_max": [1e-4, 1e-5, 2e-4, 4e-5, 3e-4]})
+    q = floor_ratio(runs, 20.0, 60.0)["dx_max_ratio_hi_lo"]
+    assert q["value"] == pytest.approx(0.15) and q["n"] == 2
+    assert q["interval"][0] < 0.15 < q["interval"][1]
+    assert q["nu_minus2"] == pytest.approx(1 / 9) and q["nu"] == [60.0, 20.0]
+    assert floor_ratio(runs, 20.0, 40.0) == {}
