@@ -68,13 +68,15 @@ def test_wall_obeys_its_equation_of_motion(paper_run):
 
 def test_wall_is_jammed_most_of_each_period(paper_run):
     _, d = paper_run
-    after = d[d.t > 0.2]                       # past the initial contraction
+    # past the initial contraction: two periods here (with slop 0 the sample's sub-µm overlaps,
+    # left by its preparation under the old slop, are removed in the first period)
+    after = d[d.t > 0.4]
     # jammed: slower than 1 mm/s, 1 % of the unjamming speed (~0.1 m/s); the rest of the time
     # the wall unjams, or creeps during the collective rearrangements at the force peak
     still = (after.v.abs() < 1e-3).mean()
     assert still > 0.5
     # and it does move each period: unjamming near the force minimum
-    for k in range(1, 6):
+    for k in range(2, 6):
         period = after[(after.t >= k * 0.2) & (after.t < (k + 1) * 0.2)]
         if len(period) > 100:
             assert period.v.max() > 1e-3

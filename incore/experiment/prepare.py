@@ -76,10 +76,11 @@ def square_network(cfg: PrepConfig, seed: int) -> tuple[list[Grain], np.ndarray,
 
 
 # The preparation's own solver settings: it needs a jammed packing brought to rest, not the
-# converged wall velocity of a driven run, so it keeps the cheaper settings it was made with
-# before the run defaults changed (issue 11: min_iter 200, error_tol 1e-4, slop 0 cost 4x the
-# sweeps); sample.json records them under "solver".
-PREP_SOLVER = SolverParams(min_iter=50, error_tol=0.0, slop=5.0e-7)
+# converged wall velocity of a driven run, so it keeps the cheaper sweeps it was made with
+# before the run defaults changed (issue 11: min_iter 200 and error_tol 1e-4 cost it 4x the
+# sweeps). The contact law is the run's (slop 0), so that the packing is at rest under it;
+# sample.json records the settings under "solver".
+PREP_SOLVER = SolverParams(min_iter=50, error_tol=0.0)
 
 
 def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams = PREP_SOLVER,
