@@ -6,6 +6,8 @@
     prepare.py    `PrepConfig` and `prepare`: square network, zero-g compression, settling
     recorder.py   the columns of timeseries.csv and snapshots: one row per recorded step
     rundir.py     one run as a run directory: atomic files, checkpoint and resume, DONE
+    fclib.py      a step's local problem as an FCLIB HDF5 file (h5py), and its reader
 
-May import `incore.mechanics`, numpy and the standard library; never `studies` or plotting.
+May import `incore.mechanics`, numpy, scipy.sparse and h5py (fclib.py) and the standard
+library; never `studies` or plotting.
 """

@@ -10,7 +10,9 @@
     reference.py  the same step in plain numpy and Python, written apart, to test the kernels
                   (its detection stage in reference_detect.py)
     system.py     `Simulation`: bodies and walls as flat arrays, the wrapper that steps them
+    problem.py    the last step's local problem as matrices: H, W = H M⁻¹ Hᵀ (scipy.sparse),
+                  q, μ and the answer (r, u), checked against the kernels' blocks
 
-May import numpy and numba only; knows nothing of the confined box, sample files or run
-directories (those are `incore.experiment`), and never imports `studies` or plotting.
+May import numpy and numba only (problem.py: scipy.sparse too, outside the step); knows
+nothing of the confined box, sample files or run directories (those are `incore.experiment`), and never imports `studies` or plotting.
 """
