@@ -105,6 +105,10 @@ RUN_OPTIONS = [
     ("--mu-vwall", "mu_vwall", finite("nonneg"), "grain–vertical wall friction (0)"),
     ("--stride", "stride", count, "record every N-th step (1)"),
     ("--snapshot-every", "snapshot_every", finite("nonneg"), "seconds between snapshots (0: 1/(20ν))"),
+    ("--fclib-every", "fclib_every", finite("nonneg"),
+     "write the local problem (W, q, mu) of the first step at or after every S simulated seconds, "
+     "with incore's answer (r, u), as DIR/fclib/step_NNNNNNN.hdf5 in FCLIB's HDF5 layout "
+     "(incore only; 0: none) (0)"),
 ]
 
 
@@ -283,6 +287,8 @@ def cmd_run(args):
     out = Path(args.out)
     if args.engine == "yade":
         from .running.yade_engine import INSTALL_HINT, yade_available
+        if run.fclib_every > 0:
+            raise UsageError("--fclib-every needs --engine incore (YADE has no local problem)")
         if not yade_available():
             raise UsageError(INSTALL_HINT)
     if args.sample:

@@ -192,3 +192,41 @@ def read_problem(path) -> dict:
             contacts["n_grains"] = int(f["vibro/n_grains"][0])
             contacts["walls"] = [w.decode("ascii") for w in f["vibro/walls"][()]]
     return {"W": W, "q": q, "mu": mu, "r": r, "u": u, "info": info, "contacts": contacts}
+
+
+# ----------------------------------------------------------------------------- in a run
+FOLDER = "fclib"
+
+
+def due(t0: float, t1: float, every: float, h: float) -> bool:
+    """Is the step from t0 to t1 the first at or after a multiple k·every (k = 0, 1, …) of the
+    simulated time? (Its end t1 reaches k·every, up to 1e-6 h of round-off.) A function of the
+    step's times only, so a resumed run writes the same steps as an uninterrupted one."""
+    eps = 1e-6 * h
+    return t0 < eps or np.floor((t1 + eps) / every) > np.floor((t0 + eps) / every)
+
+
+def step_path(folder, step: int) -> Path:
+    return Path(folder) / f"step_{step:07d}.hdf5"
+
+
+def write_step(folder, sim, run=None, key: str = "") -> Path:
+    """RUN_DIR/fclib/step_NNNNNNN.hdf5 of the step `sim` has just made (NNNNNNN = sim.steps)."""
+    from ..mechanics.layout import ST_CONV, ST_ERROR, ST_ITER, ST_MDVOR, ST_QDV, ST_QDVR
+    from ..mechanics.problem import local_problem
+    folder = Path(folder)
+    folder.mkdir(exist_ok=True)
+    st = sim.stats
+    info = {"run": key, "t": sim.t, "t_start": sim.t - sim.dt, "step": sim.steps,
+            "n_contacts": sim.nc, "error": float(st[ST_ERROR]), "iterations": int(st[ST_ITER]),
+            "converged": int(st[ST_CONV]),
+            "residual": float(max(st[ST_QDV], st[ST_QDVR], st[ST_MDVOR]))}
+    path = step_path(folder, sim.steps)
+    write_problem(path, local_problem(sim), info, run, [w.name for w in sim.walls])
+    return path
+
+
+def remove_leftovers(folder):
+    """Temporary files of write_problem that a killed run left in `folder`."""
+    for p in Path(folder).glob(".step_*.hdf5.*.tmp"):
+        p.unlink()

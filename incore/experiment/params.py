@@ -7,6 +7,22 @@ from dataclasses import dataclass
 from ..mechanics.system import Friction, SolverParams
 
 
+# Fields added after runs were made whose default changes nothing (output only): a params.json
+# without them means the default, and a run key leaves them out at their default, so the keys
+# and folders of earlier runs stay what they were.
+LATER_FIELDS = {"fclib_every": 0.0}
+
+
+def with_later_defaults(params: dict) -> dict:
+    """params (as params.json holds them) with the LATER_FIELDS it lacks at their defaults."""
+    return {**LATER_FIELDS, **params}
+
+
+def without_later_defaults(params: dict) -> dict:
+    """params without the LATER_FIELDS that are at their defaults (what a run key hashes)."""
+    return {k: v for k, v in params.items() if not (k in LATER_FIELDS and v == LATER_FIELDS[k])}
+
+
 @dataclass(frozen=True)
 class RunParams:
     """Every parameter of a driven run, SI units; the defaults are the paper's."""
@@ -32,6 +48,7 @@ class RunParams:
     slop: float = 5.0e-7         # m, overlaps below this are not corrected
     stride: int = 1              # record every stride-th step
     snapshot_every: float = 0.0  # s between snapshots; 0 means 1/(20 ν)
+    fclib_every: float = 0.0     # s between FCLIB files of a step's local problem; 0: none
 
     def validate(self):
         def pos(name):
@@ -41,7 +58,7 @@ class RunParams:
         for name in ("nu", "duration", "wall_mass", "dt", "tol", "margin"):
             pos(name)
         for name in ("fmax", "fmin", "g", "mu_gg", "mu_hwall", "mu_vwall", "snapshot_every",
-                     "beta", "slop", "error_tol"):
+                     "beta", "slop", "error_tol", "fclib_every"):
             val = getattr(self, name)
             if not (isinstance(val, (int, float)) and math.isfinite(val) and val >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {val!r}")

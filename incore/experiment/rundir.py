@@ -6,6 +6,9 @@
     snapshots.npz    grain states and contact forces at chosen instants
     run.json         what the run cost: wall time, steps, unconverged steps
     DONE             written last
+    fclib/           with run.fclib_every > 0: step_NNNNNNN.hdf5, the local problem (W, q, μ) of
+                     the first step at or after every multiple of fclib_every and incore's
+                     answer, in FCLIB's HDF5 layout (fclib.py); kept across a resume
 
 Every file is written to a temporary name and renamed, so no file is ever half-written. While
 the run goes, `checkpoint.npz` (the whole state: positions, velocities, warm-start impulses,
@@ -27,7 +30,7 @@ import numpy as np
 
 from .. import __version__
 from .box import build_run
-from .params import RunParams
+from .params import RunParams, with_later_defaults
 from .recorder import COLUMNS, COLUMN_DOC, Recorder
 
 ENGINE = "incore"
@@ -103,7 +106,8 @@ def check_out(out: Path, record: dict, engine: str = ENGINE) -> str:
         old = json.loads(p.read_text())
     except json.JSONDecodeError:
         raise RunDirError(f"output folder {out} has an unreadable params.json") from None
-    if old.get("params") != record["params"] or old.get("engine") != engine:
+    if (with_later_defaults(old.get("params") or {}) != with_later_defaults(record["params"])
+            or old.get("engine") != engine):
         raise RunDirError(f"output folder {out} holds a run with other parameters")
     return "done" if (out / "DONE").exists() else "resume"
 
@@ -157,11 +161,19 @@ def execute(sample: dict, run: RunParams, out, sample_path=None, progress=None,
         write_json(out / "sample.json", sample)
         rows.append(_initial_row(rec))
         snaps.append(_snap(rec, sim))
+    fclib_dir = out / "fclib"
+    if run.fclib_every > 0:
+        from . import fclib
+        if fclib_dir.exists():
+            fclib.remove_leftovers(fclib_dir)
     t_wall = time.perf_counter()
     last_ckpt = t_wall
     next_snap = (len(snaps)) * snap_dt
     while sim.steps < n_steps:
+        t0 = sim.t
         sim.step()
+        if run.fclib_every > 0 and fclib.due(t0, sim.t, run.fclib_every, sim.dt):
+            fclib.write_step(fclib_dir, sim, run, key=out.name)
         if sim.steps % run.stride == 0 or sim.steps == n_steps:
             rows.append(rec.row())
         if sim.t >= next_snap - 0.5 * sim.dt:
@@ -178,6 +190,8 @@ def execute(sample: dict, run: RunParams, out, sample_path=None, progress=None,
     info = {"engine": ENGINE, "version": __version__, "steps": sim.steps,
             "unconverged_steps": sim.unconverged_steps, "wall_time_s": wall,
             "resumed": resumed, "snapshots": len(snaps)}
+    if run.fclib_every > 0:
+        info["fclib_files"] = len(list(fclib_dir.glob("step_*.hdf5")))
     write_json(out / "run.json", info)
     atomic_write(out / "DONE", lambda fh: fh.write(time.strftime("%Y-%m-%dT%H:%M:%S\n")))
     if ckpt.exists():

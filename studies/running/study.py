@@ -25,7 +25,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-from incore.experiment.params import RunParams
+from incore.experiment.params import RunParams, without_later_defaults
 
 ENGINES = ("incore", "yade")
 BUILTIN = ("paper", "crosscheck")
@@ -107,7 +107,7 @@ class Study:
 
 def run_key(engine: str, params: dict, options: dict | None = None) -> str:
     """Readable key of a run; `engine` is the study's name for it (an engine or a variant)."""
-    blob = [engine, params] + ([options] if options else [])
+    blob = [engine, without_later_defaults(params)] + ([options] if options else [])
     h = hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:8]
     pre = "" if engine == "incore" else f"{engine}-"
     return (f"{pre}nu{params['nu']:g}-fmax{params['fmax']:g}-g{params['g']:g}-s{params['seed']}-{h}")
