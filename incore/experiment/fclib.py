@@ -58,6 +58,20 @@ MATH_INFO = (
     "(the free velocity of the walls' fixed dofs is zero); uniqueness is not known.")
 
 
+def _group(parent, name):
+    """A group without modification times (HDF5 stamps groups by default), so the same problem
+    gives the same bytes whenever it is written."""
+    import h5py
+    gcpl = h5py.h5p.create(h5py.h5p.GROUP_CREATE)
+    gcpl.set_obj_track_times(False)
+    h5py.h5g.create(parent.id, name.encode(), gcpl=gcpl)
+    return parent[name]
+
+
+def _data(group, name, data):
+    group.create_dataset(name, data=data, track_times=False)
+
+
 def _string(group, name, text):
     """A scalar fixed-length NUL-terminated ASCII string, as H5LTmake_dataset_string writes."""
     import h5py
@@ -66,13 +80,15 @@ def _string(group, name, text):
     tid.set_size(len(data) + 1)
     tid.set_strpad(h5py.h5t.STR_NULLTERM)
     sid = h5py.h5s.create(h5py.h5s.SCALAR)
-    did = h5py.h5d.create(group.id, name.encode(), tid, sid)
+    dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+    dcpl.set_obj_track_times(False)
+    did = h5py.h5d.create(group.id, name.encode(), tid, sid, dcpl=dcpl)
     did.write(h5py.h5s.ALL, h5py.h5s.ALL, np.array(data, dtype=f"S{len(data) + 1}"))
     did.close()
 
 
 def _int(group, name, value):
-    group.create_dataset(name, data=np.array([value], np.int32))
+    _data(group, name, np.array([value], np.int32))
 
 
 def write_matrix(group, W):
@@ -82,9 +98,9 @@ def write_matrix(group, W):
     m, n = W.shape
     for name, val in (("nzmax", W.nnz), ("m", m), ("n", n), ("nz", -1)):
         _int(group, name, val)
-    group.create_dataset("p", data=W.indptr.astype(np.int32))
-    group.create_dataset("i", data=W.indices.astype(np.int32))
-    group.create_dataset("x", data=np.asarray(W.data, np.float64))
+    _data(group, "p", W.indptr.astype(np.int32))
+    _data(group, "i", W.indices.astype(np.int32))
+    _data(group, "x", np.asarray(W.data, np.float64))
 
 
 def read_matrix(group) -> sp.spmatrix:
@@ -131,13 +147,13 @@ def write_problem(path, prob, info: dict, run=None, wall_names=()):
                                                       "beta")})
 
     def fill(f):
-        loc = f.create_group("fclib_local")
+        loc = _group(f, "fclib_local")
         _int(loc, "spacedim", 2)
-        write_matrix(loc.create_group("W"), prob.W)
-        vec = loc.create_group("vectors")
-        vec.create_dataset("q", data=np.asarray(prob.q, np.float64))
-        vec.create_dataset("mu", data=np.asarray(prob.mu, np.float64))
-        inf = loc.create_group("info")
+        write_matrix(_group(loc, "W"), prob.W)
+        vec = _group(loc, "vectors")
+        _data(vec, "q", np.asarray(prob.q, np.float64))
+        _data(vec, "mu", np.asarray(prob.mu, np.float64))
+        inf = _group(loc, "info")
         _string(inf, "title", TITLE)
         _string(inf, "description", DESCRIPTION.format(**values))
         _string(inf, "math_info", MATH_INFO)
@@ -148,16 +164,15 @@ def write_problem(path, prob, info: dict, run=None, wall_names=()):
                 inf.attrs.create(k, np.int32(v))
             else:
                 inf.attrs.create(k, np.float64(v))
-        sol = f.create_group("solution")
-        sol.create_dataset("u", data=np.asarray(prob.u, np.float64))
-        sol.create_dataset("r", data=np.asarray(prob.r, np.float64))
-        vib = f.create_group("vibro")
-        vib.create_dataset("a", data=np.asarray(prob.a, np.int32))
-        vib.create_dataset("b", data=np.asarray(prob.b, np.int32))
-        vib.create_dataset("status", data=np.asarray(prob.status, np.int32))
+        sol = _group(f, "solution")
+        _data(sol, "u", np.asarray(prob.u, np.float64))
+        _data(sol, "r", np.asarray(prob.r, np.float64))
+        vib = _group(f, "vibro")
+        _data(vib, "a", np.asarray(prob.a, np.int32))
+        _data(vib, "b", np.asarray(prob.b, np.int32))
+        _data(vib, "status", np.asarray(prob.status, np.int32))
         _int(vib, "n_grains", prob.n_grains)
-        vib.create_dataset("walls", data=np.array([w.encode("ascii") for w in wall_names],
-                                                  dtype="S16"))
+        _data(vib, "walls", np.array([w.encode("ascii") for w in wall_names], dtype="S16"))
     atomic_h5(path, fill)
 
 
