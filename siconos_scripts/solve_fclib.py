@@ -12,7 +12,8 @@ its three forms, q, mu, /solution/r and u) and handed to sn.FrictionContactProbl
 mu) as a dense W (the binding also takes scipy.sparse, but fc2d_driver accepts only dense or
 sparse-block storage).
 
-Solvers (fc2d_driver, from r = 0; NSGS from incore's r with --start incore): NSGS
+Solvers (fc2d_driver, from r = 0: in 4.4 it does not start from the r it is given, measured:
+the same answer to the last digit from incore's r as from zero): NSGS
 (SICONOS_FRICTION_2D_NSGS) to --tol (Siconos's error, normalised by max(‖r‖, ‖w‖, ‖q‖)); Lemke
 (SICONOS_FRICTION_2D_LEMKE, an LCP reformulation) for nc ≤ --lemke-max-contacts; enumeration
 (SICONOS_FRICTION_2D_ENUM, 2^(size) cases) for nc ≤ --enum-max-contacts.
@@ -114,12 +115,11 @@ def siconos_errors(prob, q, r):
     return out
 
 
-def solve(prob, W, q, nc, solver, tol, max_iter, r0=None):
+def solve(prob, W, q, nc, solver, tol, max_iter):
     opt = sn.SolverOptions(getattr(sn, SOLVERS[solver]))
     opt.dparam[sn.SICONOS_DPARAM_TOL] = tol
     opt.iparam[sn.SICONOS_IPARAM_MAX_ITER] = max_iter
-    r = np.zeros(2 * nc) if r0 is None else np.array(r0, dtype=np.float64)
-    u = np.zeros(2 * nc)
+    r, u = np.zeros(2 * nc), np.zeros(2 * nc)
     t0 = time.perf_counter()
     status = sn.fc2d_driver(prob, r, u, opt)
     res = {"time_s": time.perf_counter() - t0, "status": int(status),
@@ -137,11 +137,10 @@ def main(argv=None):
     ap.add_argument("files", nargs="+")
     ap.add_argument("--tol", type=float, default=1e-12)
     ap.add_argument("--max-iter", type=int, default=100000)
-    ap.add_argument("--solvers", default="nsgs,lemke,enum")
+    ap.add_argument("--solvers", default="nsgs,lemke,enum",
+                    help="comma-separated; empty: only Siconos's error of incore's answer")
     ap.add_argument("--lemke-max-contacts", type=int, default=400)
     ap.add_argument("--enum-max-contacts", type=int, default=8)
-    ap.add_argument("--start", choices=("zero", "incore"), default="zero",
-                    help="NSGS's initial r: zero, or incore's answer in the file")
     a = ap.parse_args(argv)
     solvers = [s for s in a.solvers.split(",") if s]
     unknown = set(solvers) - set(SOLVERS)
@@ -163,9 +162,7 @@ def main(argv=None):
             if limit[s] is not None and nc > limit[s]:
                 entry["solvers"][s] = {"skipped": f"nc = {nc} > {limit[s]} contacts"}
                 continue
-            r0 = r_in if (s == "nsgs" and a.start == "incore") else None
-            entry["solvers"][s] = solve(prob, W, q, nc, s, a.tol, a.max_iter, r0)
-            entry["solvers"][s]["start"] = "incore" if r0 is not None else "zero"
+            entry["solvers"][s] = solve(prob, W, q, nc, s, a.tol, a.max_iter)
         problems.append(entry)
         print(f"solved {path}", file=sys.stderr, flush=True)
     version = getattr(sn, "__version__", None)

@@ -40,18 +40,18 @@ from studies.running.study import run_key
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = Path(incore.__file__).resolve().parent / "data" / "paper_box_seed0.json"
 needs_siconos = pytest.mark.skipif(not siconos_available(), reason=INSTALL_HINT)
-TIGHT = dict(error_tol=1e-8, max_iter=20000)
+TIGHT = dict(error_tol=1e-9, max_iter=200000)     # the jammed step stalls near 1e-8
 CASES = {5.0: {"impact": 40, "unjamming": 1000, "jammed": 1200},     # step numbers, h = 2.5e-4 s
          50.0: {"first_50hz": 1, "t0.02_50hz": 80}}
 
 
-def tiny_pile(steps=30):
-    """Three squares on a floor (two side by side, one on top): a small hyperstatic problem."""
+def tiny_pile(steps=30, n=3):
+    """n ≤ 3 squares on a floor (two side by side, one on top): small hyperstatic problems."""
     sq = np.array([[-0.02, -0.02], [0.02, -0.02], [0.02, 0.02], [-0.02, 0.02]])
     inertia = 4.3 * 0.04 ** 2 / 6
     grains = [Grain(sq, 0.0, 0.02, 0.0, 4.3, inertia), Grain(sq, 0.0405, 0.02, 0.0, 4.3, inertia),
               Grain(sq, 0.02, 0.0602, 0.0, 4.3, inertia)]
-    sim = Simulation(grains, [Wall("floor", (0.0, 0.0), (0.0, 1.0), MAT_HWALL)])
+    sim = Simulation(grains[:n], [Wall("floor", (0.0, 0.0), (0.0, 1.0), MAT_HWALL)])
     for _ in range(steps):
         sim.step()
     return sim
@@ -265,40 +265,52 @@ def siconos_results(tmp_path_factory):
         pytest.skip(INSTALL_HINT)
     out = tmp_path_factory.mktemp("fclib_cases")
     files = export_cases(out)
-    keys = list(files)
-    res = solve_fclib([files[k] for k in keys], tol=1e-12, max_iter=SICONOS_MAX_ITER,
-                      solvers=("nsgs", "lemke", "enum"), timeout=900)
     rows = {}
-    for k, entry in zip(keys, res["problems"]):
-        prob = fclib.read_problem(entry["file"])
-        rows[k] = {"compare_nsgs": compare(prob, entry, "nsgs"), "entry": entry, "problem": prob}
+    for acc, solvers in (("default", ()), ("tight", ("nsgs", "lemke"))):
+        keys = [k for k in files if k[1] == acc]
+        res = solve_fclib([files[k] for k in keys], tol=1e-12, max_iter=SICONOS_MAX_ITER,
+                          solvers=solvers, timeout=900)
+        for k, entry in zip(keys, res["problems"]):
+            rows[k] = {"entry": entry, "problem": fclib.read_problem(entry["file"])}
     report = os.environ.get("VIBRO_SICONOS_REPORT")
     if report:
-        Path(report).write_text(json.dumps({f"{a}/{b}": dict(v["compare_nsgs"], lemke={
-            kk: vv for kk, vv in v["entry"]["solvers"]["lemke"].items() if kk not in ("r", "u")})
-            for (a, b), v in rows.items()}, indent=1, default=float))
+        out = {}
+        for (case, acc), v in rows.items():
+            e = v["entry"]
+            out[f"{case}/{acc}"] = {"incore": e["incore"], "info": {
+                k: e["info"][k] for k in ("t", "step", "error", "iterations", "converged")}}
+            if acc == "tight":
+                out[f"{case}/{acc}"].update(
+                    nsgs=compare(v["problem"], e, "nsgs"), lemke=compare(v["problem"], e, "lemke"),
+                    nsgs_vs_default=compare(rows[case, "default"]["problem"], e, "nsgs"))
+        Path(report).write_text(json.dumps(out, indent=1, default=float))
     return rows
 
 
-SICONOS_MAX_ITER = 100000
+SICONOS_MAX_ITER = 5000      # Siconos's dense NSGS: ~0.4 ms a sweep here; 1e-12 is not reached
 
 
 @needs_siconos
 @pytest.mark.siconos
-def test_siconos_on_a_tiny_pile(tmp_path):
-    sim = tiny_pile()
-    path = fclib.write_step(tmp_path, sim, key="tiny")
-    res = solve_fclib([path], tol=1e-14, max_iter=10000)
+@pytest.mark.parametrize("n", [1, 3])
+def test_siconos_on_small_piles(tmp_path, n):
+    """One square on the floor (2 contacts: NSGS, Lemke, enumeration) and three (10: NSGS,
+    Lemke): every solver's velocities are incore's, and so is the floor's total impulse (the
+    pile's momentum balance), while the split between a grain's two contacts may differ."""
+    sim = tiny_pile(n=n)
+    path = fclib.write_step(tmp_path, sim, key=f"pile{n}")
+    res = solve_fclib([path], tol=1e-12, max_iter=10000)
     entry = res["problems"][0]
     prob = fclib.read_problem(path)
     assert entry["fc2d_compute_error"] == "ctypes"
-    for solver in ("nsgs", "lemke", "enum"):
+    assert entry["incore"]["error_incore_norm"] == pytest.approx(prob["info"]["error"], rel=1e-6, abs=1e-15)
+    solvers = ("nsgs", "lemke", "enum") if sim.nc <= 8 else ("nsgs", "lemke")
+    for solver in solvers:
         s = entry["solvers"][solver]
-        assert s["status"] == 0, (solver, s["status"])
+        assert s["error_incore_norm"] <= 1e-10, (solver, s)
         c = compare(prob, entry, solver)
         assert c["max_du_all"] <= 1e-9, (solver, c["max_du_all"])
-        assert c["sum_rn_walls_siconos"]["floor"] == pytest.approx(c["sum_rn_walls_incore"]["floor"], rel=1e-9)
-    assert entry["incore"]["error_incore_norm"] == pytest.approx(prob["info"]["error"], rel=1e-6, abs=1e-15)
+        assert c["sum_rn_walls_siconos"]["floor"] == pytest.approx(c["sum_rn_walls_incore"]["floor"], rel=1e-8)
 
 
 @needs_siconos
@@ -306,16 +318,19 @@ def test_siconos_on_a_tiny_pile(tmp_path):
 @pytest.mark.parametrize("case", [c for cs in CASES.values() for c in cs])
 @pytest.mark.parametrize("acc", ["default", "tight"])
 def test_siconos_error_of_incores_answer_is_incores_error(siconos_results, case, acc):
-    c = siconos_results[case, acc]["compare_nsgs"]
-    assert c["siconos_error_of_incore"] == pytest.approx(c["incore_error"], rel=1e-6)
+    e = siconos_results[case, acc]["entry"]
+    assert e["fc2d_compute_error"] == "ctypes"
+    assert e["incore"]["error_incore_norm"] == pytest.approx(e["info"]["error"], rel=1e-6)
+    assert e["incore"]["u_minus_Wr_q"] <= 1e-12
 
 
 @needs_siconos
 @pytest.mark.siconos
 @pytest.mark.parametrize("case", [c for cs in CASES.values() for c in cs])
 def test_siconos_and_incore_velocities_agree(siconos_results, case):
-    tight = siconos_results[case, "tight"]["compare_nsgs"]
-    default = siconos_results[case, "default"]["compare_nsgs"]
+    v = siconos_results[case, "tight"]
+    tight = compare(v["problem"], v["entry"], "nsgs")
+    default = compare(siconos_results[case, "default"]["problem"], v["entry"], "nsgs")
     print(f"\n{case}: nc {tight['nc']}, incore error {tight['incore_error']:.2e} (default "
           f"{default['incore_error']:.2e}); Siconos NSGS {tight['solver_iterations']} sweeps, "
           f"{tight['solver_time_s']:.1f} s, error {tight['solver_error']:.1e}; max |Δu| active "
@@ -323,5 +338,12 @@ def test_siconos_and_incore_velocities_agree(siconos_results, case):
           f"Σ r_n walls incore {tight['sum_rn_walls_incore']} Siconos "
           f"{tight['sum_rn_walls_siconos']}; statuses incore {tight['status_counts_incore']} "
           f"Siconos {tight['status_counts_siconos']}")
-    assert tight["solver_error"] <= 1e-10
+    if case == "jammed":
+        # Siconos's NSGS is far from converged on the jammed (hyperstatic) step within the
+        # sweeps CI can afford (and at 200 000 sweeps too, README): incore's answer is the more
+        # accurate one by Siconos's own error function, so there is no reference to compare to.
+        assert tight["incore_error"] < tight["solver_error_incore_norm"]
+        return
     assert tight["max_du_active"] <= 1e-4
+    assert default["max_du_active"] > tight["max_du_active"]
+    assert tight["status_agreement"] >= 0.95

@@ -55,9 +55,9 @@ def siconos_available() -> bool:
 
 def solve_fclib(files, out_json=None, tol: float = 1e-12, max_iter: int = 100000,
                 solvers=("nsgs", "lemke", "enum"), lemke_max_contacts: int = 400,
-                enum_max_contacts: int = 8, start: str = "zero", timeout: float = 600.0) -> dict:
+                enum_max_contacts: int = 8, timeout: float = 600.0) -> dict:
     """Solve FCLIB files with Siconos (see the script's docstring); the script's JSON as a dict.
-    start: NSGS's initial r, "zero" or "incore" (the answer stored in the file).
+    solvers=(): only Siconos's error of the answer stored in each file.
 
     Raises SiconosError (one line) if Siconos is missing, the script fails or times out."""
     if not siconos_available():
@@ -70,7 +70,7 @@ def solve_fclib(files, out_json=None, tol: float = 1e-12, max_iter: int = 100000
     cmd = [siconos_python(), str(SCRIPT), str(out_json), *map(str, files), "--tol", repr(tol),
            "--max-iter", str(max_iter), "--solvers", ",".join(solvers),
            "--lemke-max-contacts", str(lemke_max_contacts),
-           "--enum-max-contacts", str(enum_max_contacts), "--start", start]
+           "--enum-max-contacts", str(enum_max_contacts)]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
                               env=dict(os.environ, OMP_NUM_THREADS="1"))
