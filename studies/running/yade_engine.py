@@ -77,6 +77,8 @@ def execute_yade(sample: dict, run: RunParams, out, sample_path=None, progress=N
     Raises YadeError if YADE is missing or the run fails, RunDirError for a bad folder."""
     out = Path(out)
     run.validate()
+    if run.fclib_every > 0:
+        raise ValueError("fclib_every needs the incore engine (YADE has no local problem)")
     if not yade_available():
         raise YadeError(INSTALL_HINT)
     record = yade_record(run, sample, sample_path, options)
