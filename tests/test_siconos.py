@@ -340,8 +340,8 @@ def test_siconos_and_incore_velocities_agree(siconos_results, case):
           f"Siconos {tight['status_counts_siconos']}")
     if case == "jammed":
         # Siconos's NSGS is far from converged on the jammed (hyperstatic) step within the
-        # sweeps CI can afford (and at 200 000 sweeps too, README): incore's answer is the more
-        # accurate one by Siconos's own error function, so there is no reference to compare to.
+        # sweeps CI can afford (1.2e-5 at 5000; 2.4e-10 needs 200 000, two minutes of CPU:
+        # README): here incore's answer is the more accurate one by Siconos's own measure.
         assert tight["incore_error"] < tight["solver_error_incore_norm"]
         return
     assert tight["max_du_active"] <= 1e-4
