@@ -238,6 +238,30 @@ def test_cli_fclib_flag(tmp_path):
     assert "incore" in bad.stderr and not (tmp_path / "y").exists()
     neg = vibro("run", "--fclib-every", "-1", "--out", str(tmp_path / "n"))
     assert neg.returncode == 2 and not (tmp_path / "n").exists()
+    from studies.running.yade_engine import execute_yade
+    with pytest.raises(ValueError, match="incore"):
+        execute_yade(load_sample(SAMPLE), RunParams(fclib_every=0.1), tmp_path / "y2")
+    assert not (tmp_path / "y2").exists()
+
+
+@needs_siconos
+@pytest.mark.siconos
+def test_check_run_on_a_run_directory(tmp_path):
+    out = tmp_path / "run"
+    execute(load_sample(SAMPLE), RunParams(duration=0.0005, fclib_every=0.01), out)
+    proc = subprocess.run([sys.executable, "-m", "studies.running.siconos_engine", str(out),
+                           "--max-iter", "200"], capture_output=True, text=True, cwd=REPO,
+                          env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert proc.returncode == 0, proc.stderr
+    assert len(proc.stdout.strip().splitlines()) == 1 and "NSGS" in proc.stdout
+    rows = json.loads((out / "fclib" / "siconos.json").read_text())["comparisons"]
+    assert len(rows) == 1 and set(rows[0]) == {"nsgs", "lemke"}
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    proc = subprocess.run([sys.executable, "-m", "studies.running.siconos_engine", str(empty)],
+                          capture_output=True, text=True, cwd=REPO,
+                          env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert proc.returncode == 2 and "--fclib-every" in proc.stderr
 
 
 # --------------------------------------------------------------------------- Siconos

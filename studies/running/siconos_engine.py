@@ -4,6 +4,8 @@
     siconos_available() -> bool
     solve_fclib(files, out_json=None, tol=1e-12, max_iter=100000, solvers=..., timeout=...) -> dict
     compare(problem, entry, solver="nsgs") -> dict
+    check_run(run_dir, ...) -> list of comparisons, also RUN_DIR/fclib/siconos.json
+    python -m studies.running.siconos_engine [RUN_DIR]
 
 This module imports neither Siconos nor anything that needs it (Siconos lives in Debian's
 python3, not in the venv): a machine without it can import it and is told how to install it.
@@ -136,7 +138,56 @@ def compare(problem: dict, entry: dict, solver: str = "nsgs") -> dict:
     }
 
 
-if __name__ == "__main__":   # python -m studies.running.siconos_engine: is Siconos usable here?
+def check_run(run_dir, **solve_options) -> list[dict]:
+    """Siconos's NSGS (and Lemke) on every FCLIB file of a run directory, compared with incore's
+    answers; also written to RUN_DIR/fclib/siconos.json (the script's JSON beside it)."""
+    from incore.experiment.fclib import read_problem
+    from incore.experiment.rundir import write_json
+    folder = Path(run_dir) / "fclib"
+    files = sorted(folder.glob("step_*.hdf5"))
+    if not files:
+        raise SiconosError(f"no FCLIB files in {folder} (run with --fclib-every S)")
+    solve_options.setdefault("solvers", ("nsgs", "lemke"))
+    res = solve_fclib(files, out_json=folder / "siconos_raw.json", **solve_options)
+    rows = []
+    for entry in res["problems"]:
+        prob = read_problem(entry["file"])
+        rows.append({s: compare(prob, entry, s) for s, v in entry["solvers"].items()
+                     if "skipped" not in v})
+    write_json(folder / "siconos.json", {"siconos": res.get("siconos"), "comparisons": rows})
+    return rows
+
+
+def main(argv=None) -> int:
+    """python -m studies.running.siconos_engine [RUN_DIR [--max-iter N]]: is Siconos usable
+    here; with RUN_DIR, check_run on it and one line per file."""
+    import argparse
     import sys
-    print("siconos available" if siconos_available() else MISSING)
-    sys.exit(0 if siconos_available() else 2)
+    ap = argparse.ArgumentParser(prog="python -m studies.running.siconos_engine",
+                                 description=main.__doc__)
+    ap.add_argument("run_dir", nargs="?")
+    ap.add_argument("--max-iter", type=int, default=20000)
+    ap.add_argument("--tol", type=float, default=1e-12)
+    a = ap.parse_args(argv)
+    if not siconos_available():
+        print(MISSING, file=sys.stderr)
+        return 2
+    if not a.run_dir:
+        print("siconos available")
+        return 0
+    try:
+        rows = check_run(a.run_dir, tol=a.tol, max_iter=a.max_iter)
+    except SiconosError as e:
+        print(f"siconos: error: {e}", file=sys.stderr)
+        return 2
+    for row in rows:
+        c = row["nsgs"]
+        print(f"t {c['t']:.4f} s  nc {c['nc']}  incore error {c['incore_error']:.2e} "
+              f"(Siconos: {c['siconos_error_of_incore']:.2e})  NSGS {c['solver_iterations']} "
+              f"sweeps {c['solver_error']:.1e}  max|du| active {c['max_du_active']:.2e} m/s  "
+              f"statuses agree {100 * c['status_agreement']:.1f} %")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
