@@ -7,7 +7,7 @@ install command as the reason, when Debian's python3 has no Siconos (CI installs
 problems exported once per session from the packaged seed-0 packing: at 5 Hz an impact (t =
 0.01 s, wall D falling in at 0.7 m/s), an unjamming (t = 0.25 s) and a jammed step (t = 0.30 s),
 and at 50 Hz the first step and t = 0.02 s, each solved twice by incore from the same state: at
-the default accuracy (Quad 1.666e-4, min_iter 50) and tightly (error_tol 1e-8, max_iter 20000).
+the default accuracy (Quad 1.666e-4 from sweep 200, error_tol 1e-4) and tightly (error_tol 1e-8, max_iter 20000).
 With VIBRO_SICONOS_REPORT=FILE.json the comparison is also written there.
 """
 from __future__ import annotations
@@ -345,7 +345,11 @@ def test_siconos_error_of_incores_answer_is_incores_error(siconos_results, case,
     e = siconos_results[case, acc]["entry"]
     assert e["fc2d_compute_error"] == "ctypes"
     assert e["incore"]["error_incore_norm"] == pytest.approx(e["info"]["error"], rel=1e-6)
-    assert e["incore"]["u_minus_Wr_q"] <= 1e-12
+    # u is read from the body velocities, which carry Σ M⁻¹ Hᵀ Δr summed over every sweep: after
+    # the tight solves' thousands of sweeps their round-off drift reaches ~3e-11 m/s (impact
+    # velocities ~1 m/s); a few hundred sweeps stay below 1e-12
+    bound = 1e-10 if acc == "tight" else 1e-12
+    assert e["incore"]["u_minus_Wr_q"] <= bound
 
 
 @needs_siconos
