@@ -159,13 +159,15 @@ def build_parser() -> Parser:
     pe = sub.add_parser("export", help="write a run's snapshots for ParaView",
                         description="Write RUN_DIR's snapshots as a ParaView time series: run.pvd "
                         "(grains, contacts and walls per time step) and grains.pvd, contacts.pvd, "
-                        "walls.pvd, over one .vtu file per part and snapshot. A previous export in "
-                        "the output folder is replaced whole.")
+                        "walls.pvd, over one .vtu file per part and snapshot (binary: zlib-compressed "
+                        "appended data). A previous export in the output folder is replaced whole.")
     pe.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (with snapshots.npz)")
     pe.add_argument("--vtk", action="store_true", help="VTK XML files for ParaView (the only format)")
     pe.add_argument("--every", metavar="N", type=positive_count, default=1,
                     help="every N-th snapshot from the first (1: all)")
     pe.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/vtk)")
+    pe.add_argument("--ascii", action="store_true",
+                    help="values as text in the XML (about 3 times larger; for diffing)")
 
     pa = sub.add_parser("animate", help="an animation of a run (GIF, or MP4 with ffmpeg)",
                         description="One frame per snapshot: the grains coloured by a field, force "
@@ -378,7 +380,7 @@ def cmd_export(args):
     from .views.vtkexport import export_vtk
     if not args.vtk:
         raise UsageError("choose an output format: --vtk")
-    pvd = export_vtk(args.run_dir, args.out, every=args.every)
+    pvd = export_vtk(args.run_dir, args.out, every=args.every, ascii=args.ascii)
     print(f"wrote {pvd} (open it in ParaView)")
 
 

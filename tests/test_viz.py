@@ -6,6 +6,7 @@ checks the reading and drawing against values known by construction.
 """
 import json
 import xml.etree.ElementTree as ET
+import zlib
 
 import meshio
 import numpy as np
@@ -13,6 +14,8 @@ import pytest
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure
 from PIL import Image
+
+from bigrun import tile_run
 
 from incore.experiment.params import RunParams
 from incore.mechanics.geometry import PAPER_DIAMETERS, centred, irregular_polygon, size_mix_counts
@@ -175,6 +178,12 @@ def test_damaged_run_dirs(tmp_path, damage, message):
 
 
 # --------------------------------------------------------------------------- ParaView series
+def vtu_xml(path):
+    """The XML of a .vtu (ascii, or binary up to its raw appended block)."""
+    head = path.read_bytes().split(b'<AppendedData encoding="raw">', 1)[0]
+    return ET.fromstring(head if head.rstrip().endswith(b"</VTKFile>") else head + b"</VTKFile>")
+
+
 def _read_vtu(path):
     """meshio splits polygons into blocks by vertex count: cell data joined back in order."""
     m = meshio.read(path)
@@ -183,9 +192,12 @@ def _read_vtu(path):
     return m, n, {k: v[:, 0] if v.ndim == 2 and v.shape[1] == 1 else v for k, v in cd.items()}
 
 
-def test_vtk_series_reads_back(run, frames, tmp_path):
+@pytest.mark.parametrize("ascii", [False, True])
+def test_vtk_series_reads_back(run, frames, tmp_path, ascii):
     out = tmp_path / "vtk"
-    pvd = vtkexport.export_vtk(run, out, every=1)
+    pvd = vtkexport.export_vtk(run, out, every=1, ascii=ascii)
+    head = (out / "grains_00010.vtu").read_bytes()[:300]
+    assert (b'compressor="vtkZLibDataCompressor"' in head) != ascii
     assert pvd == out / "run.pvd"
     for part in vtkexport.PARTS:      # each part's collection: every snapshot with its time
         ds = ET.parse(out / f"{part}.pvd").getroot().find("Collection").findall("DataSet")
@@ -206,7 +218,7 @@ def test_vtk_series_reads_back(run, frames, tmp_path):
                                    rtol=0, atol=0)
         c = frames.contacts(i)
         if i == 0:   # no contacts before the first step; meshio cannot read an empty grid
-            piece = ET.parse(out / "contacts_00000.vtu").getroot().find("UnstructuredGrid/Piece")
+            piece = vtu_xml(out / "contacts_00000.vtu").find("UnstructuredGrid/Piece")
             assert len(c["fn"]) == 0 and piece.get("NumberOfCells") == "0"
         else:
             m, n, cd = _read_vtu(out / f"contacts_{i:05d}.vtu")
@@ -249,15 +261,115 @@ def test_vtk_default_folder_and_refusals(run, tmp_path, monkeypatch):
     # a failure half-way leaves neither a series nor a temporary folder
     calls = []
 
-    def failing(frames, i):
+    def failing(frames, i, **kw):
         calls.append(i)
         if len(calls) > 3:
             raise RuntimeError("disk full")
-        return vtkexport.walls_vtu(frames, i)
+        return vtkexport.walls_vtu(frames, i, **kw)
     monkeypatch.setattr(vtkexport, "contacts_vtu", failing)
     with pytest.raises(RuntimeError):
         vtkexport.export_vtk(run, tmp_path / "half")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["busy"]
+
+
+def decode_appended(path):
+    """Every DataArray of a binary .vtu decoded by hand from VTK's definition of appended raw
+    zlib data (header_type UInt64): per array [#blocks, block size, size of the partial last
+    block or 0, compressed size of each block], then the blocks. meshio ignores the second and
+    third numbers, VTK does not: they are checked here. Returns (name -> array, block counts)."""
+    raw = path.read_bytes()
+    head, rest = raw.split(b'<AppendedData encoding="raw">\n_', 1)
+    assert rest.endswith(b"\n</AppendedData>\n</VTKFile>\n")
+    block = rest[: -len(b"\n</AppendedData>\n</VTKFile>\n")]
+    root = ET.fromstring(head + b"</VTKFile>")
+    assert root.get("header_type") == "UInt64" and root.get("byte_order") == "LittleEndian"
+    assert root.get("compressor") == "vtkZLibDataCompressor"
+    types = {"Float64": "<f8", "Int32": "<i4", "Int64": "<i8", "UInt8": "u1"}
+    out, nblocks, pos = {}, {}, 0
+    for da in root.iter("DataArray"):
+        assert da.get("format") == "appended" and int(da.get("offset")) == pos
+        n, size, last = np.frombuffer(block, "<u8", 3, pos)
+        sizes = np.frombuffer(block, "<u8", int(n), pos + 24)
+        pos += 24 + 8 * int(n)
+        parts = []
+        for k, c in enumerate(sizes):
+            parts.append(zlib.decompress(block[pos: pos + int(c)]))
+            pos += int(c)
+            full = k < n - 1 or last == 0
+            assert len(parts[-1]) == (size if full else last)
+        assert size == 32768
+        a = np.frombuffer(b"".join(parts), types[da.get("type")])
+        ncomp = int(da.get("NumberOfComponents", "1"))
+        out[da.get("Name")] = a.reshape(-1, ncomp) if ncomp > 1 else a
+        nblocks[da.get("Name")] = int(n)
+    assert pos == len(block)
+    return out, nblocks
+
+
+def test_vtk_binary_format_by_hand(run, tmp_path):
+    """On 1,520 grains (the run tiled 4 × 4), so that arrays span several blocks."""
+    big = tile_run(run, tmp_path / "big", 4, 4)
+    f = load_frames(big)
+    vtkexport.export_vtk(big, tmp_path / "vtk", every=15)
+    i = 15
+    g, nb = decode_appended(tmp_path / "vtk" / f"grains_{i:05d}.vtu")
+    assert f.n_grains == 1520 and nb["Points"] >= 5 and len(g["Points"]) * 24 % 32768 != 0
+    np.testing.assert_array_equal(g["Points"][:, :2], np.concatenate(world_polygons(f, i)))
+    np.testing.assert_array_equal(g["Points"][:, 2], 0.0)
+    np.testing.assert_array_equal(g["velocity"][:, :2], f.v[i, :, :2])
+    np.testing.assert_array_equal(g["rotation"], f.q[i, :, 2] - f.q0[:, 2])
+    np.testing.assert_array_equal(g["offsets"], np.cumsum([len(p) for p in f.polygons]))
+    np.testing.assert_array_equal(g["types"], vtkexport.VTK_POLYGON)
+    c, nb = decode_appended(tmp_path / "vtk" / f"contacts_{i:05d}.vtu")
+    cc = f.contacts(i)
+    assert nb["fn"] >= 2
+    for k in ("fn", "ft", "a", "b", "status"):
+        np.testing.assert_array_equal(c[k], cc[k])
+    m = meshio.read(tmp_path / "vtk" / f"contacts_{i:05d}.vtu")    # the same, read by meshio
+    np.testing.assert_array_equal(m.points, c["Points"])
+    np.testing.assert_array_equal(m.cell_data["force"][0], c["force"])
+    e, nb = decode_appended(tmp_path / "vtk" / "contacts_00000.vtu")   # no contacts: 0 blocks
+    assert len(e["fn"]) == 0 and nb["fn"] == 0
+
+
+def test_vtk_binary_is_a_third_of_ascii(run, tmp_path):
+    sizes = {}
+    for ascii in (False, True):
+        out = vtkexport.export_vtk(run, tmp_path / f"vtk{ascii}", ascii=ascii).parent
+        sizes[ascii] = sum(p.stat().st_size for p in out.iterdir())
+    assert sizes[False] <= sizes[True] / 3, sizes
+
+
+def test_vtk_files_read_by_vtk(run, frames, tmp_path):
+    """ParaView's own reader, when the 140 MB vtk wheel is installed (not a test dependency:
+    the format is checked above by hand and by meshio)."""
+    vtk = pytest.importorskip("vtk")
+    from vtk.util.numpy_support import vtk_to_numpy
+    vtkexport.export_vtk(run, tmp_path / "vtk", every=10)
+    for i in (0, 10, 30):
+        for part in vtkexport.PARTS:
+            r = vtk.vtkXMLUnstructuredGridReader()
+            r.SetFileName(str(tmp_path / "vtk" / f"{part}_{i:05d}.vtu"))
+            r.Update()
+            assert r.GetErrorCode() == 0
+            g = r.GetOutput()
+            cd = {g.GetCellData().GetArrayName(k): vtk_to_numpy(g.GetCellData().GetArray(k))
+                  for k in range(g.GetCellData().GetNumberOfArrays())}
+            if part == "grains":
+                assert g.GetNumberOfCells() == frames.n_grains
+                np.testing.assert_array_equal(vtk_to_numpy(g.GetPoints().GetData())[:, :2],
+                                              np.concatenate(world_polygons(frames, i)))
+                np.testing.assert_array_equal(cd["angular_velocity"], frames.v[i, :, 2])
+                ids = g.GetCell(7).GetPointIds()
+                assert ids.GetNumberOfIds() == len(frames.polygons[7])
+            elif part == "contacts":
+                c = frames.contacts(i)
+                assert g.GetNumberOfCells() == len(c["fn"])
+                if len(c["fn"]):
+                    np.testing.assert_array_equal(cd["fn"], c["fn"])
+                    np.testing.assert_array_equal(cd["status"], c["status"])
+            else:
+                assert g.GetNumberOfCells() == 4
 
 
 # --------------------------------------------------------------------------- pictures
