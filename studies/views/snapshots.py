@@ -114,24 +114,37 @@ def circumscribed_diameter(verts: np.ndarray) -> float:
     incore.geometry puts a grain's vertices on a circle of the class diameter with every angular
     gap below π, so that circle is the smallest enclosing one. Twice the largest vertex radius
     about the centroid is not: the centroid is off the circle's centre (up to ~15 % too large)."""
-    p = np.asarray(verts, float)
-    best = np.inf
-    cands = []
-    for i, j in combinations(range(len(p)), 2):
-        cands.append((0.5 * (p[i] + p[j]), 0.5 * np.linalg.norm(p[i] - p[j])))
-    for i, j, k in combinations(range(len(p)), 3):
-        a, b, c = p[i], p[j], p[k]
-        d = 2.0 * (a[0] * (b[1] - c[1]) + b[0] * (c[1] - a[1]) + c[0] * (a[1] - b[1]))
-        if abs(d) < 1e-300:
-            continue
-        sa, sb, sc = a @ a, b @ b, c @ c
-        o = np.array([sa * (b[1] - c[1]) + sb * (c[1] - a[1]) + sc * (a[1] - b[1]),
-                      sa * (c[0] - b[0]) + sb * (a[0] - c[0]) + sc * (b[0] - a[0])]) / d
-        cands.append((o, np.linalg.norm(a - o)))
-    for o, r in cands:
-        if r < best and np.all(np.linalg.norm(p - o, axis=1) <= r * (1 + 1e-9) + 1e-15):
-            best = r
-    return float(2.0 * best)
+    return float(circumscribed_diameters([verts])[0])
+
+
+def circumscribed_diameters(polygons) -> np.ndarray:
+    """circumscribed_diameter of every polygon, (N,) [m]: the polygons of one vertex count at
+    once, as arrays (9,500 grains in 0.1 s rather than 13 s one by one)."""
+    polys = [np.asarray(p, float) for p in polygons]
+    out = np.empty(len(polys))
+    counts = np.array([len(p) for p in polys])
+    for k in np.unique(counts):
+        sel = np.flatnonzero(counts == k)
+        p = np.stack([polys[j] for j in sel])                         # (G, k, 2)
+        i, j = np.array(list(combinations(range(k), 2))).T
+        centres = [0.5 * (p[:, i] + p[:, j])]
+        radii = [0.5 * np.sqrt(((p[:, i] - p[:, j]) ** 2).sum(-1))]
+        if k >= 3:
+            ia, ib, ic = np.array(list(combinations(range(k), 3))).T
+            (ax, ay), (bx, by), (cx, cy) = (np.moveaxis(p[:, m], -1, 0) for m in (ia, ib, ic))
+            d = 2.0 * (ax * (by - cy) + bx * (cy - ay) + cx * (ay - by))
+            ok = np.abs(d) >= 1e-300
+            d = np.where(ok, d, 1.0)
+            sa, sb, sc = ax * ax + ay * ay, bx * bx + by * by, cx * cx + cy * cy
+            o = np.stack([sa * (by - cy) + sb * (cy - ay) + sc * (ay - by),
+                          sa * (cx - bx) + sb * (ax - cx) + sc * (bx - ax)], axis=-1) / d[..., None]
+            centres.append(o)
+            radii.append(np.where(ok, np.sqrt(((p[:, ia] - o) ** 2).sum(-1)), np.inf))
+        o, r = np.concatenate(centres, axis=1), np.concatenate(radii, axis=1)   # (G, C, .)
+        dist = np.sqrt(((p[:, None, :, :] - o[:, :, None, :]) ** 2).sum(-1))    # (G, C, k)
+        inside = np.all(dist <= (r * (1 + 1e-9) + 1e-15)[..., None], axis=-1)
+        out[sel] = 2.0 * np.where(inside, r, np.inf).min(axis=1)
+    return out
 
 
 def size_classes(diameter: np.ndarray, classes=DIAMETERS) -> np.ndarray:
@@ -206,7 +219,7 @@ def load_frames(run_dir) -> Frames:
         _fail(f"{npz}: contact status must be 0 (open), 1 (stick) or 2 (slide)")
     if np.any(np.diff(t) <= 0):
         _fail(f"{npz}: snapshot times must increase")
-    diam = np.array([circumscribed_diameter(p) for p in polys])
+    diam = circumscribed_diameters(polys)
     contacts = {k: arr[k] for k in CONTACT_KEYS}
     return Frames(run_dir=run_dir, t=t.astype(float), q=q.astype(float), v=v.astype(float),
                   wall_x=wall_x.astype(float), polygons=polys, q0=q0, diameter=diam,
@@ -230,14 +243,35 @@ def check_time(frames: Frames, t: float) -> int:
     return nearest(frames, t)
 
 
-def world_polygons(frames: Frames, i: int) -> list:
-    """Grain outlines at snapshot i in the world frame: N arrays (k, 2) [m], CCW.
+def world_vertices(frames: Frames, i: int) -> np.ndarray:
+    """Every grain's vertices at snapshot i in the world frame, concatenated in grain order:
+    (sum of the vertex counts, 2) [m]; grain g's are rows vertex_offsets(frames)[g:g + 2].
     x_world = q[:2] + R(θ) x_body, i.e. q[:2] + vb @ [[c, s], [−s, c]]."""
-    out = []
-    for vb, (x, y, th) in zip(frames.polygons, frames.q[i]):
-        c, s = np.cos(th), np.sin(th)
-        out.append(np.array([x, y]) + vb @ np.array([[c, s], [-s, c]]))
-    return out
+    body, owner, _ = _body_vertices(frames)
+    x, y, th = frames.q[i, owner].T
+    c, s = np.cos(th), np.sin(th)
+    return np.column_stack([x + body[:, 0] * c - body[:, 1] * s,
+                            y + body[:, 0] * s + body[:, 1] * c])
+
+
+def vertex_offsets(frames: Frames) -> np.ndarray:
+    """(N + 1,) start of each grain's vertices in world_vertices, and their total last."""
+    return _body_vertices(frames)[2]
+
+
+def _body_vertices(frames: Frames):
+    cache = frames.__dict__.setdefault("_body_cache", {})   # Frames is frozen: its own dict
+    if not cache:
+        counts = np.array([len(p) for p in frames.polygons])
+        cache["v"] = (np.concatenate(frames.polygons), np.repeat(np.arange(len(counts)), counts),
+                      np.concatenate([[0], np.cumsum(counts)]))
+    return cache["v"]
+
+
+def world_polygons(frames: Frames, i: int) -> list:
+    """Grain outlines at snapshot i in the world frame: N arrays (k, 2) [m], CCW (the rows of
+    world_vertices, grain by grain)."""
+    return np.split(world_vertices(frames, i), vertex_offsets(frames)[1:-1])
 
 
 def displacement(frames: Frames, i: int) -> np.ndarray:
