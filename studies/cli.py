@@ -169,13 +169,13 @@ def build_parser() -> Parser:
     pe.add_argument("--ascii", action="store_true",
                     help="values as text in the XML (about 3 times larger; for diffing)")
 
-    pa = sub.add_parser("animate", help="an animation of a run (GIF, or MP4 with ffmpeg)",
+    pa = sub.add_parser("animate", help="an animation of a run (GIF or MP4)",
                         description="One frame per snapshot: the grains coloured by a field, force "
                         "chains of width ∝ normal force, wall D where it is; beside it f(t), f_g(t) "
                         "and x(t) with a cursor. Colour and force scales are fixed over the frames (speed on a "
                         "log scale of 3 decades).")
     pa.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (with snapshots.npz)")
-    pa.add_argument("--out", metavar="FILE", help="FILE.gif or FILE.mp4 (needs ffmpeg); "
+    pa.add_argument("--out", metavar="FILE", help="FILE.gif or FILE.mp4 (H.264); "
                     "default RUN_DIR/animation.gif")
     pa.add_argument("--field", metavar="F", type=field_name, default="speed",
                     help=f"grain colour: {fields} (speed)")

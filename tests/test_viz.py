@@ -411,6 +411,72 @@ def test_animation_gif(run, tmp_path, frames):
     assert [p.name for p in tmp_path.iterdir()] == ["a.gif"]
 
 
+def test_animation_mp4_decodes(run, tmp_path, frames):
+    """MP4 through the ffmpeg of the imageio-ffmpeg wheel (a dependency: never skipped), read
+    back by the same ffmpeg: frame count, size, rate, and each frame the picture of its
+    snapshot (nearer to it than to the next one's)."""
+    import imageio_ffmpeg
+    out = pictures.animate(run, tmp_path / "a.mp4", field="speed", every=3, fps=5)
+    assert [p.name for p in tmp_path.iterdir()] == ["a.mp4"]
+    assert out.read_bytes()[4:8] == b"ftyp"
+    reader = imageio_ffmpeg.read_frames(str(out))
+    meta = next(reader)
+    assert meta["codec"] == "h264" and meta["size"] == (1000, 440) and meta["fps"] == 5.0
+    got = [np.frombuffer(b, np.uint8).reshape(440, 1000, 3).astype(int) for b in reader]
+    idx = list(range(0, len(frames), 3))
+    assert len(got) == len(idx) == 11
+    movie = pictures.MovieFigure(frames, snapshots.load_series(run), idx, field="speed")
+    ref = [movie.render_full(i)[:, :, :3].astype(int) for i in idx]
+    for k in (1, 5, 9):
+        same, other = np.abs(got[k] - ref[k]).mean(), np.abs(got[k] - ref[k + 1]).mean()
+        assert same < 4 and same < 0.5 * other, (k, same, other)
+
+
+def test_movie_frame_is_the_full_drawing(frames, run):
+    """A frame drawn over the kept background is the figure drawn anew (but for the few
+    pixels where the cursors cross the spines of their panels, drawn before them)."""
+    movie = pictures.MovieFigure(frames, snapshots.load_series(run), range(0, 31, 5),
+                                 field="rotation")
+    for i in (10, 25, 10):
+        fast = movie.render(i).copy()
+        full = movie.render_full(i).copy()
+        assert fast.shape == (440, 1000, 4)
+        assert (np.abs(fast.astype(int) - full).max(axis=-1) > 0).sum() <= 50
+    assert np.abs(movie.render(25).astype(int) - movie.render(0)).max(axis=-1).astype(bool).sum() > 1000
+
+
+def test_packing_artists_follow_the_snapshots(frames):
+    """The artists made once and moved: the grains' paths and the chains are the snapshot's,
+    the chain buffer grows when a snapshot has more chains, the unused part draws nothing."""
+    ax = Figure().add_subplot()
+    art = pictures.PackingArtists(ax, frames, [0, 5, 30], color_by="speed", force_scale=1e3,
+                                  clim=(0.01, 10.0))
+    for i in (5, 30, 0, 12):
+        art.update(i)
+        paths = art.grains.get_paths()
+        assert len(paths) == frames.n_grains
+        for p, w in zip(paths[::10], world_polygons(frames, i)[::10]):
+            np.testing.assert_array_equal(p.vertices[:-1], w)
+            assert p.codes[-1] == p.CLOSEPOLY
+        seg, fn = pictures.chains(frames, i)
+        drawn = np.array([p.vertices for p in art.forces.get_paths()])
+        assert len(drawn) >= len(fn) and np.isnan(drawn[len(fn):]).all()
+        np.testing.assert_array_equal(drawn[: len(fn)], seg)
+        np.testing.assert_allclose(art.forces.get_linewidths()[: len(fn)],
+                                   pictures.MAX_WIDTH * fn / 1e3)
+        np.testing.assert_array_equal(art.grains.get_array(), pictures.grain_values(frames, i, "speed"))
+    assert len(art.forces.get_paths()) == max(len(pictures.chains(frames, i)[1]) for i in (5, 30, 0, 12))
+
+
+def test_animation_of_a_big_packing(run, tmp_path):
+    """1,520 grains (the run tiled 4 × 4): the grains' paths are in one buffer whatever their
+    number, the frames the right size."""
+    big = tile_run(run, tmp_path / "big", 4, 4)
+    out = pictures.animate(big, tmp_path / "big.gif", every=10)
+    im = Image.open(out)
+    assert im.n_frames == 4 and im.size == (1000, 440)
+
+
 def test_mp4_without_ffmpeg_writes_nothing(run, tmp_path, monkeypatch):
     monkeypatch.setattr(pictures, "ffmpeg_available", lambda: False)
     with pytest.raises(OutputError, match="ffmpeg"):
