@@ -489,6 +489,11 @@ def test_cli_export_and_show(run, tmp_path, capsys):
     assert main(["export", str(run), "--vtk", "--every", "10", "--out", str(tmp_path / "v")]) == 0
     assert "run.pvd" in capsys.readouterr().out
     assert len(list((tmp_path / "v").glob("grains_*.vtu"))) == 4
+    assert b"AppendedData" in (tmp_path / "v" / "grains_00010.vtu").read_bytes()
+    assert main(["export", str(run), "--vtk", "--ascii", "--every", "10", "--out",
+                 str(tmp_path / "a")]) == 0
+    text = (tmp_path / "a" / "grains_00010.vtu").read_text()
+    assert 'format="ascii"' in text and "AppendedData" not in text
     assert main(["show", str(run), "--t", "0.3", "--field", "rotation", "--out",
                  str(tmp_path / "s.png")]) == 0
     assert Image.open(tmp_path / "s.png").size == (960, 630)
