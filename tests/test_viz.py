@@ -468,6 +468,17 @@ def test_packing_artists_follow_the_snapshots(frames):
     assert len(art.forces.get_paths()) == max(len(pictures.chains(frames, i)[1]) for i in (5, 30, 0, 12))
 
 
+def test_small_grains_lose_their_outlines(frames):
+    """Grains a few pixels wide (a big packing in a movie frame) drawn without their dark
+    outline, which would hide the colours; at the still's size they keep it."""
+    big = pictures.PackingArtists(Figure(figsize=(6.4, 4.2), dpi=150).add_subplot(), frames, [0],
+                                  color_by=None, forces=False)
+    tiny = pictures.PackingArtists(Figure(figsize=(1.0, 0.8), dpi=100).add_subplot(), frames, [0],
+                                   color_by=None, forces=False)
+    assert big.grain_pixels() > 30 and tiny.grain_pixels() < pictures.MIN_EDGE_PX
+    assert big.grains.get_edgecolor()[0][3] == 1.0 and len(tiny.grains.get_edgecolor()) == 0
+
+
 def test_animation_of_a_big_packing(run, tmp_path):
     """1,520 grains (the run tiled 4 × 4): the grains' paths are in one buffer whatever their
     number, the frames the right size."""

@@ -34,6 +34,7 @@ WALL_COLOUR = "#555555"
 FORCE_COLOUR = "#d62728"
 SPEED_DECADES = 3      # speeds span decades between an impact and a packing at rest
 MAX_WIDTH = 4.0        # pt, line width of a chain carrying force_scale
+MIN_EDGE_PX = 12       # grains drawn smaller than this (median diameter, px) lose their outline
 STILL_SIZE = (6.4, 4.2)   # in, at 150 dpi: 960 × 630 px
 MOVIE_SIZE = (10.0, 4.4)  # in, at 100 dpi: 1000 × 440 px (even, as H.264 wants)
 
@@ -156,6 +157,18 @@ class PackingArtists:
         ax.set_aspect("equal")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
+        if self.grain_pixels() < MIN_EDGE_PX:    # outlines would hide the grains' colours
+            self.grains.set_edgecolor("none")
+
+    def grain_pixels(self) -> float:
+        """The median grain diameter in pixels of the figure, as the axes are laid out now."""
+        ax = self.ax
+        x0, x1 = ax.get_xlim()
+        y0, y1 = ax.get_ylim()
+        box = ax.get_position()
+        px_per_m = min(ax.figure.bbox.width * box.width / (x1 - x0),
+                       ax.figure.bbox.height * box.height / (y1 - y0))   # aspect equal
+        return float(np.median(self.frames.diameter) * px_per_m)
 
     def _grow(self, size):
         self._seg = np.full((size, 2, 2), np.nan)
