@@ -106,13 +106,15 @@ class PackingArtists:
     width 0), grown when a snapshot has more. The axis limits hold the walls of every snapshot
     of `indices`, so that they stay put over an animation.
 
-    Arguments as draw_packing's; clim and (with forces) force_scale are required when
-    color_by is not None."""
+    Arguments as draw_packing's, with no defaults computed from one snapshot: clim is required
+    when color_by is not None, force_scale when forces is true."""
 
     def __init__(self, ax, frames, indices, color_by="speed", forces=True, force_scale=None,
                  clim=None, walls=True):
         if color_by is not None and color_by not in FIELDS:
             raise OutputError(f"unknown field {color_by!r} (choose {', '.join(FIELDS)} or none)")
+        if color_by is not None and clim is None:
+            raise OutputError(f"colouring by {color_by} needs clim, the (vmin, vmax) of the scale")
         self.ax, self.frames, self.color_by, self.scale = ax, frames, color_by, force_scale
         off = vertex_offsets(frames)
         n = frames.n_grains
