@@ -171,21 +171,23 @@ def build_parser() -> Parser:
     pe = sub.add_parser("export", help="write a run's snapshots for ParaView",
                         description="Write RUN_DIR's snapshots as a ParaView time series: run.pvd "
                         "(grains, contacts and walls per time step) and grains.pvd, contacts.pvd, "
-                        "walls.pvd, over one .vtu file per part and snapshot. A previous export in "
-                        "the output folder is replaced whole.")
+                        "walls.pvd, over one .vtu file per part and snapshot (binary: zlib-compressed "
+                        "appended data). A previous export in the output folder is replaced whole.")
     pe.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (with snapshots.npz)")
     pe.add_argument("--vtk", action="store_true", help="VTK XML files for ParaView (the only format)")
     pe.add_argument("--every", metavar="N", type=positive_count, default=1,
                     help="every N-th snapshot from the first (1: all)")
     pe.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/vtk)")
+    pe.add_argument("--ascii", action="store_true",
+                    help="values as text in the XML (about 3 times larger; for diffing)")
 
-    pa = sub.add_parser("animate", help="an animation of a run (GIF, or MP4 with ffmpeg)",
+    pa = sub.add_parser("animate", help="an animation of a run (GIF or MP4)",
                         description="One frame per snapshot: the grains coloured by a field, force "
                         "chains of width ∝ normal force, wall D where it is; beside it f(t), f_g(t) "
                         "and x(t) with a cursor. Colour and force scales are fixed over the frames (speed on a "
                         "log scale of 3 decades).")
     pa.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (with snapshots.npz)")
-    pa.add_argument("--out", metavar="FILE", help="FILE.gif or FILE.mp4 (needs ffmpeg); "
+    pa.add_argument("--out", metavar="FILE", help="FILE.gif or FILE.mp4 (H.264); "
                     "default RUN_DIR/animation.gif")
     pa.add_argument("--field", metavar="F", type=field_name, default="speed",
                     help=f"grain colour: {fields} (speed)")
@@ -392,7 +394,7 @@ def cmd_export(args):
     from .views.vtkexport import export_vtk
     if not args.vtk:
         raise UsageError("choose an output format: --vtk")
-    pvd = export_vtk(args.run_dir, args.out, every=args.every)
+    pvd = export_vtk(args.run_dir, args.out, every=args.every, ascii=args.ascii)
     print(f"wrote {pvd} (open it in ParaView)")
 
 
