@@ -6,9 +6,25 @@ rest; finally the lid is placed exactly `lid_gap` above the highest grain (the s
 the top slightly).
 
 Jamming stop criterion (sustained, not a single spike): the lid's contact force stays above
-`stop_force` for `stop_steps` consecutive steps. Collision spikes of the loose packing reach about
-2e4 N for a step or two; a jammed packing pushed at an imposed speed answers with more than 1e5 N
-at every step.
+the stop force for `stop_steps` consecutive steps.
+
+The protocol scales with the box (`scaled`, the default): `lid_speed`, `stop_force` and
+`max_compress_time` are the paper box's values (95 grains, 8 × 12 network sites, lid from 0.60 m
+at 0.05 m/s) and are resolved for a box of n grains whose network is H high (s = H / H_paper,
+H_paper = 12 sites):
+
+    lid speed       v = lid_speed · s                 (same strain rate, same compression time)
+    stop force      F = stop_force · (n / 95) · s     (∝ M v / dt, M ∝ n the packing's mass)
+    time limit      T = max_compress_time             (v ∝ H: the lid may travel the same share of H)
+
+For the paper's box s = 1 and n / 95 = 1 exactly, so its packings are those of the fixed
+protocol. Why M v / dt: at zero gravity the loose packing's lid force comes from collisions, and
+the most one step can take is setting the whole packing (mass M) in motion at the lid speed, M
+v / dt (measured on the 95-, 300- and 950-grain boxes: loose spikes stay below about 1.05 M v / dt
+and never exceed 0.5 M v / dt for 40 steps). A jammed packing pushed at the imposed speed
+answers with a force that grows every step, to 100 M v / dt within 0.1 s. The paper's 5e4 N is
+1.4 M v / dt for its 176 kg at 0.05 m/s; 40 steps of it carry 57 times the momentum M v, which a
+loose packing cannot absorb. `sample.json` records the resolved values in `prep.resolved`.
 """
 from __future__ import annotations
 
@@ -25,6 +41,14 @@ from ..mechanics.system import (FIXED, IMPOSED, MAT_HWALL, Friction, Grain, Simu
 from .box import box_walls, control_volume, cv_fraction, highest_point
 from .sample import SAMPLE_FORMAT, impulses_record
 
+PAPER_N_GRAINS = 95        # the paper's box: 95 grains on 8 columns × 12 rows of network sites
+PAPER_COLUMNS = 8
+PAPER_ROWS = 12
+
+
+class PrepError(RuntimeError):
+    """The preparation failed: the packing did not jam, or did not come to rest, in time."""
+
 
 @dataclass(frozen=True)
 class PrepConfig:
@@ -33,16 +57,39 @@ class PrepConfig:
     width: float = 0.40          # m, inner width of the box (not in the paper; see README)
     pitch: float = 0.05          # m, square network pitch (= d_max, so circles never overlap)
     density: float = DEFAULT_DENSITY   # kg/m³
-    lid_speed: float = 0.05      # m/s, zero-g compression by the lid
-    stop_force: float = 5.0e4    # N, lid force that counts as jammed ...
+    lid_speed: float = 0.05      # m/s, zero-g compression by the lid (paper box; see `scaled`)
+    stop_force: float = 5.0e4    # N, lid force that counts as jammed (paper box) ...
     stop_steps: int = 40         # ... when sustained over this many consecutive steps
-    max_compress_time: float = 20.0   # s, give up (error) if never jammed
+    max_compress_time: float = 20.0   # s, give up (PrepError) if never jammed (paper box)
     g: float = 9.81              # m/s², gravity switched on after the compression
     lid_gap: float = 0.01        # m, lid raised by this and finally placed this far above the top
     rest_speed: float = 1.0e-4   # m/s, the packing is at rest when every grain is slower ...
     rest_time: float = 0.05      # s, ... over this long
     min_settle: float = 0.2      # s, settle at least this long under gravity
     max_settle: float = 5.0      # s, and at most this long
+    scaled: bool = True          # lid speed, stop force, time limit scaled with the box (above)
+
+
+def paper_aspect_width(n_grains: int, pitch: float = 0.05) -> float:
+    """The width that keeps the paper's box aspect: 8 network columns for 95 grains, growing as
+    √n, rounded to whole sites (0.40 m for 95 grains, 0.70 m for 300, 1.25 m for 950, 4.0 m
+    for 9,500)."""
+    cols = max(1, int(round(PAPER_COLUMNS * math.sqrt(n_grains / PAPER_N_GRAINS))))
+    return cols * pitch
+
+
+def resolve_protocol(cfg: PrepConfig, height: float) -> dict:
+    """The compression's lid speed, stop force, sustain and time limit for a network `height`
+    high (see the module's doc); unscaled when cfg.scaled is False."""
+    if not cfg.scaled:
+        return {"height_scale": 1.0, "lid_speed": cfg.lid_speed, "stop_force": cfg.stop_force,
+                "stop_steps": cfg.stop_steps, "max_compress_time": cfg.max_compress_time}
+    s = height / (PAPER_ROWS * cfg.pitch)      # the same product as square_network's height
+    v = cfg.lid_speed * s
+    return {"height_scale": s, "lid_speed": v,
+            "stop_force": cfg.stop_force * (cfg.n_grains / PAPER_N_GRAINS) * s,
+            "stop_steps": cfg.stop_steps,
+            "max_compress_time": cfg.max_compress_time}   # v ∝ H: the same share of H
 
 
 def square_network(cfg: PrepConfig, seed: int) -> tuple[list[Grain], np.ndarray, float]:
@@ -81,22 +128,28 @@ def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams 
 
     progress: optional callable(phase: str, t: float, info: dict) called every 200 steps."""
     grains, d, height = square_network(cfg, seed)
+    res = resolve_protocol(cfg, height)
     lid_y0 = height
     sim = Simulation(grains, box_walls(cfg.width, lid_y0), gravity=(0.0, 0.0),
                      friction=friction, params=solver)
     report = progress or (lambda *a: None)
     log = {}
+    mass = float(sim.mass[: sim.n_grains].sum())
+    res["stop_force_over_Mv_dt"] = res["stop_force"] / (mass * res["lid_speed"] / sim.dt)
     # 1. zero-g compression by the lid at constant speed, until the lid force is sustained
-    sim.set_wall_control("lid", 1, IMPOSED, velocity=-cfg.lid_speed)
+    sim.set_wall_control("lid", 1, IMPOSED, velocity=-res["lid_speed"])
     above = 0
-    while above < cfg.stop_steps:
+    while above < res["stop_steps"]:
         sim.step()
         f_lid = sim.wall_force("lid")[1]         # compressive: the grains push the lid up
-        above = above + 1 if f_lid > cfg.stop_force else 0
+        above = above + 1 if f_lid > res["stop_force"] else 0
         if sim.steps % 200 == 0:
             report("compress", sim.t, {"lid_y": sim.q[sim.wall_index["lid"], 1], "f_lid": f_lid})
-        if sim.t > cfg.max_compress_time:
-            raise RuntimeError(f"the packing did not jam within {cfg.max_compress_time} s of compression")
+        if sim.t > res["max_compress_time"]:
+            raise PrepError(f"the packing did not jam within {res['max_compress_time']:g} s of "
+                            f"compression (lid at {sim.q[sim.wall_index['lid'], 1]:.3f} m, "
+                            f"{res['lid_speed']:.3g} m/s, stop force {res['stop_force']:.3g} N "
+                            f"over {res['stop_steps']} steps)")
     lid = sim.wall_index["lid"]
     log["compress_time"] = sim.t
     log["lid_y_jammed"] = float(sim.q[lid, 1])
@@ -117,7 +170,9 @@ def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams 
         if sim.t - t0 >= cfg.min_settle and rest >= cfg.rest_time:
             break
         if sim.t - t0 > cfg.max_settle:
-            raise RuntimeError(f"the packing did not come to rest within {cfg.max_settle} s")
+            raise PrepError(f"the packing did not come to rest within {cfg.max_settle:g} s of "
+                            f"settling (fastest grain {sim.grain_speed().max():.3g} m/s, rest "
+                            f"below {cfg.rest_speed:g} m/s)")
     log["settle_time"] = sim.t - t0
     # 4. the lid exactly lid_gap above the highest grain
     top = highest_point(sim)
@@ -129,7 +184,7 @@ def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams 
         "format": SAMPLE_FORMAT,
         "version": __version__,
         "seed": int(seed),
-        "prep": dataclasses.asdict(cfg),
+        "prep": dict(dataclasses.asdict(cfg), resolved=res),
         "solver": dataclasses.asdict(solver),
         "grains": [{"vertices": sim.vbody[sim.voff[i]: sim.voff[i + 1]].tolist(),
                     "x": float(sim.q[i, 0]), "y": float(sim.q[i, 1]),
