@@ -1,4 +1,5 @@
-"""`vibro bench`: the solver's speed on the paper's box (ν = 5 Hz, fmax = 2e4 N), as figures.
+"""`vibro bench`: the solver's speed on a prepared packing (default the packaged paper box;
+ν = 5 Hz, fmax = 2e4 N as a force whatever the box), as figures.
 
 Times are wall-clock per step (perf_counter_ns around each step; medians, since a shared
 machine is noisy). `ns_per_contact_sweep` divides the whole step time by the contact updates
@@ -92,6 +93,7 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
     updates = nc * it
     nlgs_ns = nlgs_ns_per_contact_sweep(sim)
     return {
+        "n_grains": len(sample["grains"]),
         "steps": n,
         "ms_per_step": float(np.median(t_ns) / 1e6),
         "ms_per_step_mean": float(t_ns.mean() / 1e6),

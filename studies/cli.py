@@ -21,9 +21,10 @@ except ModuleNotFoundError:  # Python 3.10
 
 from incore import __version__
 from incore.experiment.params import RunParams
-from incore.experiment.prepare import PrepConfig, prepare
+from incore.experiment.prepare import PrepConfig, PrepError, paper_aspect_width, prepare
 from incore.experiment.sample import SampleError, load_sample
-from incore.experiment.rundir import RunDirError, check_out, check_parent, execute, write_json
+from incore.experiment.rundir import (RunDirError, check_out, check_parent, execute, params_record,
+                                     write_json)
 
 from .running import samples
 from .views.snapshots import OutputError, SnapshotError
@@ -75,6 +76,13 @@ def integer(minimum):
 count, positive_count = integer(0), integer(1)
 
 
+def drive_scaling(text):
+    from incore.experiment.params import DRIVE_SCALINGS
+    if text not in DRIVE_SCALINGS:
+        raise argparse.ArgumentTypeError(f"choose {' or '.join(DRIVE_SCALINGS)}, got {text!r}")
+    return text
+
+
 def field_name(text):
     from .views.pictures import FIELDS
     if text == "none":
@@ -97,6 +105,10 @@ RUN_OPTIONS = [
     ("--max-iter", "max_iter", count, "NLGS sweeps per step at most (2000)"),
     ("--min-iter", "min_iter", count, "NLGS sweeps before convergence is checked (50)"),
     ("--wall-mass", "wall_mass", finite("pos"), "mass of wall D [kg] (15)"),
+    ("--drive-scaling", "drive_scaling", drive_scaling,
+     "what --fmax, --fmin and --wall-mass mean in a box of another size: force (as given) or "
+     "stress (given for the paper's wall height, 0.2249 m, and multiplied by the sample's wall "
+     "height over it: the same stress on D); params.json records the values applied (force)"),
     ("--mu", "mu_gg", finite("nonneg"), "grain–grain friction (0.4)"),
     ("--mu-hwall", "mu_hwall", finite("nonneg"), "grain–floor/lid friction (0.4)"),
     ("--mu-vwall", "mu_vwall", finite("nonneg"), "grain–vertical wall friction (0)"),
@@ -113,10 +125,25 @@ def build_parser() -> Parser:
 
     pp = sub.add_parser("prepare", help="prepare one packing and write DIR/sample.json",
                         description="Grains on a square network, compressed at zero gravity by the "
-                        "lid until jammed, gravity on, lid raised 1 cm, settled to rest.")
+                        "lid until jammed, gravity on, lid raised 1 cm, settled to rest. The "
+                        "protocol scales with the box: for a network H high (s = H / 0.6 m, the "
+                        "paper's 12 rows) the lid moves at 0.05·s m/s, and the packing counts as "
+                        "jammed when the lid force stays above 5e4 N·(n/95)·s (1.4 M v/dt, M the "
+                        "packing's mass) for 40 steps; the compression gives up after 20 s (the "
+                        "same share of H at every size). For 95 grains in 0.4 m this is the "
+                        "paper's protocol exactly. sample.json records the resolved values "
+                        "(prep.resolved). A packing that does not jam or come to rest in time: "
+                        "one line on stderr, exit 2, nothing written.")
     pp.add_argument("--seed", type=count, default=0, help="random seed of the grains (0)")
     pp.add_argument("--n-grains", type=count, default=PrepConfig.n_grains, help="number of grains (95)")
-    pp.add_argument("--width", type=finite("pos"), default=PrepConfig.width, help="box width [m] (0.4)")
+    pp.add_argument("--width", type=finite("pos"), default=None,
+                    help="box width [m] (default: the paper's aspect, 8 network columns of 0.05 m "
+                    "for 95 grains growing as √n, rounded to whole columns: 0.4 m for 95, 1.25 m "
+                    "for 950, 4.0 m for 9,500)")
+    pp.add_argument("--max-compress-time", type=finite("pos"), default=PrepConfig.max_compress_time,
+                    help="give up when not jammed after this long [s] (20)")
+    pp.add_argument("--max-settle", type=finite("pos"), default=PrepConfig.max_settle,
+                    help="give up when not at rest after this long under gravity [s] (5)")
     pp.add_argument("--out", required=True, help="output folder (sample.json is written in it)")
 
     pr = sub.add_parser("run", help="one driven run, written as a run directory",
@@ -150,10 +177,15 @@ def build_parser() -> Parser:
     ps.add_argument("--out", required=True, help="study folder")
     ps.add_argument("--quiet", action="store_true", help="no progress output")
 
-    pb = sub.add_parser("bench", help="performance figures of the solver on the paper's box")
+    pb = sub.add_parser("bench", help="performance figures of the solver on a prepared packing",
+                        description="The solver's speed on a prepared packing (--sample; default "
+                        "the packaged 95-grain paper box) under the paper's drive (5 Hz, 2e4 N): "
+                        "ms per step (median and mean), NLGS sweeps, contacts, ns per contact "
+                        "sweep, the first step's cost in a fresh process.")
     pb.add_argument("--json", action="store_true", help="print one JSON object")
     pb.add_argument("--duration", type=finite("pos"), default=1.0, help="simulated time [s] (1)")
-    pb.add_argument("--sample", help="sample.json (default: the packaged paper box, seed 0)")
+    pb.add_argument("--sample", help="sample.json of any prepared packing (default: the packaged "
+                    "paper box, seed 0; incore/data/box950_seed0.json is a 950-grain one)")
 
     fields = "speed, size, rotation, displacement or none"
     pe = sub.add_parser("export", help="write a run's snapshots for ParaView",
@@ -211,6 +243,11 @@ def load_config(path) -> dict:
     for k, v in data.items():
         if k not in known:
             raise UsageError(f"config file {path}: unknown parameter {k!r}")
+        if known[k] in (str, "str"):
+            if not isinstance(v, str):
+                raise UsageError(f"config file {path}: {k} must be a string, got {v!r}")
+            values[k] = v
+            continue
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise UsageError(f"config file {path}: {k} must be a number, got {v!r}")
         if known[k] in (int, "int"):
@@ -262,17 +299,20 @@ def cmd_prepare(args):
         raise UsageError(str(e)) from None
     if args.n_grains < 1:
         raise UsageError("--n-grains must be at least 1")
+    width = args.width if args.width is not None else paper_aspect_width(args.n_grains)
     try:
-        cfg = PrepConfig(n_grains=args.n_grains, width=args.width)
+        cfg = PrepConfig(n_grains=args.n_grains, width=width,
+                         max_compress_time=args.max_compress_time, max_settle=args.max_settle)
         sample = prepare(args.seed, cfg, progress=_prep_progress())
-    except ValueError as e:
+    except (ValueError, PrepError) as e:
         raise UsageError(str(e)) from None
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "sample.json", sample)
-    print(f"wrote {out / 'sample.json'}: {len(sample['grains'])} grains, "
+    print(f"wrote {out / 'sample.json'}: {len(sample['grains'])} grains in {width:g} m, "
           f"phi (control volume) = {sample['phi_cv']:.4f}, phi (up to the top) = "
           f"{sample['phi_top']:.4f}, phi (box) = {sample['phi_box']:.4f}, "
-          f"lid gap = {sample['box']['height'] - sample['top']:.4f} m")
+          f"lid gap = {sample['box']['height'] - sample['top']:.4f} m, jammed after "
+          f"{sample['log']['compress_time']:.2f} s, at rest after {sample['log']['settle_time']:.2f} s")
 
 
 def cmd_run(args):
@@ -290,11 +330,19 @@ def cmd_run(args):
     else:
         sample = None
     try:   # refuse a bad output folder before preparing anything
-        check_out(out, {"params": dataclasses.asdict(run)}, engine=args.engine)
+        if sample is not None:
+            check_out(out, params_record(run, sample), engine=args.engine)
+        elif run.drive_scaling == "force":
+            check_out(out, {"params": dataclasses.asdict(run)}, engine=args.engine)
+        else:   # "stress" on a packing still to prepare: its wall height is not known yet
+            check_parent(out)
     except RunDirError as e:
         raise UsageError(str(e)) from None
     if sample is None:
-        sample = prepared_sample(run.seed, quiet=args.quiet)
+        try:
+            sample = prepared_sample(run.seed, quiet=args.quiet)
+        except PrepError as e:
+            raise UsageError(str(e)) from None
     progress = None
     bar = None
     if not args.quiet:
@@ -318,9 +366,13 @@ def cmd_run(args):
         print(f"wrote {out}: {info['steps']} YADE steps of {info['dt']:.3g} s, "
               f"{info['wall_time_s']:.1f} s")
         return
-    info = execute(sample, run, out, sample_path=args.sample, progress=progress)
-    if bar:
-        bar.close()
+    try:
+        info = execute(sample, run, out, sample_path=args.sample, progress=progress)
+    except RunDirError as e:
+        raise UsageError(str(e)) from None
+    finally:
+        if bar:
+            bar.close()
     print(f"wrote {out}: {info['steps']} steps, {info['unconverged_steps']} not converged, "
           f"{info['wall_time_s']:.1f} s")
 

@@ -1,10 +1,16 @@
 """The parameters of a driven run (`RunParams`): what params.json records, SI units."""
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 from ..mechanics.system import Friction, SolverParams
+
+# The paper's wall height: the lid of the packaged 95-grain sample (incore/data/paper_box_seed0.json),
+# the height of wall D that its fmax, fmin and wall_mass are for.
+PAPER_WALL_HEIGHT = 0.2248547485629503     # m
+DRIVE_SCALINGS = ("force", "stress")
 
 
 @dataclass(frozen=True)
@@ -30,6 +36,10 @@ class RunParams:
     slop: float = 5.0e-7         # m, overlaps below this are not corrected
     stride: int = 1              # record every stride-th step
     snapshot_every: float = 0.0  # s between snapshots; 0 means 1/(20 ν)
+    # What fmax, fmin and wall_mass mean in a box of another size: "force" (as given, whatever
+    # the box) or "stress" (given for the paper's wall height, and multiplied by the sample's
+    # wall height / PAPER_WALL_HEIGHT: the same stress on D and the same wall per unit height)
+    drive_scaling: str = "force"
 
     def validate(self):
         def pos(name):
@@ -45,6 +55,9 @@ class RunParams:
                 raise ValueError(f"{name} must be a finite number >= 0, got {val!r}")
         if self.duration < self.dt:
             raise ValueError(f"duration ({self.duration} s) is shorter than one time step ({self.dt} s)")
+        if self.drive_scaling not in DRIVE_SCALINGS:
+            raise ValueError(f"drive_scaling must be one of {', '.join(DRIVE_SCALINGS)}, "
+                             f"got {self.drive_scaling!r}")
         if self.fmin > self.fmax:
             raise ValueError(f"fmin ({self.fmin}) must not exceed fmax ({self.fmax})")
         for name in ("stride", "max_iter", "min_iter", "seed"):
@@ -54,6 +67,24 @@ class RunParams:
         self.solver().validate()
         self.friction().table()
         return self
+
+    def for_sample(self, sample: dict) -> tuple["RunParams", dict]:
+        """The run as applied to this sample's box, and how it was derived (params.json's
+        `drive`). "force": unchanged. "stress": fmax, fmin and wall_mass multiplied by the wall
+        height (the sample's lid height) over PAPER_WALL_HEIGHT; the run returned says "force",
+        since its values are now the forces applied (so it is applied once, and re-running
+        params.json's `params` gives the same run)."""
+        height = float(sample["box"]["height"])
+        factor = height / PAPER_WALL_HEIGHT if self.drive_scaling == "stress" else 1.0
+        run = self if self.drive_scaling == "force" else dataclasses.replace(
+            self, fmax=self.fmax * factor, fmin=self.fmin * factor,
+            wall_mass=self.wall_mass * factor, drive_scaling="force")
+        drive = {"scaling": self.drive_scaling, "factor": factor, "wall_height": height,
+                 "paper_wall_height": PAPER_WALL_HEIGHT,
+                 "given": {"fmax": self.fmax, "fmin": self.fmin, "wall_mass": self.wall_mass},
+                 "applied": {"fmax": run.fmax, "fmin": run.fmin, "wall_mass": run.wall_mass},
+                 "stress_fmax": run.fmax / height, "stress_fmin": run.fmin / height}
+        return run, drive
 
     def solver(self) -> SolverParams:
         return SolverParams(dt=self.dt, theta=self.theta, tol=self.tol, max_iter=self.max_iter,

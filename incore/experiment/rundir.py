@@ -71,8 +71,11 @@ def write_json(path, obj):
 
 
 def params_record(run: RunParams, sample: dict, sample_path=None, engine: str = ENGINE) -> dict:
+    """params.json: `params` holds the run as applied to this sample (with drive_scaling
+    "stress", fmax, fmin and wall_mass scaled to its wall height), `drive` how they were derived."""
+    applied, drive = run.for_sample(sample)
     return {"engine": engine, "version": __version__, "seed": run.seed,
-            "params": dataclasses.asdict(run), "n_grains": len(sample["grains"]),
+            "params": dataclasses.asdict(applied), "drive": drive, "n_grains": len(sample["grains"]),
             "total_mass": float(sum(g["mass"] for g in sample["grains"])),
             "box_width": float(sample["box"]["width"]), "lid_y": float(sample["box"]["height"]),
             "sample_source": str(sample_path) if sample_path else f"prepared, seed {sample.get('seed')}",
@@ -133,6 +136,7 @@ def execute(sample: dict, run: RunParams, out, sample_path=None, progress=None,
     state = check_out(out, record)
     if state == "done":
         return json.loads((out / "run.json").read_text())
+    run = run.for_sample(sample)[0]      # fmax, fmin, wall_mass as applied (drive_scaling)
     sim = build_run(sample, run, backend=backend)
     rec = Recorder(sim, sample, run)
     rows, snaps = [], []

@@ -155,6 +155,9 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
     _need(isinstance(base, dict), f"{where}: [base] must be a table")
     for k, v in base.items():
         _need(k in known, f"{where}: [base] has an unknown parameter {k!r}")
+        if k == "drive_scaling":
+            _need(isinstance(v, str), f"{where}: [base] {k} must be a string")
+            continue
         _need(isinstance(v, (int, float)) and not isinstance(v, bool),
               f"{where}: [base] {k} must be a number")
     seeds = data.get("seeds", [0])
