@@ -1,0 +1,174 @@
+"""Bigger boxes (issue 12): the preparation protocol scaled with the box, the drive's scaling
+("force" or "stress"), `vibro bench --sample`, and the packaged 950-grain packing driven at 5 Hz."""
+import json
+from importlib import resources
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from incore.experiment.box import build_run, highest_point
+from incore.experiment.params import PAPER_WALL_HEIGHT, RunParams
+from incore.experiment.prepare import (PrepConfig, paper_aspect_width, resolve_protocol,
+                                       square_network)
+from incore.experiment.rundir import execute
+from incore.experiment.sample import validate_sample
+from incore.mechanics.system import FIXED
+from studies.analysis import cycle
+from studies.cli import main
+
+BOX950 = resources.files("incore").joinpath("data/box950_seed0.json")
+
+
+def test_paper_aspect_width_is_whole_network_columns():
+    assert paper_aspect_width(95) == 0.4            # the paper's 8 columns, exactly
+    assert [round(paper_aspect_width(n) / 0.05) for n in (300, 950, 9500)] == [14, 25, 80]
+
+
+def test_paper_box_resolves_to_the_fixed_protocol():
+    """95 grains in 0.4 m: the scaled protocol is today's numbers, bit for bit (so the 95-grain
+    packings do not change)."""
+    cfg = PrepConfig()
+    _, _, height = square_network(cfg, 0)
+    res = resolve_protocol(cfg, height)
+    assert res["height_scale"] == 1.0
+    assert (res["lid_speed"], res["stop_force"], res["stop_steps"], res["max_compress_time"]) == (
+        0.05, 5.0e4, 40, 20.0)
+
+
+def test_scaled_criterion_follows_height_and_grain_count():
+    cfg = PrepConfig(n_grains=950, width=1.25)
+    _, _, height = square_network(cfg, 0)
+    assert height == pytest.approx(38 * 0.05)       # 950 grains on 25 columns: 38 rows
+    res = resolve_protocol(cfg, height)
+    s = 38 / 12
+    assert res["lid_speed"] == pytest.approx(0.05 * s)
+    assert res["stop_force"] == pytest.approx(5.0e4 * 10 * s)
+    assert res["max_compress_time"] == 20.0
+    fixed = resolve_protocol(PrepConfig(n_grains=950, width=1.25, scaled=False), height)
+    assert (fixed["lid_speed"], fixed["stop_force"]) == (0.05, 5.0e4)
+
+
+@pytest.fixture(scope="module")
+def sample300(tmp_path_factory):
+    out = tmp_path_factory.mktemp("prep300")
+    assert main(["prepare", "--seed", "0", "--n-grains", "300", "--out", str(out)]) == 0
+    return validate_sample(json.loads((out / "sample.json").read_text()))
+
+
+@pytest.mark.slow
+def test_scaled_preparation_of_300_grains(sample300):
+    s = sample300
+    assert len(s["grains"]) == 300 and s["box"]["width"] == pytest.approx(0.70)
+    res = s["prep"]["resolved"]
+    height = 22 * 0.05                                # 300 grains on 14 columns: 22 rows
+    assert res["lid_speed"] == pytest.approx(0.05 * height / 0.6)
+    assert res["stop_force"] == pytest.approx(5.0e4 * (300 / 95) * height / 0.6)
+    # the stop force is ~1.4 times the force of setting the whole packing in motion in one step
+    assert 1.3 < res["stop_force_over_Mv_dt"] < 1.55
+    # jammed, not stopped by a spike: the lid travelled ~2/3 of the network height in the same
+    # ~7.5 s as in the paper's box (lid at 0.358 of the height there), and φ is a jammed one
+    assert 5.0 < s["log"]["compress_time"] < 10.0
+    assert 0.33 < s["log"]["lid_y_jammed"] / height < 0.38
+    assert 0.70 < s["phi_top"] < 0.85 and 0.72 < s["phi_cv"] < 0.85
+    assert s["box"]["height"] - s["top"] == pytest.approx(0.01, abs=1e-9)
+    # at rest: every wall fixed, the packing does not move
+    sim = build_run(s, RunParams(fmax=0.0))
+    sim.set_wall_control("right", 0, FIXED)
+    assert abs(highest_point(sim) - s["top"]) < 1e-12
+    vmax = 0.0
+    for _ in range(200):
+        sim.step()
+        vmax = max(vmax, sim.grain_speed().max())
+    assert vmax < 1e-4
+
+
+@pytest.mark.parametrize("flag, message", [("--max-compress-time", "did not jam"),
+                                           ("--max-settle", "did not come to rest")])
+def test_preparation_failure_is_one_line_exit_2_nothing_written(tmp_path, capsys, flag, message):
+    out = tmp_path / "p"
+    rc = main(["prepare", "--n-grains", "12", "--width", "0.2", flag, "0.05", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.count("\n") == 1 and err.startswith("vibro: error: ") and message in err
+    assert not out.exists()
+
+
+def test_packaged_950_grain_sample():
+    s = validate_sample(json.loads(BOX950.read_text()))
+    assert len(s["grains"]) == 950 and s["box"]["width"] == pytest.approx(1.25)
+    assert s["box"]["height"] - s["top"] == pytest.approx(0.01, abs=1e-9)
+    assert s["prep"]["resolved"]["stop_force"] == pytest.approx(5.0e4 * 10 * 38 / 12)
+    assert 0.72 < s["phi_cv"] < 0.85
+    assert len(BOX950.read_bytes()) < 2_000_000
+
+
+def _params(out):
+    return json.loads((out / "params.json").read_text())
+
+
+def test_drive_scaling_stress_and_force(tmp_path):
+    """'stress' multiplies fmax, fmin and wall D's mass by the wall height over the paper's; the
+    drive applied is the scaled one; 'force' (the default) keeps them."""
+    sample = str(BOX950)
+    h = json.loads(BOX950.read_text())["box"]["height"]
+    factor = h / PAPER_WALL_HEIGHT
+    assert 2.5 < factor < 3.5                          # the 950-grain box is ~3 times as tall
+    base = ["run", "--sample", sample, "--duration", "0.005", "--quiet", "--fmin", "1000"]
+    assert main(base + ["--out", str(tmp_path / "force")]) == 0
+    cfg = tmp_path / "stress.toml"
+    cfg.write_text('[run]\ndrive_scaling = "stress"\nfmax = 1.0e4\n')
+    assert main(base + ["--config", str(cfg), "--out", str(tmp_path / "stress")]) == 0
+    assert main(base + ["--drive-scaling", "stress", "--out", str(tmp_path / "flag")]) == 0
+    pf, ps, pg = (_params(tmp_path / k) for k in ("force", "stress", "flag"))
+    assert (pf["params"]["fmax"], pf["params"]["fmin"], pf["params"]["wall_mass"]) == (2e4, 1e3, 15.0)
+    assert pf["drive"]["scaling"] == "force" and pf["drive"]["factor"] == 1.0
+    assert ps["drive"]["scaling"] == "stress" and ps["drive"]["factor"] == pytest.approx(factor)
+    assert ps["params"]["fmax"] == pytest.approx(1e4 * factor)
+    assert ps["params"]["fmin"] == pytest.approx(1e3 * factor)
+    assert ps["params"]["wall_mass"] == pytest.approx(15.0 * factor)
+    assert ps["drive"]["stress_fmax"] == pytest.approx(1e4 / PAPER_WALL_HEIGHT)
+    assert pg["params"]["fmax"] == pytest.approx(2e4 * factor)
+    # the force recorded is the scaled drive: f(0) = (fmax + fmin) / 2
+    f0 = [pd.read_csv(tmp_path / k / "timeseries.csv").f.iloc[0] for k in ("force", "stress")]
+    assert f0[0] == pytest.approx(0.5 * (2e4 + 1e3))
+    assert f0[1] == pytest.approx(0.5 * (1e4 + 1e3) * factor)
+    # the paper's own box: "stress" is "force" (factor exactly 1)
+    run, drive = RunParams(drive_scaling="stress").for_sample({"box": {"height": PAPER_WALL_HEIGHT}})
+    assert drive["factor"] == 1.0 and run == RunParams()
+
+
+def test_drive_scaling_bad_value_is_refused(tmp_path, capsys):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('drive_scaling = "pressure"\n')
+    assert main(["run", "--config", str(cfg), "--out", str(tmp_path / "r")]) == 2
+    assert "drive_scaling" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def test_bench_on_a_given_sample(capsys):
+    assert main(["bench", "--sample", str(BOX950), "--duration", "0.01", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["n_grains"] == 950 and res["steps"] == 40
+    for key in ("ms_per_step", "sweeps_per_step", "contacts", "ns_per_contact_sweep",
+                "converged_fraction", "first_step_s"):
+        assert key in res
+    assert res["contacts"] > 1.5 * 950              # a jammed packing: ~2 contacts per grain
+    assert res["ms_per_step"] > 0
+
+
+@pytest.mark.slow
+def test_950_grain_box_jams_unjams_and_compacts_at_5hz(tmp_path):
+    """The packaged 950-grain box under the paper's stress (drive_scaling 'stress'), 5 Hz, 1 s:
+    the wall unjams and re-jams every period and the packing compacts."""
+    sample = json.loads(BOX950.read_text())
+    execute(sample, RunParams(duration=1.0, drive_scaling="stress"), tmp_path / "r")
+    ts = pd.read_csv(tmp_path / "r" / "timeseries.csv")
+    per = cycle.period_table(ts, 5.0)
+    steady = per[~per.transient]
+    assert len(steady) >= 3
+    assert steady.dx_max.notna().all() and (steady.dx_max > 0).all()
+    assert (steady.jammed_time > 0.1 * 0.2).all()        # jammed a good part of each period
+    assert ts.x.iloc[-1] < -0.01                          # D moved in: the packing compacted
+    assert ts.phi.iloc[-1] > ts.phi.iloc[0]
+    assert ts.converged.mean() > 0.99
