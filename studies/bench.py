@@ -85,11 +85,13 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
     nc = np.zeros(n)
     it = np.zeros(n)
     conv = np.zeros(n)
+    cpu0 = time.process_time()
     for k in range(n):
         t0 = time.perf_counter_ns()
         st = sim.step()
         t_ns[k] = time.perf_counter_ns() - t0
         nc[k], it[k], conv[k] = st[0], st[2], st[3]
+    cpu_s = time.process_time() - cpu0
     updates = nc * it
     nlgs_ns = nlgs_ns_per_contact_sweep(sim)
     return {
@@ -97,6 +99,7 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         "steps": n,
         "ms_per_step": float(np.median(t_ns) / 1e6),
         "ms_per_step_mean": float(t_ns.mean() / 1e6),
+        "cpu_ms_per_step_mean": float(cpu_s / n * 1e3),   # process CPU: less noisy when shared
         "sweeps_per_step": float(it.mean()),
         "sweeps_per_step_max": int(it.max()),
         "contacts": float(nc.mean()),

@@ -169,6 +169,12 @@ def test_950_grain_box_jams_unjams_and_compacts_at_5hz(tmp_path):
     assert len(steady) >= 3
     assert steady.dx_max.notna().all() and (steady.dx_max > 0).all()
     assert (steady.jammed_time > 0.1 * 0.2).all()        # jammed a good part of each period
+    # the wall unjams by mm (Δx_max ≈ 3.5 mm here, ~1 mm in the 95-grain box at the same stress)
+    assert (steady.dx_max > 1e-3).all() and (steady.dx_max < 1e-2).all()
+    # compaction: each period ends with D further in than it started, φ rises
+    comp = steady.compaction.dropna()
+    assert len(comp) >= 2 and (comp > 0).all()
+    assert (np.diff(steady.x_j.to_numpy()) < 0).all()
     assert ts.x.iloc[-1] < -0.01                          # D moved in: the packing compacted
-    assert ts.phi.iloc[-1] > ts.phi.iloc[0]
+    assert ts.phi.iloc[-1] > ts.phi.iloc[0] + 0.005
     assert ts.converged.mean() > 0.99

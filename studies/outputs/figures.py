@@ -46,7 +46,8 @@ def _steady_period(res, key, which=1):
 def _model_of(res, row, p):
     """The model's trajectory for period row `p`, whose k and k' the periods table already
     holds (results.analyse_run fitted them with model.fit_period)."""
-    force = lambda t: cycle.drive_force(t, row["nu"], row["fmax"], row["fmin"])
+    fmax, fmin = row.get("fmax_applied", row["fmax"]), row.get("fmin_applied", row["fmin"])
+    force = lambda t: cycle.drive_force(t, row["nu"], fmax, fmin)
     fit = {"k": float(p["k"]), "k_prime": float(p["k_prime"])}
     sol = model.simulate(row["wall_mass"], force, p["x_j"], p["t_a"], p["t_end"], p["f1"],
                          p["f3"], fit["k"], p["dx_max"], fit["k_prime"])

@@ -56,6 +56,10 @@ def analyse_run(run: dict, key: str, sweeps=(), label: str | None = None) -> tup
     """The run's row of the runs table and its periods table; `label` is the study's name of
     its engine (default: the engine recorded in params.json)."""
     p, rec, ts = run["params"], run["record"], run["ts"]
+    # drive_scaling "stress": params hold the forces applied to this packing (they differ from
+    # seed to seed with the wall height); the point and the fmax column are the given ones
+    drive = rec.get("drive") or {}
+    given = dict(p, **drive["given"], drive_scaling="stress") if drive.get("scaling") == "stress" else p
     nu = float(p["nu"])
     per = cycle.period_table(ts, nu)
     force = lambda t: cycle.drive_force(t, nu, p["fmax"], p["fmin"])
@@ -64,9 +68,11 @@ def analyse_run(run: dict, key: str, sweeps=(), label: str | None = None) -> tup
     per = per.merge(fits, on="period", how="left")
     per.insert(0, "key", key)
     row = {"key": key, "engine": label or rec.get("engine", "?"), "solver": rec.get("engine", "?"),
-           "point": point_id(p), "seed": int(p["seed"]),
-           "sweeps": ";".join(sweeps), "nu": nu, "fmax": float(p["fmax"]),
-           "fmin": float(p["fmin"]), "g": float(p["g"]), "duration": float(p["duration"]),
+           "point": point_id(given), "seed": int(p["seed"]),
+           "sweeps": ";".join(sweeps), "nu": nu, "fmax": float(given["fmax"]),
+           "fmin": float(given["fmin"]), "g": float(p["g"]), "duration": float(p["duration"]),
+           "fmax_applied": float(p["fmax"]), "fmin_applied": float(p["fmin"]),
+           "drive_factor": float(drive.get("factor", 1.0)),
            "total_mass": float(rec["total_mass"]), "wall_mass": float(p["wall_mass"]),
            "box_width": float(rec["box_width"])}
     for k in ("dt", "theta", "tol", "min_iter", "max_iter", "mu_gg", "mu_hwall", "mu_vwall"):
@@ -91,7 +97,7 @@ def analyse_run(run: dict, key: str, sweeps=(), label: str | None = None) -> tup
     row["fg_minus_f_active"] = float(np.sqrt(np.nanmean(d ** 2))) if act.any() else float("nan")
     rel = steady["rms_x"] / steady["dx_max"]
     row["model_rms_over_dx"] = float(rel.median()) if rel.notna().any() else float("nan")
-    row["X"] = float(scaling.collapse_variable(row["total_mass"], row["g"], row["fmax"], nu))
+    row["X"] = float(scaling.collapse_variable(row["total_mass"], row["g"], row["fmax_applied"], nu))
     row["wall_time_s"] = float(run["info"].get("wall_time_s", float("nan")))
     row["unconverged_steps"] = int(run["info"].get("unconverged_steps", 0))
     return row, per
