@@ -13,6 +13,9 @@ with the reason in the commit). A mismatch on another machine with these version
 """
 import hashlib
 import json
+import os
+import subprocess
+import sys
 from importlib import resources
 
 import numba
@@ -49,3 +52,26 @@ def test_timeseries_hash_is_pinned(short_run):
     got = sha256(out / "timeseries.csv")
     versions = f"numpy {np.__version__}, numba {numba.__version__}"
     assert got == PINNED_SHA256, f"timeseries.csv of {RUN} hashes to {got} ({versions})"
+
+
+FRESH = """
+import json, sys
+from importlib import resources
+from incore.experiment.params import RunParams
+from incore.experiment.rundir import execute
+sample = json.loads(resources.files("incore").joinpath("data/paper_box_seed0.json").read_text())
+execute(sample, RunParams(**json.loads(sys.argv[1])), sys.argv[2])
+"""
+
+
+@pytest.mark.slow
+def test_a_freshly_compiled_process_gives_the_same_bits(short_run, tmp_path):
+    """numba compiles anew in an empty cache folder: the bits must not depend on whether the
+    kernels were just compiled or loaded from the cache (with fastmath they did: the first
+    study on a fresh checkout prepared other packings than the next ones)."""
+    _, out = short_run
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    subprocess.run([sys.executable, "-c", FRESH, json.dumps(RUN), str(tmp_path / "fresh")],
+                   env=env, check=True, timeout=600)
+    assert any((tmp_path / "numba").rglob("*.nbi"))            # it did compile there
+    assert sha256(tmp_path / "fresh" / "timeseries.csv") == sha256(out / "timeseries.csv")
