@@ -69,7 +69,8 @@ def analyse_run(run: dict, key: str, sweeps=(), label: str | None = None) -> tup
            "fmin": float(p["fmin"]), "g": float(p["g"]), "duration": float(p["duration"]),
            "total_mass": float(rec["total_mass"]), "wall_mass": float(p["wall_mass"]),
            "box_width": float(rec["box_width"])}
-    for k in ("dt", "theta", "tol", "min_iter", "max_iter", "mu_gg", "mu_hwall", "mu_vwall"):
+    for k in ("dt", "theta", "tol", "min_iter", "max_iter", "error_tol", "beta", "slop",
+              "mu_gg", "mu_hwall", "mu_vwall"):
         if k in p:
             row[k] = p[k]
     row.update(cycle.run_summary(per))
@@ -85,6 +86,7 @@ def analyse_run(run: dict, key: str, sweeps=(), label: str | None = None) -> tup
     row["k"] = float(steady["k"].median()) if steady["k"].notna().any() else float("nan")
     row["k_prime"] = float(steady["k_prime"].median()) if steady["k_prime"].notna().any() else float("nan")
     row["rms_x_model"] = float(steady["rms_x"].median()) if steady["rms_x"].notna().any() else float("nan")
+    row.update(cycle.solver_quality(ts, per))
     st = cycle.label_states(ts, per)
     act = (st == "active").to_numpy()
     d = ts["f_g"].to_numpy()[act] - ts["f"].to_numpy()[act]

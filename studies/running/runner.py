@@ -34,9 +34,12 @@ COST = {"incore": 1.5, "yade": 60.0}
 
 
 def estimated_cost(s: RunSpec) -> float:
-    """Estimated wall seconds of a run: duration × the engine's cost (× 0.25/dt_factor)."""
+    """Estimated wall seconds of a run: duration × the engine's cost (× 0.25/dt_factor for YADE,
+    × 2.5e-4 s/dt for incore)."""
     c = COST.get(s.engine, 1.0) * s.params["duration"]
     dtf = (s.options or {}).get("dt_factor")
+    if s.engine == "incore":
+        return c * 2.5e-4 / s.params["dt"]
     return c * (0.25 / dtf if dtf else 1.0)
 
 

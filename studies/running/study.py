@@ -2,9 +2,11 @@
 
 A study file has `name`, `engine` (or `engines`, a list: every point then runs on each engine,
 from the same prepared packings; an entry may name a `[variants.NAME]` table, an engine with
-settings of its own, e.g. YADE at half its time step), `seeds`, `min_periods`, `min_duration`, a `[base]` table of
+settings of its own: YADE `options` such as its time step, or for incore `params`, RunParams
+values that replace the base's and the sweep's, e.g. half the time step), `seeds`, `min_periods`, `min_duration`, a `[base]` table of
 RunParams fields, `[[sweep]]` tables (name, parameter, values), an optional `[analysis]` table
-and an optional `[quick]` table that replaces `seeds` and the values of named sweeps. Every
+and an optional `[quick]` table that replaces `seeds`, `engines`, `min_periods`, `min_duration` and the
+values of named sweeps. Every
 (sweep point, seed) is one run; the duration is max(min_duration, min_periods / ν) unless the
 base or a sweep sets `duration`. A run's key is readable and unique:
 ``nu5-fmax20000-g9.81-s0-<8 hex of the resolved parameters>``.
@@ -28,7 +30,7 @@ except ModuleNotFoundError:  # Python 3.10
 from incore.experiment.params import RunParams
 
 ENGINES = ("incore", "yade")
-BUILTIN = ("paper", "crosscheck")
+BUILTIN = ("paper", "crosscheck", "convergence")
 
 
 class StudyError(ValueError):
@@ -62,7 +64,7 @@ class Study:
     description: str = ""
     source: str = ""
     engines: tuple = ()           # every engine, each runs every point on the same packings
-    variants: dict = field(default_factory=dict)  # name -> {"engine": ..., "options": {...}}
+    variants: dict = field(default_factory=dict)  # name -> {"engine", "options", "params"}
 
     def all_engines(self) -> tuple:
         return self.engines or (self.engine,)
@@ -80,7 +82,7 @@ class Study:
                 for seed, label in ((s, e) for e in self.all_engines() for s in self.seeds):
                     var = self.variants.get(label, {})
                     engine, options = var.get("engine", label), dict(var.get("options", {}))
-                    values_ = dict(point, seed=int(seed))
+                    values_ = dict(point, **var.get("params", {}), seed=int(seed))
                     try:
                         rp = RunParams(**values_).validate()
                     except (TypeError, ValueError) as e:
@@ -137,6 +139,15 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
         _need(vname not in ENGINES, f"{where}: a variant cannot be named like an engine ({vname!r})")
         opts = var.get("options", {})
         _need(isinstance(opts, dict), f"{where}: variant {vname!r}: options must be a table")
+        over = var.get("params", {})
+        _need(isinstance(over, dict), f"{where}: variant {vname!r}: params must be a table")
+        _need(not over or var["engine"] == "incore",
+              f"{where}: variant {vname!r}: only incore variants take params")
+        for k, v in over.items():
+            _need(k in known and k != "seed",
+                  f"{where}: variant {vname!r}: params has an unknown parameter {k!r}")
+            _need(isinstance(v, (int, float)) and not isinstance(v, bool),
+                  f"{where}: variant {vname!r}: params {k} must be a number")
         if var["engine"] == "yade":
             from .yade_engine import DEFAULT_OPTIONS   # importable without YADE
             bad = sorted(set(opts) - set(DEFAULT_OPTIONS))
@@ -146,7 +157,14 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
                   f"{where}: variant {vname!r}: yade options must be positive numbers")
         else:
             _need(not opts, f"{where}: variant {vname!r}: the incore engine takes no options "
-                  "(vary RunParams in a sweep instead)")
+                  "(give RunParams values as params = {...} instead)")
+    q = data.get("quick", {}) if quick else {}
+    _need(isinstance(q, dict), f"{where}: [quick] must be a table")
+    if "engines" in q:
+        _need(isinstance(q["engines"], list) and q["engines"]
+              and all(e in engines for e in q["engines"]),
+              f"{where}: [quick] engines must be a non-empty list of the study's engines")
+        engines = q["engines"]
     for engine in engines:
         _need(engine in ENGINES or engine in variants,
               f"{where}: engine must be one of {', '.join(ENGINES)} or a [variants] name, got {engine!r}")
@@ -160,8 +178,6 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
     seeds = data.get("seeds", [0])
     sweeps_in = data.get("sweep", [])
     _need(isinstance(sweeps_in, list) and sweeps_in, f"{where}: needs at least one [[sweep]]")
-    q = data.get("quick", {}) if quick else {}
-    _need(isinstance(q, dict), f"{where}: [quick] must be a table")
     seeds = q.get("seeds", seeds)
     _need(isinstance(seeds, list) and seeds and all(isinstance(s, int) and not isinstance(s, bool)
                                                    and s >= 0 for s in seeds),
@@ -179,20 +195,25 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
               f"{where}: sweep {sname!r} needs a non-empty list of numbers")
         sweeps.append((str(sname), str(param), tuple(float(v) for v in values)))
     for k in q:
-        _need(k == "seeds" or any(k == s[0] for s in sweeps),
+        _need(k in ("seeds", "engines", "min_periods", "min_duration") or any(k == s[0] for s in sweeps),
               f"{where}: [quick] names no sweep {k!r}")
-    mp = data.get("min_periods", 4)
-    md = data.get("min_duration", 1.0)
+    mp = q.get("min_periods", data.get("min_periods", 4))
+    md = q.get("min_duration", data.get("min_duration", 1.0))
     _need(isinstance(mp, (int, float)) and mp > 0, f"{where}: min_periods must be > 0")
     _need(isinstance(md, (int, float)) and md > 0, f"{where}: min_duration must be > 0")
     analysis = data.get("analysis", {})
     _need(isinstance(analysis, dict), f"{where}: [analysis] must be a table")
+    swept = {s[1] for s in sweeps}
+    for vname, var in variants.items():
+        both = sorted(swept & set(var.get("params", {})))
+        _need(not both, f"{where}: variant {vname!r}: params sets the swept {', '.join(both)}")
     st = Study(name=name + ("-quick" if quick else ""), engine=engine,
                seeds=tuple(int(s) for s in seeds), base=dict(base), sweeps=tuple(sweeps),
                min_periods=float(mp), min_duration=float(md), analysis=analysis,
                description=str(data.get("description", "")), source=source,
                engines=tuple(engines) if len(engines) > 1 else (),
-               variants={k: {"engine": v["engine"], "options": dict(v.get("options", {}))}
+               variants={k: {"engine": v["engine"], "options": dict(v.get("options", {})),
+                             **({"params": dict(v["params"])} if v.get("params") else {})}
                          for k, v in variants.items()})
     st.runs()   # validates every run's parameters
     return st
