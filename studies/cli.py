@@ -148,7 +148,8 @@ def build_parser() -> Parser:
                         "OUT/runs/<key>/, OUT/tables/*.csv, OUT/figures/ (PNG and PDF), "
                         "OUT/summary.json, OUT/report.md. A killed study started again resumes.")
     ps.add_argument("name", metavar="NAME", help="built-in study (paper: the paper's; crosscheck: incore "
-                    "against YADE on the same packings) or a study .toml file")
+                    "against YADE on the same packings; convergence: incore against its own "
+                    "time step, NLGS tolerances and overlap treatment) or a study .toml file")
     ps.add_argument("--quick", action="store_true", help="the study's [quick] variant: fewer seeds and points")
     ps.add_argument("--jobs", type=positive_count, default=None,
                     help="worker processes of the local pool (default: the number of cores)")
@@ -363,6 +364,11 @@ def cmd_study(args):
           f"{len(info['failed'])} failed; {fin['wall_time_s']:.1f} s; "
           f"Δx_max ∝ ν^{s['dx_max_exponent_nu']['value']:.2f}, C = {s['C']['value']:.3g}; "
           f"report: {out / 'report.md'}")
+    conv = s.get("convergence")
+    if conv and conv.get("finest"):
+        parts = ", ".join(f"{e['nu']:g} Hz {100 * e['numerical_part']['signed']:+.0f} %"
+                          for e in conv["per_nu"] if e["numerical_part"]["n"])
+        print(f"numerical part of the default's Δx_max (against {conv['finest']}): {parts}")
     return 1 if info["failed"] else 0
 
 

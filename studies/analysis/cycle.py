@@ -215,8 +215,8 @@ CREEP_T_MIN = 0.3     # s, the jammed wall's creep is measured after this time
 def solver_quality(ts: pd.DataFrame, periods: pd.DataFrame, t_min: float = CREEP_T_MIN) -> dict:
     """What the numerics leave in a run: `creep`, the median |v| of D while jammed
     (label_states) after t_min; `max_overlap`, the largest overlap of the run; `error_median`,
-    `error_max`, the natural-map error of the steps (NaN without an `error` column); `sweeps`,
-    the mean NLGS sweeps per step and `sweeps_total` their sum (an engine's work, load-free)."""
+    `error_max`, the natural-map error of the steps (NaN without an `error` column); `nlgs_sweeps`,
+    the mean NLGS sweeps per step and `nlgs_sweeps_total` their sum (an engine's work, load-free)."""
     st = label_states(ts, periods).to_numpy()
     jam = (st == "jammed") & (ts["t"].to_numpy(float) > t_min)
     v = np.abs(ts["v"].to_numpy(float))[jam]
@@ -230,8 +230,8 @@ def solver_quality(ts: pd.DataFrame, periods: pd.DataFrame, t_min: float = CREEP
     out["max_overlap"] = col("max_overlap", np.nanmax)
     out["error_median"] = col("error", np.nanmedian)
     out["error_max"] = col("error", np.nanmax)
-    out["sweeps"] = col("iterations", np.nanmean)
-    out["sweeps_total"] = col("iterations", np.nansum)
+    out["nlgs_sweeps"] = col("iterations", np.nanmean)
+    out["nlgs_sweeps_total"] = col("iterations", np.nansum)
     return out
 
 

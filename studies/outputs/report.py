@@ -16,7 +16,7 @@ import numpy as np
 
 from incore.experiment.rundir import atomic_write, write_json
 
-from . import crosscheck, figures, results
+from . import convergence, crosscheck, figures, results
 
 
 def _clean(o):
@@ -218,7 +218,16 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
         raise RuntimeError(f"no finished run of the reference engine {engines[0]} to analyse")
     summ = results.summary(res, study.analysis)
     comp = None
-    if len(engines) > 1:
+    extra_lines = []
+    conv_cfg = study.analysis.get("convergence")
+    if conv_cfg:    # variants of one engine against its own numerics (issue #11)
+        conv = convergence.summarize(res_all.runs, conv_cfg, study.variants)
+        summ["convergence"] = conv
+        for name, df in convergence.tables(res_all.runs, conv).items():
+            atomic_write(out / "tables" / f"{name}.csv", lambda fh, df=df: df.to_csv(fh, index=False))
+        extra_figures = list(extra_figures or []) + convergence.figure_plan(res_all.runs, conv)
+        extra_lines = convergence.report_lines(_clean(conv))
+    elif len(engines) > 1:
         fr = study.analysis.get("nu_fit_range", [0.0, float("inf")])
         comp = crosscheck.compare(res_all, engines, fr, study.variants)
         summ["comparison"] = comp
@@ -228,6 +237,7 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
                              for e, r in parts.items()}
         extra_figures = list(extra_figures or []) + crosscheck.figure_plan(res_all, engines,
                                                                            study.analysis)
+        extra_lines = crosscheck.report_lines(_clean(comp))
     figs = figures.write_figures(res, summ, study.analysis, out / "figures", extra_figures)
     info = dict(run_info or {})
     info["analysis_s"] = time.perf_counter() - t0
@@ -250,8 +260,7 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
            "invocations": info.get("invocations", []),
            "figures": figs}
     write_json(out / "summary.json", _clean(doc))
-    text = report_md(study, _clean(summ), res_all, figs, info, params_note(res), res,
-                     crosscheck.report_lines(_clean(comp)) if comp else [])
+    text = report_md(study, _clean(summ), res_all, figs, info, params_note(res), res, extra_lines)
     atomic_write(out / "report.md", lambda fh: fh.write(text))
     return {"summary": summ, "figures": figs, "results": res, "analysis_s": info["analysis_s"],
             "wall_time_s": info.get("wall_time_s")}
