@@ -149,6 +149,7 @@ def test_nu_ratio_and_summary_structure():
     assert "5 Hz: the default's Δx_max" in text and "20 % of it is numerical" in text
     assert "20 Hz: the default's Δx_max" in text and "no numerical part is resolved" in text
     assert "met by `fine`; the largest: `default` 0.1, " in text     # the creep target
+    assert "  The default misses it." in text and "  The default meets it." in text   # creep, ratio
 
 
 # ----------------------------------------------------------------------------- the quick study

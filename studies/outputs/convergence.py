@@ -333,7 +333,7 @@ def target_words(conv) -> list:
         dv, fv = (rat.get(d) or {}).get("value"), (rat.get(fin) or {}).get("value")
         if _ok(dv) and _ok(fv):
             if dv <= t["ratio_max"]:
-                L.append("  The default meets it.")
+                L.append("  The default " + _verdict(rat[d], t["ratio_max"]) + ".")
             elif fv <= t["ratio_max"]:
                 L.append(f"  The default misses it and `{fin}` meets it: the default's floor at "
                          f"{hi:g} Hz is numerical.")
@@ -351,7 +351,20 @@ def target_words(conv) -> list:
                  + "; the largest: " + ", ".join(f"`{v}` {1e3 * e['value']:.3g}" for v, e in
                                                  sorted(cr.items(), key=lambda x: -x[1]["value"])[:3])
                  + " mm/s.")
+        if d in cr:
+            L.append("  The default " + _verdict(cr[d], t["creep_max"]) + ".")
     return L
+
+
+def _verdict(entry, target) -> str:
+    """'meets it' / 'meets it on the mean only' / 'misses it', by the mean and its interval."""
+    v, (lo, hi) = entry["value"], entry.get("interval") or (None, None)
+    if v > target:
+        return ("misses it" + (f" (its interval reaches down to {lo:.3g})" if _ok(lo) and lo <= target
+                               else ""))
+    if _ok(hi) and hi > target:
+        return f"meets it on the mean, not within the 95 % interval (up to {hi:.3g})"
+    return "meets it" + ("" if _ok(hi) else " (one packing: no interval)")
 
 
 def report_lines(conv) -> list:
