@@ -183,6 +183,10 @@ def tables(runs: pd.DataFrame, conv: dict) -> dict:
 
 
 # ----------------------------------------------------------------------------- figures
+def _marker(i):
+    return "os^D"[(i // 10) % 4]     # colours repeat after ten variants, markers tell them apart
+
+
 def plot_dx_nu(runs, ax, conv):
     """Δx_max vs ν per variant (mean and 95 % interval), log axes, with the ν⁻² line through
     the reference at the lowest ν."""
@@ -191,7 +195,7 @@ def plot_dx_nu(runs, ax, conv):
         err = np.vstack([g["dx_max"] - g["dx_max_lo"], g["dx_max_hi"] - g["dx_max"]])
         err = np.where(np.isfinite(err), err, 0.0)
         ls = "-" if v in (conv["default"], conv["finest"]) else ":"
-        ax.errorbar(g["nu"], 1e6 * g["dx_max"], yerr=1e6 * err, fmt="o" + ls, ms=3, lw=1,
+        ax.errorbar(g["nu"], 1e6 * g["dx_max"], yerr=1e6 * err, fmt=_marker(i) + ls, ms=3, lw=1,
                     capsize=2, color=f"C{i % 10}", label=v)
     ref = ens[ens["variant"] == (conv["finest"] or conv["default"])].sort_values("nu")
     if len(ref):
@@ -215,7 +219,7 @@ def plot_ratio_nu(runs, ax, conv):
         q = relative(runs, fin, v)
         err = np.vstack([q["ratio"] - q["lo"], q["hi"] - q["ratio"]])
         ax.errorbar(q["nu"] * (1 + 0.02 * (i - 5)), q["ratio"], yerr=np.where(np.isfinite(err), err, 0),
-                    fmt="o-", ms=3, lw=1, capsize=2, color=f"C{i % 10}", label=v)
+                    fmt=_marker(i) + "-", ms=3, lw=1, capsize=2, color=f"C{i % 10}", label=v)
     ax.axhline(1.0, color="k", lw=0.8)
     ax.set_xscale("log")
     ax.set_yscale("log")
@@ -248,7 +252,8 @@ def plot_error_cost(runs, ax, conv):
     """Per run: the median natural-map error against the NLGS sweeps per simulated second."""
     r = with_costs(runs)
     for i, (v, g) in enumerate(r.groupby("engine", sort=False)):
-        ax.scatter(g["sweeps_per_sim_s"], g["error_median"], s=12, color=f"C{i % 10}", label=v)
+        ax.scatter(g["sweeps_per_sim_s"], g["error_median"], s=12, color=f"C{i % 10}",
+                   marker=_marker(i), label=v)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("NLGS sweeps per simulated second")
@@ -397,7 +402,9 @@ def report_lines(conv) -> list:
             by = {r["nu"]: r for r in rows}
             L.append(f"| `{v}` | {_params(conv['params'].get(v, {}))} | "
                      + " | ".join(_e(by[nu].get(key), scale) if nu in by else "–" for nu in nus) + " |")
-    L += ["", "Cost relative to the default (same packing and ν; wall time / NLGS sweeps):", "",
+    L += ["", "Cost relative to the default (same packing and ν; wall time / NLGS sweeps). The wall "
+          "time follows the machine's load while each run ran; the sweeps (the NLGS work, one "
+          "sweep costing about the same at every setting) do not:", "",
           "| variant | " + " | ".join(f"{nu:g} Hz" for nu in nus) + " |", "|---|" + "---|" * len(nus)]
     for v in conv["variants"]:
         L.append(f"| `{v}` | " + " | ".join(
