@@ -194,3 +194,13 @@ def test_quick_convergence_study_writes_its_outputs(quick):
     assert "## Numerical convergence" in text and "What limits the targets" in text
     assert "60 Hz: the default's Δx_max" in text
     print(f"quick convergence study: {wall:.0f} s")
+
+
+def test_quick_engines_must_be_the_studys():
+    text = SMALL + '\n[quick]\nengines = ["incore", "dt_third"]\n'
+    with pytest.raises(study_mod.StudyError, match="quick\\] engines must be"):
+        study_mod.parse(study_mod.tomllib.loads(text), quick=True)
+    q = study_mod.parse(study_mod.tomllib.loads(SMALL + '\n[quick]\nengines = ["dt_half"]\nmin_duration = 0.3\n'),
+                        quick=True)
+    assert {r.label for r in q.runs()} == {"dt_half"}
+    assert all(r.params["duration"] == pytest.approx(max(0.3, 4.0 / r.params["nu"])) for r in q.runs())
