@@ -29,7 +29,7 @@ def test_preparation_protocol(fresh_sample):
     assert 0.62 < s["phi_cv"] < 0.85
     assert s["log"]["compress_time"] > 5.0       # the lid travelled from 0.6 m to ~0.22 m
     # the packing is at rest: the same box with every wall fixed does not move
-    sim = build_run(s, RunParams(fmax=0.0))
+    sim = build_run(s, RunParams(fmax=0.0, slop=s["solver"]["slop"]))   # the law it was made under
     sim.set_wall_control("right", 0, FIXED)
     assert abs(highest_point(sim) - s["top"]) < 1e-12
     vmax = 0.0
@@ -69,7 +69,7 @@ def test_wall_obeys_its_equation_of_motion(paper_run):
 def test_wall_is_jammed_most_of_each_period(paper_run):
     _, d = paper_run
     # past the initial contraction: two periods here (with slop 0 the sample's sub-µm overlaps,
-    # left by its preparation under the old slop, are removed in the first period)
+    # left by its preparation under slop 0.5 µm, are removed in the first period)
     after = d[d.t > 0.4]
     # jammed: slower than 1 mm/s, 1 % of the unjamming speed (~0.1 m/s); the rest of the time
     # the wall unjams, or creeps during the collective rearrangements at the force peak

@@ -91,6 +91,9 @@ def test_dropped_grain_does_not_bounce_and_rests_without_overlap(backend, shape)
 
 
 def fixed_box(sample, **kw):
+    """The sample's box with every wall fixed, under the contact law it was prepared with (its
+    slop: a run's slop 0 would first remove the sub-slop overlaps the preparation left)."""
+    kw.setdefault("slop", sample["solver"]["slop"])
     sim = build_run(sample, RunParams(fmax=0.0, **kw))
     sim.set_wall_control("right", 0, FIXED)
     return sim

@@ -341,7 +341,9 @@ def test_settled_pile_same_state_to_the_solver_tolerance():
     ~1e-12 m at 1e-8). So at tol = 1e-8 both must agree to 1e-9 m, far below the slop (5e-7 m)
     and any length that matters to a grain of 2.5 cm."""
     src = settled_pile(0, n=12)
-    params = SolverParams(tol=1e-8, max_iter=100_000)
+    # under the slop 5e-7 m this was measured with: with slop 0 (the run default) the β
+    # correction of round-off overlaps moves the pile by a few nm over 200 steps (3.4e-9 m)
+    params = SolverParams(tol=1e-8, max_iter=100_000, slop=5.0e-7)
     weight = src.mass[:src.n_grains].sum() * 9.81
 
     def record(sim):

@@ -123,11 +123,12 @@ def square_network(cfg: PrepConfig, seed: int) -> tuple[list[Grain], np.ndarray,
 
 
 # The preparation's own solver settings: it needs a jammed packing brought to rest, not the
-# converged wall velocity of a driven run, so it keeps the cheaper sweeps it was made with
-# before the run defaults changed (issue 11: min_iter 200 and error_tol 1e-4 cost it 4x the
-# sweeps). The contact law is the run's (slop 0), so that the packing is at rest under it;
-# sample.json records the settings under "solver".
-PREP_SOLVER = SolverParams(min_iter=50, error_tol=0.0)
+# converged wall velocity of a driven run, so it keeps the settings it was made with before the
+# run defaults changed (issue 11: min_iter 200 and error_tol 1e-4 cost it 4x the sweeps; with
+# slop 0 a 300-grain pile kept jittering at 0.11 mm/s, above the rest criterion, for 5 s). A
+# run (slop 0) removes the sub-µm overlaps left below this slop in its first steps, inside the
+# initial contraction. sample.json records the settings under "solver".
+PREP_SOLVER = SolverParams(min_iter=50, error_tol=0.0, slop=5.0e-7)
 
 
 def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams = PREP_SOLVER,
