@@ -73,7 +73,7 @@ def test_scaled_preparation_of_300_grains(sample300):
     assert 0.70 < s["phi_top"] < 0.85 and 0.72 < s["phi_cv"] < 0.85
     assert s["box"]["height"] - s["top"] == pytest.approx(0.01, abs=1e-9)
     # at rest: every wall fixed, the packing does not move
-    sim = build_run(s, RunParams(fmax=0.0))
+    sim = build_run(s, RunParams(fmax=0.0, slop=s["solver"]["slop"]))   # the law it was made under
     sim.set_wall_control("right", 0, FIXED)
     assert abs(highest_point(sim) - s["top"]) < 1e-12
     vmax = 0.0
