@@ -25,12 +25,12 @@ Files are written to a temporary sibling and renamed (as rundir.atomic_write): n
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
+
+from .rundir import atomic_path
 
 TITLE = "vibro: rigid polygons in a box with a driven wall, one Moreau-Jean step"
 DESCRIPTION = (
@@ -117,22 +117,13 @@ def read_matrix(group) -> sp.spmatrix:
 
 
 def atomic_h5(path: Path, fill):
-    """Write an HDF5 file through a temporary sibling (mkstemp) and os.replace."""
+    """Write an HDF5 file atomically (rundir.atomic_path): fill(f) on the open h5py.File."""
     import h5py
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
-    os.close(fd)
-    try:
+
+    def make(tmp):
         with h5py.File(tmp, "w", libver="earliest", track_order=False) as f:
             fill(f)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_path(path, make)
 
 
 def write_problem(path, prob, info: dict, run=None, wall_names=()):

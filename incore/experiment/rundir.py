@@ -40,14 +40,15 @@ class RunDirError(ValueError):
     """The output folder cannot take this run."""
 
 
-def atomic_write(path: Path, write, mode="w"):
-    """Write a file through a temporary sibling and os.replace (atomic on POSIX)."""
+def atomic_path(path: Path, fill):
+    """Make a file through a temporary sibling and os.replace (atomic on POSIX): fill(tmp)
+    writes the whole file at the path tmp; it is then synced to disk and renamed to path."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
+    os.close(fd)
     try:
-        with os.fdopen(fd, mode) as fh:
-            write(fh)
-            fh.flush()
+        fill(tmp)
+        with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o644)       # mkstemp makes 0600 files
         os.replace(tmp, path)
@@ -55,6 +56,14 @@ def atomic_write(path: Path, write, mode="w"):
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def atomic_write(path: Path, write, mode="w"):
+    """Write a file through a file handle, atomically (atomic_path): write(fh)."""
+    def fill(tmp):
+        with open(tmp, mode) as fh:
+            write(fh)
+    atomic_path(path, fill)
 
 
 RUN_FILES = ("params.json", "sample.json", "timeseries.csv", "snapshots.npz", "run.json", "DONE",
