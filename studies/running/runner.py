@@ -1,7 +1,8 @@
 """Run a study: prepare its packings, then its runs, in a local process pool or on a Dask cluster.
 
     OUT/study.json            the expanded study (what was asked)
-    OUT/samples/<seed,g>.json the prepared packings every engine starts from
+    OUT/samples/<seed,g[,n]>.json the prepared packings every engine starts from (n: the
+                              number of grains when it is not the paper's 95)
     OUT/runs/<key>/           one run directory per run (DONE last)
 
 A run whose folder holds DONE is skipped, and an unfinished one resumes (from its checkpoint
@@ -20,7 +21,7 @@ import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-from incore.experiment.prepare import PrepConfig
+from incore.experiment.prepare import PAPER_N_GRAINS
 from incore.experiment.sample import load_sample
 from incore.experiment.rundir import write_json
 
@@ -28,31 +29,42 @@ from . import samples as samples_mod
 from .study import RunSpec, Study
 
 EXECUTORS = {"incore": "incore.experiment.rundir:execute", "yade": "studies.running.yade_engine:execute_yade"}
-# Rough wall seconds per simulated second on one core (this machine: incore 1–2, YADE 55–75 at
-# dt_factor 0.25): they weigh the progress bar's ETA and put the longest runs first.
+# Rough wall seconds per simulated second on one core for the paper's 95 grains (this machine:
+# incore 1–2, YADE 55–75 at dt_factor 0.25), and the growth of a step's cost with the number of
+# grains (incore: ~1.3, 5 and 15 ms per step on 95, 380 and 950 grains): they weigh the
+# progress bar's ETA and put the longest runs first.
 COST = {"incore": 1.5, "yade": 60.0}
+SIZE_EXPONENT = 1.06
 
 
 def estimated_cost(s: RunSpec) -> float:
-    """Estimated wall seconds of a run: duration × the engine's cost (× 0.25/dt_factor for YADE,
-    × 2.5e-4 s/dt for incore)."""
-    c = COST.get(s.engine, 1.0) * s.params["duration"]
+    """Estimated wall seconds of a run: duration × the engine's cost × (n_grains / 95)^1.06
+    (× 0.25/dt_factor for YADE, × 2.5e-4 s/dt for incore)."""
+    size = (getattr(s, "n_grains", PAPER_N_GRAINS) / PAPER_N_GRAINS) ** SIZE_EXPONENT
+    c = COST.get(s.engine, 1.0) * s.params["duration"] * size
     dtf = (s.options or {}).get("dt_factor")
     if s.engine == "incore":
         return c * 2.5e-4 / s.params["dt"]
     return c * (0.25 / dtf if dtf else 1.0)
 
 
-def sample_name(seed: int, g: float) -> str:
-    return f"seed{seed}-g{g:g}.json"
+def sample_name(seed: int, g: float, n_grains: int = PAPER_N_GRAINS) -> str:
+    size = "" if n_grains == PAPER_N_GRAINS else f"-n{n_grains}"
+    return f"seed{seed}-g{g:g}{size}.json"
 
 
-def prepare_task(seed: int, g: float, path: str) -> dict:
-    """Prepare (or take from the cache) the packing of (seed, g) and write it to `path`."""
+def spec_sample(s: RunSpec) -> str:
+    """The file name of a run's packing under OUT/samples."""
+    return sample_name(s.seed, s.params["g"], s.n_grains)
+
+
+def prepare_task(seed: int, g: float, path: str, n_grains: int = PAPER_N_GRAINS) -> dict:
+    """Prepare (or take from the cache) the packing of (seed, g, n_grains) and write it to
+    `path`."""
     t0 = time.perf_counter()
     try:
         if not Path(path).exists():
-            sample = samples_mod.prepared_sample(seed, PrepConfig(g=g))
+            sample = samples_mod.prepared_sample(seed, samples_mod.study_config(g, n_grains))
             write_json(Path(path), sample)
         return {"key": Path(path).stem, "ok": True, "wall_time_s": time.perf_counter() - t0}
     except Exception as e:  # reported with its key; the study goes on
@@ -179,21 +191,23 @@ def run_study(study: Study, out, jobs: int = 1, scheduler: str | None = None,
             print(f"vibro: {r['key']} failed: {r['error']}", file=sys.stderr, flush=True)
 
     todo = [s for s in specs if not (out / "runs" / s.key / "DONE").exists()]
-    need = sorted({(s.seed, s.params["g"]) for s in todo})
-    preps = [(prepare_task, (seed, g, str(out / "samples" / sample_name(seed, g))), 1.0,
-              sample_name(seed, g)[:-5])
-             for seed, g in need if not (out / "samples" / sample_name(seed, g)).exists()]
+    need = sorted({(s.seed, s.params["g"], s.n_grains) for s in todo},
+                  key=lambda p: (-p[2], p[0], p[1]))          # the biggest packings first
+    preps = [(prepare_task, (seed, g, str(out / "samples" / sample_name(seed, g, n)), n),
+              samples_mod.estimated_prep_cost(n), sample_name(seed, g, n)[:-5])
+             for seed, g, n in need if not (out / "samples" / sample_name(seed, g, n)).exists()]
     if preps:
-        bar = Progress(len(preps), "prepare", "packings", quiet)
+        bar = Progress(sum(t[2] for t in preps), f"prepare {len(preps)} packings",
+                       "est. s of work", quiet)
         _map(preps, jobs, scheduler, bar, collect)
         bar.close()
     bad_samples = {f["key"] for f in failed}
-    runnable = [s for s in todo if sample_name(s.seed, s.params["g"])[:-5] not in bad_samples]
+    runnable = [s for s in todo if spec_sample(s)[:-5] not in bad_samples]
     for s in todo:
         if s not in runnable:
             failed.append({"key": s.key, "ok": False, "error": "its packing could not be prepared"})
     runnable.sort(key=lambda s: -estimated_cost(s))        # longest first: shorter makespan
-    tasks = [(run_task, (spec_record(s), str(out / "samples" / sample_name(s.seed, s.params["g"])),
+    tasks = [(run_task, (spec_record(s), str(out / "samples" / spec_sample(s)),
                          str(out / "runs" / s.key)), estimated_cost(s), s.key)
              for s in runnable]
     if tasks:
@@ -206,4 +220,5 @@ def run_study(study: Study, out, jobs: int = 1, scheduler: str | None = None,
 
 def spec_record(s: RunSpec) -> dict:
     return {"key": s.key, "engine": s.engine, "seed": s.seed, "params": s.params,
-            "sweeps": tuple(s.sweeps), "label": s.label, "options": dict(s.options)}
+            "sweeps": tuple(s.sweeps), "label": s.label, "options": dict(s.options),
+            "n_grains": int(s.n_grains)}

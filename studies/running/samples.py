@@ -1,5 +1,8 @@
 """Prepared packings, made once per (seed, preparation settings) and kept in a cache folder.
 
+A study's packing is set by (seed, g, n_grains): `study_config` gives its preparation, the
+paper's protocol in a box of the paper's aspect ratio (PrepConfig(g=g) for 95 grains).
+
 The cache is $VIBRO_CACHE/samples (default ~/.cache/vibro/samples); entries are written
 atomically, and a damaged one is prepared again.
 """
@@ -12,13 +15,25 @@ import os
 from pathlib import Path
 
 from incore import __version__
-from incore.experiment.prepare import PrepConfig, prepare
+from incore.experiment.prepare import PAPER_N_GRAINS, PrepConfig, paper_aspect_width, prepare
 from incore.experiment.sample import SampleError, load_sample
 from incore.experiment.rundir import write_json
 
 
 def cache_dir() -> Path:
     return Path(os.environ.get("VIBRO_CACHE", Path.home() / ".cache" / "vibro"))
+
+
+def study_config(g: float, n_grains: int = PAPER_N_GRAINS) -> PrepConfig:
+    """How a study prepares its packings of `n_grains` under gravity g: the paper's protocol
+    (scaled with the box) and aspect ratio; for 95 grains exactly PrepConfig(g=g)."""
+    return PrepConfig(n_grains=int(n_grains), width=paper_aspect_width(n_grains), g=g)
+
+
+# Rough CPU seconds of a preparation on this machine (95 grains ~8 s, 300 ~30 s, 950 ~2 min):
+# the progress bar's weights and the longest-first order of the preparations.
+def estimated_prep_cost(n_grains: int) -> float:
+    return 8.0 * (n_grains / PAPER_N_GRAINS) ** 1.2
 
 
 def sample_key(seed: int, cfg: PrepConfig = PrepConfig()) -> str:

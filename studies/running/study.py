@@ -6,10 +6,13 @@ settings of its own: YADE `options` such as its time step, or for incore `params
 values that replace the base's and the sweep's, e.g. half the time step), `seeds`, `min_periods`, `min_duration`, a `[base]` table of
 RunParams fields, `[[sweep]]` tables (name, parameter, values), an optional `[analysis]` table
 and an optional `[quick]` table that replaces `seeds`, `engines`, `min_periods`, `min_duration` and the
-values of named sweeps. Every
-(sweep point, seed) is one run; the duration is max(min_duration, min_periods / ν) unless the
-base or a sweep sets `duration`. A run's key is readable and unique:
-``nu5-fmax20000-g9.81-s0-<8 hex of the resolved parameters>``.
+values of named sweeps. An optional `n_grains` list (default [95], the paper's box; also in
+`[quick]`) gives the sizes of the packings: every point runs on packings of each size, prepared
+with the paper's aspect ratio. Every (sweep point, size, seed) is one run; the duration is
+max(min_duration, min_periods / ν) unless the base or a sweep sets `duration`. A run's key is
+readable and unique: ``nu5-fmax20000-g9.81-s0-<8 hex of the resolved parameters>``, with
+``-n380`` before the seed for packings of another size than 95 grains (so the keys of the
+paper's box are what they were before sizes existed).
 """
 from __future__ import annotations
 
@@ -28,6 +31,7 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 from incore.experiment.params import RunParams, without_later_defaults
+from incore.experiment.prepare import PAPER_N_GRAINS
 
 ENGINES = ("incore", "yade")
 BUILTIN = ("paper", "crosscheck", "convergence")
@@ -46,6 +50,7 @@ class RunSpec:
     sweeps: tuple = ()            # names of the sweeps this point belongs to
     label: str = ""               # the engine's name in the study (a variant's name), default engine
     options: dict = field(default_factory=dict)   # engine settings of a variant (e.g. yade dt_factor)
+    n_grains: int = PAPER_N_GRAINS                # grains of its packing (paper's aspect ratio)
 
     def run_params(self) -> RunParams:
         return RunParams(**self.params)
@@ -65,6 +70,7 @@ class Study:
     source: str = ""
     engines: tuple = ()           # every engine, each runs every point on the same packings
     variants: dict = field(default_factory=dict)  # name -> {"engine", "options", "params"}
+    n_grains: tuple = (PAPER_N_GRAINS,)           # the sizes of the packings
 
     def all_engines(self) -> tuple:
         return self.engines or (self.engine,)
@@ -79,7 +85,8 @@ class Study:
                 if "duration" not in point:
                     nu = float(point.get("nu", RunParams.nu))
                     point["duration"] = max(self.min_duration, self.min_periods / nu)
-                for seed, label in ((s, e) for e in self.all_engines() for s in self.seeds):
+                for n, seed, label in ((n, s, e) for e in self.all_engines() for n in self.n_grains
+                                       for s in self.seeds):
                     var = self.variants.get(label, {})
                     engine, options = var.get("engine", label), dict(var.get("options", {}))
                     values_ = dict(point, **var.get("params", {}), seed=int(seed))
@@ -88,31 +95,37 @@ class Study:
                     except (TypeError, ValueError) as e:
                         raise StudyError(f"study {self.name}: sweep {sname} value {val}: {e}") from None
                     params = dataclasses.asdict(rp)
-                    key = run_key(label, params, options)
+                    key = run_key(label, params, options, n)
                     if key in specs:
                         old = specs[key]
                         specs[key] = dataclasses.replace(old, sweeps=old.sweeps + (sname,))
                     else:
                         specs[key] = RunSpec(key, engine, int(seed), params, (sname,), label,
-                                             options)
+                                             options, int(n))
         return list(specs.values())
 
     def record(self) -> dict:
         return {"name": self.name, "engine": self.engine, "engines": list(self.all_engines()),
                 "variants": self.variants,
-                "seeds": list(self.seeds),
+                "seeds": list(self.seeds), "n_grains": list(self.n_grains),
                 "base": self.base, "sweeps": [list(s) for s in self.sweeps],
                 "min_periods": self.min_periods, "min_duration": self.min_duration,
                 "analysis": self.analysis, "description": self.description,
                 "source": self.source}
 
 
-def run_key(engine: str, params: dict, options: dict | None = None) -> str:
-    """Readable key of a run; `engine` is the study's name for it (an engine or a variant)."""
-    blob = [engine, without_later_defaults(params)] + ([options] if options else [])
+def run_key(engine: str, params: dict, options: dict | None = None,
+            n_grains: int = PAPER_N_GRAINS) -> str:
+    """Readable key of a run; `engine` is the study's name for it (an engine or a variant);
+    the size of the packing enters the key (and its hash) only when it is not the paper's."""
+    other = n_grains != PAPER_N_GRAINS
+    blob = ([engine, without_later_defaults(params)] + ([options] if options else [])
+            + ([{"n_grains": int(n_grains)}] if other else []))
     h = hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:8]
     pre = "" if engine == "incore" else f"{engine}-"
-    return (f"{pre}nu{params['nu']:g}-fmax{params['fmax']:g}-g{params['g']:g}-s{params['seed']}-{h}")
+    size = f"-n{n_grains}" if other else ""
+    return (f"{pre}nu{params['nu']:g}-fmax{params['fmax']:g}-g{params['g']:g}{size}"
+            f"-s{params['seed']}-{h}")
 
 
 def _need(cond, msg):
@@ -146,6 +159,9 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
         for k, v in over.items():
             _need(k in known and k != "seed",
                   f"{where}: variant {vname!r}: params has an unknown parameter {k!r}")
+            if k == "drive_scaling":   # checked by RunParams.validate with the runs
+                _need(isinstance(v, str), f"{where}: variant {vname!r}: params {k} must be a string")
+                continue
             _need(isinstance(v, (int, float)) and not isinstance(v, bool),
                   f"{where}: variant {vname!r}: params {k} must be a number")
         if var["engine"] == "yade":
@@ -182,6 +198,10 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
     sweeps_in = data.get("sweep", [])
     _need(isinstance(sweeps_in, list) and sweeps_in, f"{where}: needs at least one [[sweep]]")
     seeds = q.get("seeds", seeds)
+    sizes = q.get("n_grains", data.get("n_grains", [PAPER_N_GRAINS]))
+    _need(isinstance(sizes, list) and sizes and len(set(sizes)) == len(sizes)
+          and all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in sizes),
+          f"{where}: n_grains must be a non-empty list of distinct integers >= 1")
     _need(isinstance(seeds, list) and seeds and all(isinstance(s, int) and not isinstance(s, bool)
                                                    and s >= 0 for s in seeds),
           f"{where}: seeds must be a non-empty list of integers >= 0")
@@ -198,7 +218,7 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
               f"{where}: sweep {sname!r} needs a non-empty list of numbers")
         sweeps.append((str(sname), str(param), tuple(float(v) for v in values)))
     for k in q:
-        _need(k in ("seeds", "engines", "min_periods", "min_duration") or any(k == s[0] for s in sweeps),
+        _need(k in ("seeds", "engines", "n_grains", "min_periods", "min_duration") or any(k == s[0] for s in sweeps),
               f"{where}: [quick] names no sweep {k!r}")
     mp = q.get("min_periods", data.get("min_periods", 4))
     md = q.get("min_duration", data.get("min_duration", 1.0))
@@ -214,7 +234,7 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
                seeds=tuple(int(s) for s in seeds), base=dict(base), sweeps=tuple(sweeps),
                min_periods=float(mp), min_duration=float(md), analysis=analysis,
                description=str(data.get("description", "")), source=source,
-               engines=tuple(engines) if len(engines) > 1 else (),
+               engines=tuple(engines) if len(engines) > 1 else (), n_grains=tuple(sizes),
                variants={k: {"engine": v["engine"], "options": dict(v.get("options", {})),
                              **({"params": dict(v["params"])} if v.get("params") else {})}
                          for k, v in variants.items()})
