@@ -16,7 +16,7 @@ import numpy as np
 
 from incore.experiment.rundir import atomic_write, write_json
 
-from . import convergence, crosscheck, figures, results
+from . import convergence, crosscheck, figures, results, size
 
 
 def _clean(o):
@@ -232,6 +232,8 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
             atomic_write(out / "tables" / f"{name}.csv", lambda fh, df=df: df.to_csv(fh, index=False))
         extra_figures = list(extra_figures or []) + convergence.figure_plan(res_all.runs, conv)
         extra_lines = convergence.report_lines(_clean(conv))
+    elif study.analysis.get("size"):   # the laws against the box size (issue #13)
+        res, summ, extra_figures, extra_lines = size.outputs(res_all, study, out, extra_figures)
     elif len(engines) > 1:
         fr = study.analysis.get("nu_fit_range", [0.0, float("inf")])
         comp = crosscheck.compare(res_all, engines, fr, study.variants)

@@ -74,7 +74,7 @@ def analyse_run(run: dict, key: str, sweeps=(), label: str | None = None) -> tup
            "fmax_applied": float(p["fmax"]), "fmin_applied": float(p["fmin"]),
            "drive_factor": float(drive.get("factor", 1.0)),
            "total_mass": float(rec["total_mass"]), "wall_mass": float(p["wall_mass"]),
-           "box_width": float(rec["box_width"])}
+           "box_width": float(rec["box_width"]), "n_grains": int(rec.get("n_grains", 0))}
     for k in ("dt", "theta", "tol", "min_iter", "max_iter", "error_tol", "beta", "slop",
               "mu_gg", "mu_hwall", "mu_vwall"):
         if k in p:

@@ -34,7 +34,7 @@ from incore.experiment.params import RunParams, without_later_defaults
 from incore.experiment.prepare import PAPER_N_GRAINS
 
 ENGINES = ("incore", "yade")
-BUILTIN = ("paper", "crosscheck", "convergence")
+BUILTIN = ("paper", "crosscheck", "convergence", "size")
 
 
 class StudyError(ValueError):
