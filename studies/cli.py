@@ -180,7 +180,8 @@ def build_parser() -> Parser:
                         "OUT/summary.json, OUT/report.md. A killed study started again resumes.")
     ps.add_argument("name", metavar="NAME", help="built-in study (paper: the paper's; crosscheck: incore "
                     "against YADE on the same packings; convergence: incore against its own "
-                    "time step, NLGS tolerances and overlap treatment) or a study .toml file")
+                    "time step, NLGS tolerances and overlap treatment; size: the paper's laws in "
+                    "boxes of 95, 380 and 950 grains, same fmax or same stress) or a study .toml file")
     ps.add_argument("--quick", action="store_true", help="the study's [quick] variant: fewer seeds and points")
     ps.add_argument("--jobs", type=positive_count, default=None,
                     help="worker processes of the local pool (default: the number of cores)")
@@ -429,6 +430,8 @@ def cmd_study(args):
         parts = ", ".join(f"{e['nu']:g} Hz {100 * e['numerical_part']['signed']:+.0f} %"
                           for e in conv["per_nu"] if e["numerical_part"]["n"])
         print(f"numerical part of the default's Δx_max (against {conv['finest']}): {parts}")
+    for v, a in (s.get("size") or {}).get("answers", {}).items():
+        print(f"{v}: C(N = {a['C']['n_hi']}) / C(N = {a['C']['n_lo']}) = {a['C']['value']:.3g}")
     return 1 if info["failed"] else 0
 
 

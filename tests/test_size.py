@@ -169,7 +169,7 @@ def test_the_largest_box_against_the_smallest():
     assert a["C_exponent_n"]["value"] == pytest.approx(math.log10(2.0))
     text = "\n".join(size_mod.report_lines(s))
     assert "C: N = 950 / N = 95 = 2" in text and "depends on the box size" in text
-    assert "ρ0: N = 950 / N = 95 = 1" in text and "no size effect resolved" in text
+    assert "ρ0 at 5 Hz: N = 950 / N = 95 = 1" in text and "no size effect resolved" in text
 
 
 # ----------------------------------------------------------------------------- the quick study

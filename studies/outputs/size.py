@@ -213,6 +213,8 @@ def plot_against_n(size, ax, q):
     elif q == "v_exponent_nu":
         ax.axhline(-1.0, color="k", ls="--", lw=0.8, label="paper")
     ax.set_xscale("log")
+    ax.set_xticks(size["sizes"], [str(n) for n in size["sizes"]])
+    ax.minorticks_off()
     ax.set_xlabel("N grains")
     where = "" if q in ("C", "dx_exponent_nu", "v_exponent_nu") else f" at {size['baseline_nu']:g} Hz"
     ax.set_ylabel(label + (f" [{unit}]" if unit else "") + where)
@@ -284,9 +286,9 @@ def _e(e, scale=1.0, spec=".3g"):
     return s
 
 
-def answer_words(q, a, variant) -> str:
+def answer_words(q, a, baseline_nu) -> str:
     """One line: q of the largest box against the smallest, with the verdict."""
-    label = QUANTITIES[q][0]
+    label = QUANTITIES[q][0] + ("" if q in PAPER_LAW else f" at {baseline_nu:g} Hz")
     if not _ok(a.get("value")):
         return f"- {label}: not measured at both sizes."
     what = "−" if a["kind"] == "difference" else "/"
@@ -308,9 +310,9 @@ def report_lines(size) -> list:
     bnu = size["baseline_nu"]
     L = ["## Size effect", "",
          f"Boxes of {', '.join(map(str, size['sizes']))} grains with the paper's aspect ratio; "
-         "variants: " + ", ".join(f"`{v}`" for v in size["variants"]) + " (`force`: the paper's "
-         "fmax and wall mass in every box; `stress`: both scaled with the wall's height, the same "
-         "stress on D). Every quantity is measured per packing, then mean [95 % interval] over "
+         "variants: " + ", ".join(f"`{v}`" for v in size["variants"]) + " (in `size.toml`, "
+         "`force`: the paper's fmax and wall mass in every box; `stress`: both scaled with the "
+         "wall's height, the same stress on D). Every quantity is measured per packing, then mean [95 % interval] over "
          f"the packings; C and the ν exponents over ν = {size['fit_range'][0]:g}–"
          f"{size['fit_range'][1]:g} Hz, the others at {bnu:g} Hz.", "",
          "| variant | N | packings | fmax applied [N] | C | exponent of Δx_max in ν | "
@@ -327,7 +329,7 @@ def report_lines(size) -> list:
     for v, ans in size.get("answers", {}).items():
         L.append(f"`{v}`:")
         L.append("")
-        L += [answer_words(q, ans[q], v) for q in QUANTITIES]
+        L += [answer_words(q, ans[q], bnu) for q in QUANTITIES]
         t = ans.get("C_exponent_n")
         if t and _ok(t.get("value")):
             L.append(f"- C ∝ N^a over all sizes: a = {_e(t)} ({t['n']} packings).")
