@@ -219,6 +219,8 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
     write_tables(res_all, out)
     # the paper's numbers and figures come from the first engine; the others are compared
     res = results.for_engine(res_all, engines[0]) if len(engines) > 1 else res_all
+    if study.analysis.get("size"):   # boxes of several sizes: the paper's numbers on its own box
+        res = size.reference(res_all, study.analysis["size"])
     if res.runs.empty:
         raise RuntimeError(f"no finished run of the reference engine {engines[0]} to analyse")
     summ = results.summary(res, study.analysis)
@@ -233,7 +235,7 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
         extra_figures = list(extra_figures or []) + convergence.figure_plan(res_all.runs, conv)
         extra_lines = convergence.report_lines(_clean(conv))
     elif study.analysis.get("size"):   # the laws against the box size (issue #13)
-        res, summ, extra_figures, extra_lines = size.outputs(res_all, study, out, extra_figures)
+        summ["size"], extra_figures, extra_lines = size.outputs(res_all, study, out, extra_figures)
     elif len(engines) > 1:
         fr = study.analysis.get("nu_fit_range", [0.0, float("inf")])
         comp = crosscheck.compare(res_all, engines, fr, study.variants)

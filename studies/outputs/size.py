@@ -162,7 +162,10 @@ def summarize(runs: pd.DataFrame, cfg: dict, fit_range=(0.0, np.inf)) -> dict:
     pp = per_packing(runs, fit_range, bnu)
     sizes = sorted(int(n) for n in pp["n_grains"].unique())
     variants = list(dict.fromkeys(runs["engine"]))
-    out = {"baseline_nu": bnu, "fit_range": list(fit_range), "sizes": sizes, "variants": variants,
+    lo, hi = fit_range
+    nus = sorted(float(x) for x in runs["nu"].unique() if lo - 1e-9 <= x <= hi + 1e-9)
+    out = {"baseline_nu": bnu, "fit_range": list(fit_range), "nus": nus, "sizes": sizes,
+           "variants": variants,
            "reference": cfg.get("reference", variants[0]), "by_n": by_n(pp), "answers": {}}
     if len(sizes) > 1:
         for v in variants:
@@ -212,6 +215,8 @@ def plot_against_n(size, ax, q):
         ax.axhline(-2.0, color="k", ls="--", lw=0.8, label="paper")
     elif q == "v_exponent_nu":
         ax.axhline(-1.0, color="k", ls="--", lw=0.8, label="paper")
+    if q == "C":     # a geometric mean: its interval is symmetric in log
+        ax.set_yscale("log")
     ax.set_xscale("log")
     ax.set_xticks(size["sizes"], [str(n) for n in size["sizes"]])
     ax.minorticks_off()
@@ -299,9 +304,12 @@ def answer_words(q, a, baseline_nu) -> str:
         return s + "no interval (fewer than two packings at a size)."
     if a["excludes"]:
         return s + f"the interval excludes {none}: it depends on the box size."
-    span = (max(abs(a["lo"]), abs(a["hi"])) if a["kind"] == "difference"
-            else 100 * max(abs(1 - a["lo"]), abs(a["hi"] - 1)))
-    bound = f"{span:.2g}" if a["kind"] == "difference" else f"{span:.0f} %"
+    if a["kind"] == "difference":
+        bound = f"{max(abs(a['lo']), abs(a['hi'])):.2g}"
+    elif a["lo"] > 0.5 and a["hi"] < 2.0:
+        bound = f"{100 * max(1 - a['lo'], a['hi'] - 1):.0f} %"
+    else:
+        bound = f"a factor {max(a['hi'], 1 / a['lo'] if a['lo'] > 0 else math.inf):.2g}"
     return s + f"the interval includes {none}: no size effect resolved (at most {bound})."
 
 
@@ -313,8 +321,8 @@ def report_lines(size) -> list:
          "variants: " + ", ".join(f"`{v}`" for v in size["variants"]) + " (in `size.toml`, "
          "`force`: the paper's fmax and wall mass in every box; `stress`: both scaled with the "
          "wall's height, the same stress on D). Every quantity is measured per packing, then mean [95 % interval] over "
-         f"the packings; C and the ν exponents over ν = {size['fit_range'][0]:g}–"
-         f"{size['fit_range'][1]:g} Hz, the others at {bnu:g} Hz.", "",
+         f"the packings; C and the ν exponents over ν = "
+         f"{', '.join(f'{x:g}' for x in size.get('nus', []))} Hz, the others at {bnu:g} Hz.", "",
          "| variant | N | packings | fmax applied [N] | C | exponent of Δx_max in ν | "
          "exponent of v_max in ν | δt_r [ms] | v_max [mm/s] | η [1/s] | ρ0 |",
          "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -344,16 +352,13 @@ def report_lines(size) -> list:
 
 
 def outputs(res_all, study, out, extra_figures=None):
-    """report.finish's size branch: (the reference's Results, its summary with `size`, the
-    figures to add, the report's lines); writes tables/size*.csv."""
+    """report.finish's size branch: (summary.json's `size`, the figures to add, the report's
+    lines); writes tables/size*.csv."""
     from .report import _clean
     cfg = study.analysis.get("size", {})
     fr = tuple(study.analysis.get("nu_fit_range", [0.0, float("inf")]))
-    ref = reference(res_all, cfg)
-    summ = results.summary(ref, study.analysis)
     size = summarize(res_all.runs, cfg, fr)
-    summ["size"] = size
     for name, df in tables(res_all.runs, size, fr).items():
         atomic_write(out / "tables" / f"{name}.csv", lambda fh, df=df: df.to_csv(fh, index=False))
     figs = list(extra_figures or []) + figure_plan(res_all.runs, size)
-    return ref, summ, figs, report_lines(_clean(size))
+    return size, figs, report_lines(_clean(size))
