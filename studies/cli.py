@@ -180,7 +180,8 @@ def build_parser() -> Parser:
                         "OUT/summary.json, OUT/report.md. A killed study started again resumes.")
     ps.add_argument("name", metavar="NAME", help="built-in study (paper: the paper's; crosscheck: incore "
                     "against YADE on the same packings; convergence: incore against its own "
-                    "time step, NLGS tolerances and overlap treatment) or a study .toml file")
+                    "time step, NLGS tolerances and overlap treatment; longtime: φ over 250 periods, its "
+                    "logarithmic and stretched-exponential fits, ν_c from long runs) or a study .toml file")
     ps.add_argument("--quick", action="store_true", help="the study's [quick] variant: fewer seeds and points")
     ps.add_argument("--jobs", type=positive_count, default=None,
                     help="worker processes of the local pool (default: the number of cores)")

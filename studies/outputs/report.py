@@ -16,7 +16,7 @@ import numpy as np
 
 from incore.experiment.rundir import atomic_write, write_json
 
-from . import convergence, crosscheck, figures, results
+from . import convergence, crosscheck, figures, longtime, results
 
 
 def _clean(o):
@@ -232,6 +232,10 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
             atomic_write(out / "tables" / f"{name}.csv", lambda fh, df=df: df.to_csv(fh, index=False))
         extra_figures = list(extra_figures or []) + convergence.figure_plan(res_all.runs, conv)
         extra_lines = convergence.report_lines(_clean(conv))
+    elif study.analysis.get("longtime") is not None:   # long-time compaction laws (issue #13)
+        summ["longtime"], lt_figs = longtime.outputs(res, study.analysis["longtime"], out)
+        extra_lines = longtime.report_lines(_clean(summ["longtime"]))
+        extra_figures = list(extra_figures or []) + lt_figs
     elif len(engines) > 1:
         fr = study.analysis.get("nu_fit_range", [0.0, float("inf")])
         comp = crosscheck.compare(res_all, engines, fr, study.variants)

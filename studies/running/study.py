@@ -30,7 +30,7 @@ except ModuleNotFoundError:  # Python 3.10
 from incore.experiment.params import RunParams, without_later_defaults
 
 ENGINES = ("incore", "yade")
-BUILTIN = ("paper", "crosscheck", "convergence")
+BUILTIN = ("paper", "crosscheck", "convergence", "longtime")
 
 
 class StudyError(ValueError):
