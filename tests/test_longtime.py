@@ -175,9 +175,12 @@ def test_quick_longtime_study_writes_its_outputs(quick):
     assert lt["phi_rising"]["runs"] == 6
     per = pd.read_csv(out / "tables" / "longtime_periods.csv")
     assert per.groupby("key")["n"].max().min() >= 40 and per["x_j"].notna().mean() > 0.8
-    assert per["jammed_fraction"].between(0, 1).all() or per["jammed_fraction"].isna().any()
+    jf = per["jammed_fraction"].dropna()
+    assert len(jf) > 0.8 * len(per) and jf.between(0, 1).all() and jf.mean() > 0.3
     an = pd.read_csv(out / "tables" / "longtime_anisotropy.csv")
-    assert len(an) >= 6 * 3 and (an["anisotropy"] > 0).all()
+    assert len(an) == 2 * 5 + 4 * 4        # snapshots every 2 s from t = 0: 8-s and 6-s runs
+    an = an.dropna(subset=["anisotropy"])  # t = 0: before the drive, no forces recorded
+    assert len(an) >= 2 * 4 + 4 * 3 and (an["anisotropy"] > 0).all() and (an["t"] > 0).all()
     for name in ("lt_phi_n", "lt_eta_nu", "lt_law_params", "lt_history"):
         assert (out / "figures" / f"{name}.png").stat().st_size > 5000, s["figures"].get(name)
     text = (out / "report.md").read_text()
