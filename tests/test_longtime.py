@@ -37,6 +37,7 @@ def test_log_fit_recovers_its_parameters_and_is_preferred(seed):
     assert f["tau"] == pytest.approx(LOG_TRUE["tau"], rel=0.2)
     assert f["rss"] / len(N) == pytest.approx(NOISE ** 2, rel=0.2)   # residual = the noise
     assert f["aic"] < k["aic"] - 10                                   # decisively preferred
+    assert not f["at_bound"]
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -50,11 +51,14 @@ def test_kww_fit_recovers_its_parameters_and_is_preferred(seed):
     assert k["beta"] == pytest.approx(KWW_TRUE["beta"], rel=0.1)
     assert k["rss"] / len(N) == pytest.approx(NOISE ** 2, rel=0.2)
     assert k["aic"] < f["aic"] - 10
+    assert not k["at_bound"]
 
 
 def test_fits_refuse_too_little_or_flat_data():
     assert not cl.fit_log(N[:4], cl.log_law(N[:4], *LOG_TRUE.values()))["ok"]
     assert not cl.fit_kww(N, np.full(len(N), 0.78))["ok"]
+    # a straight line: the log law's B and τ run to their bounds (ρ_f unresolved)
+    assert cl.fit_log(N, 0.77 + 1e-6 * N)["at_bound"]
 
 
 def test_aic_counts_parameters_and_residuals():

@@ -9,7 +9,7 @@ exponential laws fitted to it, which one the data prefer, and η over a short an
 Both laws are linear in two of their parameters once the other two (B, τ or τ, β) are fixed:
 the fit scans those two on a logarithmic grid, solves the linear pair by least squares at each
 node (variable projection), and polishes the best node with scipy's least_squares inside the
-grid's bounds. AIC = n ln(RSS/n) + 2k (k = 4 for both laws, Gaussian residuals); over the
+grid's bounds (`at_bound`: a fit that ends on a bound of τ, B or β, which the data do not fix). AIC = n ln(RSS/n) + 2k (k = 4 for both laws, Gaussian residuals); over the
 independent runs of one ν the AICs add. Intervals over an ensemble of packings: Student t on
 the per-run values, on their logarithm for the scale parameters (τ, B), which span decades.
 Pure: numpy, scipy, pandas and the shared `cycle`/`scaling` functions; no files, no solver.
@@ -71,7 +71,8 @@ def _fit(n, y, shape, p_range, q_range, to_params, model, names, grid=41):
     n, y = n[m], y[m]
     nan = {k: float("nan") for k in names}
     if len(n) < 6 or np.ptp(y) == 0:
-        return {**nan, "rss": float("nan"), "aic": float("nan"), "n": int(len(n)), "ok": False}
+        return {**nan, "rss": float("nan"), "aic": float("nan"), "n": int(len(n)), "ok": False,
+                "at_bound": False}
     lp = np.linspace(*np.log(p_range), grid)
     lq = np.linspace(*np.log(q_range), grid)
     best = (float("inf"), None)
@@ -97,7 +98,9 @@ def _fit(n, y, shape, p_range, q_range, to_params, model, names, grid=41):
         z = z0
     rss = float(np.sum(resid(z) ** 2))
     out = dict(zip(names, (float(v) for v in to_params(z))))
-    out.update(rss=rss, aic=aic(rss, len(n), 4), n=int(len(n)), ok=True)
+    edge = 1e-3 * (lp[-1] - lp[0])     # a nonlinear parameter at its range's end: unresolved
+    at_bound = bool(min(z[2] - lp[0], lp[-1] - z[2], z[3] - lq[0], lq[-1] - z[3]) < edge)
+    out.update(rss=rss, aic=aic(rss, len(n), 4), n=int(len(n)), ok=True, at_bound=at_bound)
     return out
 
 
@@ -173,6 +176,7 @@ def laws_for_nu(nu: float, fits: list) -> dict:
         e[law] = {k: interval([f[k] for f in ok], log=k in LOG_SCALE) for k in names}
         e[law]["aic"] = float(sum(f["aic"] for f in ok)) if ok else float("nan")
         e[law]["n_fitted"] = len(ok)
+        e[law]["n_at_bound"] = sum(bool(f.get("at_bound")) for f in ok)
     a, b = e["log"]["aic"], e["kww"]["aic"]
     e["preferred"] = ("log" if a < b else "kww") if math.isfinite(a) and math.isfinite(b) else None
     e["delta_aic_log_minus_kww"] = a - b

@@ -35,8 +35,8 @@ def _short(nu, cfg):
 
 
 def _flat(prefix, d, names):
-    return {f"{prefix}_{k}": d[k] for k in names} | {f"{prefix}_aic": d["aic"],
-                                                     f"{prefix}_rss": d["rss"]}
+    return {f"{prefix}_{k}": d[k] for k in names} | {
+        f"{prefix}_aic": d["aic"], f"{prefix}_rss": d["rss"], f"{prefix}_at_bound": d["at_bound"]}
 
 
 def histories(res, cfg: dict):
@@ -243,7 +243,8 @@ def report_lines(s: dict) -> list:
          + ", ".join(f"{v:.2g} s at {k} Hz" for k, v in s["short_window_s"].items())
          + " (the paper's runs); η_long over the whole run.", "",
          "| ν [Hz] | η_short [1/s] | η_long [1/s] | log: B | log: τ | kww: τ | kww: β "
-         "| AIC prefers (runs log/kww) | ΔAIC log − kww |", "|---|---|---|---|---|---|---|---|---|"]
+         "| AIC prefers (runs log/kww) | ΔAIC log − kww | fits at a bound (log/kww) |",
+         "|---|---|---|---|---|---|---|---|---|---|"]
     eta = {e["nu"]: e for e in s["eta"]}
     for e in s["laws"]:
         h = eta.get(e["nu"], {})
@@ -253,7 +254,8 @@ def report_lines(s: dict) -> list:
         d = e.get("delta_aic_log_minus_kww")
         L.append(f"| {e['nu']:g} | {_iv(sh)} | {_iv(lg)} | {_iv(e['log']['B'])} | "
                  f"{_iv(e['log']['tau'])} | {_iv(e['kww']['tau'])} | {_iv(e['kww']['beta'])} | "
-                 f"{e['preferred']} ({rp['log']}/{rp['kww']}) | {'–' if d is None else f'{d:.1f}'} |")
+                 f"{e['preferred']} ({rp['log']}/{rp['kww']}) | {'–' if d is None else f'{d:.1f}'} | "
+                 f"{e['log']['n_at_bound']}/{e['kww']['n_at_bound']} of {e['n_runs']} |")
     t = s["target"]
     hw = t["nu_c_long_halfwidth"]
     L += ["", f"- ν_c (form 1) from the long runs: {_iv(s['nu_c_long'])} Hz; from the first "
