@@ -7,8 +7,9 @@ summary.json's `longtime` key (outputs):
     nu_c_long, nu_c_short              form 1's ν_c [Hz] from η_long / η_short, {value, lo, hi}
     nu_c_long_form2, nu_c_short_form2  the same with form 2
     laws       per ν: {nu, log: {rho_f, drho, B, tau}, kww: {rho_inf, rho_0, tau, beta},
-               preferred, delta_aic_log_minus_kww, runs_preferring}, each parameter {value, lo,
-               hi, n}: Student t over the packings' fits (τ, B on their logarithm); τ in periods
+               preferred, delta_aic_log_minus_kww, runs_preferring, ensemble_mean_fit}, each
+               parameter {value, lo, hi, n}: Student t over the packings' fits (τ, B on their
+               logarithm); τ in periods; ensemble_mean_fit: both laws on the mean φ(n)
     eta        per ν: η_short and η_long [1/s], mean [95 %] over the packings
     target     the long runs' ν_c half-width against the study's target
     phi_rising runs whose φ(n) ends above where the fit starts, of all
@@ -75,10 +76,25 @@ def histories(res, cfg: dict):
             pd.DataFrame(anis, columns=["key", "nu", "seed", "t", "anisotropy", "contacts"]), fits)
 
 
-def summarize(runs: pd.DataFrame, fits: dict, cfg: dict) -> dict:
-    """The `longtime` entry of summary.json from the per-run table and fit dicts."""
+def ensemble_fit(periods: pd.DataFrame, nu: float) -> dict:
+    """Both laws fitted to the mean φ(n) over the packings of one ν (up to the shortest run):
+    a smoother curve than any one packing's, without an ensemble interval."""
+    g = periods[np.isclose(periods["nu"], nu) & (periods["n"] >= cl.first_period(nu))]
+    m = _mean_curve(g, "phi")
+    out = {"log": cl.fit_log(m["n"], m["phi"]), "kww": cl.fit_kww(m["n"], m["phi"])}
+    a, b = out["log"]["aic"], out["kww"]["aic"]
+    out["preferred"] = ("log" if a < b else "kww") if math.isfinite(a) and math.isfinite(b) else None
+    return out
+
+
+def summarize(runs: pd.DataFrame, fits: dict, cfg: dict, periods=None) -> dict:
+    """The `longtime` entry of summary.json from the per-run table and fit dicts (and, with
+    the periods table, the fits of each ν's ensemble-mean φ(n))."""
     laws = [cl.laws_for_nu(nu, [fits[k] for k in g["key"]])
             for nu, g in runs.groupby("nu", sort=True)]
+    if periods is not None and len(periods):
+        for e in laws:
+            e["ensemble_mean_fit"] = ensemble_fit(periods, e["nu"])
     eta = cl.eta_table(runs)
     out = {"laws": laws, "eta": eta.to_dict("records"),
            "intervals": "95 %, Student t over the packings of the per-run fits; tau and B on "
@@ -105,7 +121,7 @@ def outputs(res, cfg: dict, out):
     for name, df in (("longtime_runs", runs), ("longtime_periods", periods),
                      ("longtime_anisotropy", anis)):
         atomic_write(out / "tables" / f"{name}.csv", lambda fh, df=df: df.to_csv(fh, index=False))
-    summ = summarize(runs, fits, cfg)
+    summ = summarize(runs, fits, cfg, periods)
     return summ, figure_plan(periods, anis, summ)
 
 
@@ -127,16 +143,18 @@ def plot_phi_n(periods, axs, summ):
             ax.plot(r["n"], r["phi"], lw=0.6, alpha=0.5)
         m = _mean_curve(g, "phi")
         ax.plot(m["n"], m["phi"], "k-", lw=1.2, label="mean")
-        lf, kf = cl.fit_log(m["n"], m["phi"]), cl.fit_kww(m["n"], m["phi"])
+        e = next((e for e in summ["laws"] if e["nu"] == nu), {})
+        ef = e.get("ensemble_mean_fit") or ensemble_fit(periods, nu)
+        lf, kf = ef["log"], ef["kww"]
         if lf["ok"]:
             ax.plot(m["n"], cl.log_law(m["n"], *(lf[k] for k in cl.LOG_PARAMS)), "C3--",
                     label=f"log: B={lf['B']:.2g}, τ={lf['tau']:.2g}")
         if kf["ok"]:
             ax.plot(m["n"], cl.kww_law(m["n"], *(kf[k] for k in cl.KWW_PARAMS)), "C0:",
                     label=f"kww: τ={kf['tau']:.2g}, β={kf['beta']:.2g}")
-        pref = next((e["preferred"] for e in summ["laws"] if e["nu"] == nu), None)
         ax.set_xscale("log")
-        ax.set_title(f"ν = {nu:g} Hz (AIC prefers {pref})", fontsize=8)
+        ax.set_title(f"ν = {nu:g} Hz (AIC prefers {e.get('preferred')} over the packings, "
+                     f"{ef['preferred']} on the mean)", fontsize=7)
         ax.set_xlabel("periods n")
         ax.set_ylabel("φ(n)")
         ax.legend(fontsize=6)
@@ -243,7 +261,7 @@ def report_lines(s: dict) -> list:
          + ", ".join(f"{v:.2g} s at {k} Hz" for k, v in s["short_window_s"].items())
          + " (the paper's runs); η_long over the whole run.", "",
          "| ν [Hz] | η_short [1/s] | η_long [1/s] | log: B | log: τ | kww: τ | kww: β "
-         "| AIC prefers (runs log/kww) | ΔAIC log − kww | fits at a bound (log/kww) |",
+         "| AIC prefers (runs log/kww; on the mean φ(n)) | ΔAIC log − kww | fits at a bound (log/kww) |",
          "|---|---|---|---|---|---|---|---|---|---|"]
     eta = {e["nu"]: e for e in s["eta"]}
     for e in s["laws"]:
@@ -254,7 +272,8 @@ def report_lines(s: dict) -> list:
         d = e.get("delta_aic_log_minus_kww")
         L.append(f"| {e['nu']:g} | {_iv(sh)} | {_iv(lg)} | {_iv(e['log']['B'])} | "
                  f"{_iv(e['log']['tau'])} | {_iv(e['kww']['tau'])} | {_iv(e['kww']['beta'])} | "
-                 f"{e['preferred']} ({rp['log']}/{rp['kww']}) | {'–' if d is None else f'{d:.1f}'} | "
+                 f"{e['preferred']} ({rp['log']}/{rp['kww']}; mean φ(n): "
+                 f"{(e.get('ensemble_mean_fit') or {}).get('preferred')}) | {'–' if d is None else f'{d:.1f}'} | "
                  f"{e['log']['n_at_bound']}/{e['kww']['n_at_bound']} of {e['n_runs']} |")
     t = s["target"]
     hw = t["nu_c_long_halfwidth"]
