@@ -35,6 +35,7 @@ def test_log_fit_recovers_its_parameters_and_is_preferred(seed):
     assert f["drho"] == pytest.approx(LOG_TRUE["drho"], rel=0.05)
     assert f["B"] == pytest.approx(LOG_TRUE["B"], rel=0.15)
     assert f["tau"] == pytest.approx(LOG_TRUE["tau"], rel=0.2)
+    assert f["drho_B"] == pytest.approx(LOG_TRUE["drho"] * LOG_TRUE["B"], rel=0.15)
     assert f["rss"] / len(N) == pytest.approx(NOISE ** 2, rel=0.2)   # residual = the noise
     assert f["aic"] < k["aic"] - 10                                   # decisively preferred
     assert not f["at_bound"]
@@ -59,6 +60,11 @@ def test_fits_refuse_too_little_or_flat_data():
     assert not cl.fit_kww(N, np.full(len(N), 0.78))["ok"]
     # a straight line: the log law's B and τ run to their bounds (ρ_f unresolved)
     assert cl.fit_log(N, 0.77 + 1e-6 * N)["at_bound"]
+    # a pure logarithm (no saturation): B runs towards its bound, ρ_f out of reach (> 1),
+    # and Δρ_∞ B is the logarithm's slope
+    f = cl.fit_log(N, 0.77 + 2e-3 * np.log1p(N / 5.0))
+    assert f["B"] < 1e-2 and f["rho_f"] > 1.0
+    assert f["drho_B"] == pytest.approx(2e-3, rel=0.02) and f["tau"] == pytest.approx(5.0, rel=0.1)
 
 
 def test_aic_counts_parameters_and_residuals():

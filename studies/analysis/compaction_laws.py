@@ -111,7 +111,11 @@ def fit_log(n, rho, grid: int = 41) -> dict:
 
     def to_params(z):      # ρ = c0 + c1 shape: ρ_f = c0, Δρ = −c1
         return z[0], -z[1], math.exp(z[2]), math.exp(z[3])
-    return _fit(n, rho, shape, B_RANGE, TAU_RANGE, to_params, log_law, LOG_PARAMS, grid)
+    out = _fit(n, rho, shape, B_RANGE, TAU_RANGE, to_params, log_law, LOG_PARAMS, grid)
+    # Δρ_∞ B: dρ/d ln(1 + n/τ) at the start, the one combination fixed when B → 0 (no
+    # saturation in sight: ρ ≈ ρ_f − Δρ_∞ + Δρ_∞ B ln(1 + n/τ), ρ_f alone unresolved)
+    out["drho_B"] = out["drho"] * out["B"]
+    return out
 
 
 def fit_kww(n, rho, grid: int = 41) -> dict:
@@ -173,7 +177,8 @@ def laws_for_nu(nu: float, fits: list) -> dict:
     e = {"nu": float(nu), "n_runs": len(fits)}
     for law, names in (("log", LOG_PARAMS), ("kww", KWW_PARAMS)):
         ok = [f[law] for f in fits if f[law]["ok"]]
-        e[law] = {k: interval([f[k] for f in ok], log=k in LOG_SCALE) for k in names}
+        keys = names + (("drho_B",) if law == "log" else ())
+        e[law] = {k: interval([f[k] for f in ok], log=k in LOG_SCALE) for k in keys}
         e[law]["aic"] = float(sum(f["aic"] for f in ok)) if ok else float("nan")
         e[law]["n_fitted"] = len(ok)
         e[law]["n_at_bound"] = sum(bool(f.get("at_bound")) for f in ok)

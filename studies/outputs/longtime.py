@@ -53,7 +53,7 @@ def histories(res, cfg: dict):
         rows.append({"key": key, "nu": nu, "seed": int(r["seed"]), "duration": r["duration"],
                      "n_periods": f["n_periods"], "phi_rise": f["phi_rise"],
                      "eta_short": f["eta_short"], "eta_long": f["eta_long"],
-                     "preferred": f["preferred"], **_flat("log", f["log"], cl.LOG_PARAMS),
+                     "preferred": f["preferred"], **_flat("log", f["log"], cl.LOG_PARAMS + ("drho_B",)),
                      **_flat("kww", f["kww"], cl.KWW_PARAMS)})
         ph = cl.phi_per_period(ts, nu)
         p = res.periods[res.periods["key"] == key][["period", "x_j", "dx_max", "jammed_fraction"]]
