@@ -181,7 +181,8 @@ def build_parser() -> Parser:
     ps.add_argument("name", metavar="NAME", help="built-in study (paper: the paper's; crosscheck: incore "
                     "against YADE on the same packings; convergence: incore against its own "
                     "time step, NLGS tolerances and overlap treatment; size: the paper's laws in "
-                    "boxes of 95, 380 and 950 grains, same fmax or same stress) or a study .toml file")
+                    "boxes of 95, 380 and 950 grains, same fmax or same stress; longtime: φ over 250 "
+                    "periods, its logarithmic and stretched-exponential fits, ν_c from long runs) or a study .toml file")
     ps.add_argument("--quick", action="store_true", help="the study's [quick] variant: fewer seeds and points")
     ps.add_argument("--jobs", type=positive_count, default=None,
                     help="worker processes of the local pool (default: the number of cores)")

@@ -16,7 +16,7 @@ import numpy as np
 
 from incore.experiment.rundir import atomic_write, write_json
 
-from . import convergence, crosscheck, figures, results, size
+from . import convergence, crosscheck, figures, longtime, results, size
 
 
 def _clean(o):
@@ -236,6 +236,10 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
         extra_lines = convergence.report_lines(_clean(conv))
     elif study.analysis.get("size"):   # the laws against the box size (issue #13)
         summ["size"], extra_figures, extra_lines = size.outputs(res_all, study, out, extra_figures)
+    elif study.analysis.get("longtime") is not None:   # long-time compaction laws (issue #13)
+        summ["longtime"], lt_figs = longtime.outputs(res, study.analysis["longtime"], out)
+        extra_lines = longtime.report_lines(_clean(summ["longtime"]))
+        extra_figures = list(extra_figures or []) + lt_figs
     elif len(engines) > 1:
         fr = study.analysis.get("nu_fit_range", [0.0, float("inf")])
         comp = crosscheck.compare(res_all, engines, fr, study.variants)
