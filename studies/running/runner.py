@@ -29,11 +29,12 @@ from . import samples as samples_mod
 from .study import RunSpec, Study
 
 EXECUTORS = {"incore": "incore.experiment.rundir:execute", "yade": "studies.running.yade_engine:execute_yade"}
-# Rough wall seconds per simulated second on one core for the paper's 95 grains (this machine:
-# incore 1–2, YADE 55–75 at dt_factor 0.25), and the growth of a step's cost with the number of
+# Rough wall seconds per simulated second on one free core for the paper's 95 grains (this
+# machine: incore 5, i.e. 4000 steps of ~1.3 ms with the issue-11 defaults; YADE 55–75 at
+# dt_factor 0.25), and the growth of a step's cost with the number of
 # grains (incore: ~1.3, 5 and 15 ms per step on 95, 380 and 950 grains): they weigh the
 # progress bar's ETA and put the longest runs first.
-COST = {"incore": 1.5, "yade": 60.0}
+COST = {"incore": 5.0, "yade": 60.0}
 SIZE_EXPONENT = 1.06
 
 
