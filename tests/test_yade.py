@@ -28,6 +28,7 @@ from studies.running.yade_engine import (INSTALL_HINT, execute_yade, friction_te
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = Path(incore.__file__).resolve().parent / "data" / "paper_box_seed0.json"
+BOX950 = SAMPLE.with_name("box950_seed0.json")
 needs_yade = pytest.mark.skipif(not yade_available(), reason=INSTALL_HINT)
 FREQS = (5.0, 10.0, 20.0)     # the runs; Δx_max of the engines is compared at 5 and 10 Hz
 COMPARED = (5.0, 10.0)
@@ -158,6 +159,24 @@ def test_cli_yade_without_yade_says_how_to_install(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+def test_yade_record_of_the_950_box_holds_the_drive_as_applied():
+    """What confined_box.py reads from params.json: with drive_scaling "stress" on the 950-grain
+    box, fmax, fmin and wall_mass multiplied once by its wall height over the paper's (the script
+    uses `params` as given); "force" leaves them as given. The settings are the defaults."""
+    from incore.experiment.params import PAPER_WALL_HEIGHT
+    from studies.running.yade_engine import DEFAULT_OPTIONS, yade_record
+    sample = json.loads(BOX950.read_text())
+    factor = sample["box"]["height"] / PAPER_WALL_HEIGHT
+    assert 2.9 < factor < 3.1
+    rec = yade_record(RunParams(fmin=1e3, drive_scaling="stress"), sample)
+    p = rec["params"]
+    assert rec["engine"] == "yade" and rec["yade"] == DEFAULT_OPTIONS and rec["n_grains"] == 950
+    assert p["drive_scaling"] == "force" and rec["drive"]["factor"] == factor
+    assert (p["fmax"], p["fmin"], p["wall_mass"]) == (2e4 * factor, 1e3 * factor, 15.0 * factor)
+    p = yade_record(RunParams(fmin=1e3), sample)["params"]
+    assert (p["fmax"], p["fmin"], p["wall_mass"]) == (2e4, 1e3, 15.0)
+
+
 def test_cli_help_lists_the_yade_engine():
     res = subprocess.run([sys.executable, "-m", "studies.cli", "run", "--help"], cwd=REPO,
                          capture_output=True, text=True, timeout=60)
@@ -194,6 +213,9 @@ def test_effective_grain_friction_of_the_clumps_is_calibrated_to_mu(tmp_path):
 
 
 # --------------------------------------------------------------------------- the runs (shared)
+PROGRESS: dict = {}     # ν -> the (done, total) calls of the YADE run's progress callback
+
+
 @pytest.fixture(scope="session")
 def xruns(tmp_path_factory):
     """{(engine, ν): (run dir, timeseries)} for incore and YADE at 5, 10 and 20 Hz, 1 s each."""
@@ -204,9 +226,13 @@ def xruns(tmp_path_factory):
     out = {}
     for nu in FREQS:
         run = RunParams(nu=nu, duration=DURATION)
-        for engine, fn in (("incore", execute), ("yade", execute_yade)):
+        for engine in ("incore", "yade"):
             d = root / f"{engine}-{nu:g}Hz"
-            fn(sample, run, d)
+            if engine == "yade":
+                calls = PROGRESS.setdefault(nu, [])
+                execute_yade(sample, run, d, progress=lambda done, total: calls.append((done, total)))
+            else:
+                execute(sample, run, d)
             out[engine, nu] = (d, pd.read_csv(d / "timeseries.csv"))
     return out
 
@@ -242,6 +268,13 @@ def test_yade_run_directory_follows_the_contract(xruns):
     fl = (a == N)
     s0 = slice(off[0], off[1])
     assert 0.5 * mtot * 9.81 < (z["fn"][s0] * fl[s0]).sum() < 2.0 * mtot * 9.81 + 2e4
+    # progress covers the settle (before t = 0) and the drive, in YADE steps
+    assert info["settle_steps"] > 0 and info["cpu_time_s"] > 0 and info["settle_cpu_time_s"] > 0
+    calls = PROGRESS[5.0]
+    total = info["settle_steps"] + info["steps"]
+    assert calls and all(t == total for _, t in calls)
+    done = [c for c, _ in calls]
+    assert done == sorted(done) and done[0] < info["settle_steps"] <= done[-1] <= total
     # a finished run is skipped
     mtime = (d / "DONE").stat().st_mtime
     execute_yade(json.loads(SAMPLE.read_text()), RunParams(nu=5.0, duration=DURATION), d)

@@ -197,12 +197,20 @@ class Run:
             self.next_snap += self.snap_dt
         i = len(self.rows) - 1
         if i % self.progress_rec == 0:
-            print(f"progress {i * self.k} {self.n_steps}", flush=True)
+            print(f"progress {self.n_settle + i * self.k} {self.n_settle + self.n_steps}", flush=True)
+
+    def settle_progress(self):
+        # the settle is a sixth of a 0.3-s run and takes minutes at 950 grains: shown as well
+        print(f"progress {O.iter - self.iter_start} {self.n_settle + self.n_steps}", flush=True)
 
     def settle(self):
-        n = int(round(float(self.opt["settle_time"]) / self.dt))
+        n = self.n_settle
         if n > 0:
+            self.iter_start = O.iter
+            O.engines = O.engines + [PyRunner(iterPeriod=self.progress_every,
+                                              command="settle_progress()", label="settle_progress")]
             O.run(n, True)
+            O.engines = O.engines[:-1]
         for cid in self.m["clumps"]:
             st = O.bodies[cid].state
             st.vel = Vector3(0, 0, 0)
@@ -296,21 +304,25 @@ class Run:
 
     def execute(self, progress_every=5000):
         self.newton = next(e for e in O.engines if isinstance(e, NewtonIntegrator))
+        self.progress_every = progress_every
         self.progress_rec = max(1, progress_every // self.k)
-        t_wall = time.perf_counter()
+        self.n_settle = int(round(float(self.opt["settle_time"]) / self.dt))
+        t_wall, t_cpu = time.perf_counter(), time.process_time()
         self.settle()
         settle_wall = time.perf_counter() - t_wall
+        settle_cpu = time.process_time() - t_cpu
         q, v = self.grain_state()
         self.rows.append(self.row(q, first=True))
         self.snapshot(q, v)
         self.next_snap = self.snap_dt
-        t_drive = time.perf_counter()
+        t_drive, t_cpu = time.perf_counter(), time.process_time()
         O.run(self.n_steps, True)     # one call: O.run(n, True) polls, so never call it per record
         self.record()                 # the last row, at t = n_steps·dt
         wall = time.perf_counter() - t_drive
-        self.write(wall, settle_wall)
+        cpu = time.process_time() - t_cpu
+        self.write(wall, settle_wall, cpu, settle_cpu)
 
-    def write(self, wall, settle_wall):
+    def write(self, wall, settle_wall, cpu, settle_cpu):
         def csv(fh):
             fh.write(",".join(COLUMNS) + "\n")
             for r in self.rows:
@@ -330,7 +342,8 @@ class Run:
                      status=cat("status", np.int8))
         atomic_write(os.path.join(self.dir, "snapshots.npz"), npz, mode="wb")
         info = {"engine": "yade", "version": self.version, "steps": self.n_steps, "wall_time_s": wall,
-                "settle_wall_time_s": settle_wall, "dt": self.dt, "steps_per_record": self.k,
+                "settle_wall_time_s": settle_wall, "cpu_time_s": cpu, "settle_cpu_time_s": settle_cpu,
+                "settle_steps": self.n_settle, "dt": self.dt, "steps_per_record": self.k,
                 "kn": self.m["kn"], "ks": self.m["kn"] * float(self.opt["ks_ratio"]), "cn": self.m["cn"],
                 "sphere_radius": self.m["r"], "n_spheres": self.m["n_spheres"],
                 "mu_contact_gg": self.m["mu_contact_gg"], "unconverged_steps": 0,
@@ -365,8 +378,9 @@ def main(argv):
         print(f"confined_box: error: {e}", file=sys.stderr)
         return 2
     run = Run(rundir, sample, record, opt)
-    global step_hook
+    global step_hook, settle_progress
     step_hook = run.step_hook
+    settle_progress = run.settle_progress
     run.execute()
     return 0
 
