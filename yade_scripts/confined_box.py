@@ -8,7 +8,7 @@ RUNDIR must hold `sample.json` (the packing, as written by incore) and `params.j
 `params` (every RunParams field, SI, as incore writes them) and optionally `yade` (this engine's
 numerical settings, defaults.json; missing keys take the defaults). The script writes, each file
 atomically (temporary name + os.replace): `timeseries.csv`, `snapshots.npz`, `run.json`, then
-`DONE`. It prints `progress DONE TOTAL` lines (simulated steps) on stdout. Exit codes: 0 done,
+`DONE`. It prints `progress DONE TOTAL` lines (simulated steps, the settle included) on stdout. Exit codes: 0 done,
 1 failure, 2 bad arguments or unreadable RUNDIR. There is no resume: an interrupted run is run
 again from the start (the caller, studies/yade_engine.py, clears the folder's outputs).
 

@@ -73,7 +73,8 @@ def execute_yade(sample: dict, run: RunParams, out, sample_path=None, progress=N
     """Run the driven box with YADE and write the run directory `out`. Returns run.json's content.
 
     options: YADE settings overriding yade_scripts/defaults.json (kn, dt_factor, ...).
-    progress: optional callable(steps_done, steps_total) (YADE steps, not incore's).
+    progress: optional callable(steps_done, steps_total) (YADE steps, not incore's; the settle
+    before t = 0 included).
     Raises YadeError if YADE is missing or the run fails, RunDirError for a bad folder."""
     out = Path(out)
     run.validate()
