@@ -16,7 +16,7 @@ DRIVE_SCALINGS = ("force", "stress")
 # Fields added after runs were made whose default changes nothing (output only): a params.json
 # without them means the default, and a run key leaves them out at their default, so the keys
 # and folders of earlier runs stay what they were.
-LATER_FIELDS = {"fclib_every": 0.0}
+LATER_FIELDS = {"fclib_every": 0.0, "nlgs_order": "sequential", "nlgs_strips": 2}
 
 
 def with_later_defaults(params: dict) -> dict:
@@ -52,6 +52,8 @@ class RunParams:
     margin: float = 1.0e-3       # m
     beta: float = 0.05           # fraction of an overlap removed per step
     slop: float = 0.0            # m, overlaps below this are not corrected
+    nlgs_order: str = "sequential"   # NLGS sweep order: sequential or coloured (SolverParams)
+    nlgs_strips: int = 2         # strips of the coloured order (its bits depend on it)
     stride: int = 1              # record every stride-th step
     snapshot_every: float = 0.0  # s between snapshots; 0 means 1/(20 ν)
     fclib_every: float = 0.0     # s between FCLIB files of a step's local problem; 0: none
@@ -79,7 +81,7 @@ class RunParams:
                              f"got {self.drive_scaling!r}")
         if self.fmin > self.fmax:
             raise ValueError(f"fmin ({self.fmin}) must not exceed fmax ({self.fmax})")
-        for name in ("stride", "max_iter", "min_iter", "seed"):
+        for name in ("stride", "max_iter", "min_iter", "seed", "nlgs_strips"):
             val = getattr(self, name)
             if not isinstance(val, int) or isinstance(val, bool) or val < (0 if name == "seed" else 1):
                 raise ValueError(f"{name} must be an integer >= {0 if name == 'seed' else 1}, got {val!r}")
@@ -108,7 +110,8 @@ class RunParams:
     def solver(self) -> SolverParams:
         return SolverParams(dt=self.dt, theta=self.theta, tol=self.tol, max_iter=self.max_iter,
                             min_iter=self.min_iter, error_tol=self.error_tol,
-                            relax=self.relax,
+                            relax=self.relax, nlgs_order=self.nlgs_order,
+                            nlgs_strips=self.nlgs_strips,
                             margin=self.margin, beta=self.beta, slop=self.slop)
 
     def friction(self) -> Friction:

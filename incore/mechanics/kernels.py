@@ -12,7 +12,7 @@ The step (θ-method, Jean 1999; as in LMGC90):
     v_free = v + h M⁻¹ F(t + θh)                   free_velocity
     q = Hᵀ v_free + (s(g)/(θh), 0)                 free_local_velocity
     v = v_free + M⁻¹ H r_prev (matched ids)        warm_start
-    nonlinear Gauss–Seidel on (W, q, μ)            nlgs
+    nonlinear Gauss–Seidel on (W, q, μ)            nlgs (or nlgs_coloured: SolverParams.nlgs_order)
     natural-map residual of (W, q, μ; r)           natural_map_error
     q⁺ = q_m + θ h v⁺                               update_positions
     keep (pair, feature) → r for the next step     store_impulses
@@ -49,10 +49,12 @@ from pathlib import Path
 from numba import njit
 from numba.core.registry import CPUDispatcher as Dispatcher
 
-from . import detect, layout, solve
+from . import coloured, detect, layout, solve
+from .coloured import nlgs_coloured
 from .detect import detect_contacts, transform_vertices
 from .layout import (GAP, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX,
-                     P_SLOP, P_T, P_THETA, P_TOL, ST_ERROR, ST_NC, ST_OVERLAP)
+                     P_SLOP, P_T, P_THETA, P_TOL, ST_ERROR, ST_NC, ST_OVERLAP, ORDER_COLOURED,
+                     P_ORDER, P_STRIPS, P_THREADS)
 from .solve import (build_local_problem, contact_reactions, free_local_velocity,
                     natural_map_error, nlgs, store_impulses, warm_start)
 
@@ -111,8 +113,13 @@ def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
     free_velocity(v, invm, fext, h, int(par[P_DRIVEN]), fdrive)
     free_local_velocity(v, cint, cflt, nc, h, theta, par[P_BETA], par[P_SLOP])
     warm_start(v, invm, cint, cflt, nc, wkeys, wr, wcount[0])
-    nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]), par[P_ETOL],
-         par[P_RELAX], stats)
+    if int(par[P_ORDER]) == ORDER_COLOURED:
+        nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]),
+                      int(par[P_MAXIT]), par[P_ETOL], par[P_RELAX], int(par[P_STRIPS]),
+                      int(par[P_THREADS]), stats)
+    else:
+        nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
+             par[P_ETOL], par[P_RELAX], stats)
     stats[ST_ERROR] = natural_map_error(v, cint, cflt, nc)
     update_positions(qm, v, h, theta, q)
     wcount[0] = store_impulses(cint, cflt, nc, q.shape[0], wkeys, wr)
@@ -141,8 +148,8 @@ def _drop_stale_cache(dispatcher, modules):
         dispatcher._cache.flush()
 
 
-for _mod, _deps in ((detect, (layout,)), (solve, (layout,)),
-                    (sys.modules[__name__], (detect, solve, layout))):
+for _mod, _deps in ((detect, (layout,)), (solve, (layout,)), (coloured, (solve, layout)),
+                    (sys.modules[__name__], (detect, solve, coloured, layout))):
     for _f in list(vars(_mod).values()):
         if isinstance(_f, Dispatcher) and _f.__module__ == _mod.__name__:
             _drop_stale_cache(_f, (_mod,) + _deps)

@@ -53,8 +53,15 @@ NSTAT = 9
 
 # Parameter vector of a step (floats), filled by the Python wrapper (system.Simulation).
 (P_H, P_THETA, P_TOL, P_MAXIT, P_MARGIN, P_T, P_FMEAN, P_FAMP, P_OMEGA, P_DRIVEN, P_BETA, P_SLOP,
- P_MINIT, P_ETOL, P_RELAX) = range(15)
-NPAR = 15
+ P_MINIT, P_ETOL, P_RELAX, P_ORDER, P_STRIPS, P_THREADS) = range(18)
+NPAR = 18
+# P_THREADS: numba's thread count, set by the wrapper before each step (a runtime setting that
+# changes no bits: it only lets the coloured order use threads, see coloured.py)
+
+# NLGS sweep orders (P_ORDER): detection order (solve.nlgs), or strips of the box side by side
+# on several threads (coloured.nlgs_coloured, P_STRIPS strips)
+NLGS_ORDERS = ("sequential", "coloured")
+ORDER_SEQUENTIAL, ORDER_COLOURED = 0, 1
 
 # Constants of the algorithm that both backends must share to find the same contacts.
 FLIP_TOL = 1.0e-6    # m: prefer polygon A as reference unless B separates by more (stable ids)

@@ -9,10 +9,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from . import kernels, reference
-from .layout import (GRAIN, MAX_VERTICES, NCF, NPAR, NSTAT, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN,
+from .layout import (GRAIN, MAX_VERTICES, NCF, NLGS_ORDERS, NPAR, NSTAT, P_BETA, P_DRIVEN, P_FAMP,
+                     P_FMEAN, P_ORDER, P_STRIPS, P_THREADS,
                      P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX, P_SLOP, P_T, P_THETA, P_TOL,
                      ST_CONV, WALL)
 
@@ -37,6 +39,10 @@ class SolverParams:
     slop: float = 0.0           # m, overlaps below this get no correction velocity
     error_tol: float = 1.0e-4   # NLGS also needs natural-map error ≤ this (0: Quad alone)
     relax: float = 1.0          # NLGS relaxation ω: r ← proj_K(r + ω (r_local − r)), in (0, 2)
+    nlgs_order: str = "sequential"   # sweep order: "sequential" (detection order) or "coloured"
+                                     # (strips side by side, on numba's threads: coloured.py)
+    nlgs_strips: int = 2        # strips of the coloured order (its bits depend on it, never on
+                                # the number of threads); 2 keeps 2 cores busy
 
     def validate(self):
         if not (np.isfinite(self.dt) and self.dt > 0):
@@ -59,6 +65,12 @@ class SolverParams:
             raise ValueError(f"error_tol must be a number >= 0, got {self.error_tol}")
         if not (np.isfinite(self.margin) and self.margin > 0):
             raise ValueError(f"margin must be positive, got {self.margin}")
+        if self.nlgs_order not in NLGS_ORDERS:
+            raise ValueError(f"nlgs_order must be one of {', '.join(NLGS_ORDERS)}, "
+                             f"got {self.nlgs_order!r}")
+        if isinstance(self.nlgs_strips, bool) or not isinstance(self.nlgs_strips, (int, np.integer)) \
+                or not 1 <= self.nlgs_strips <= 64:
+            raise ValueError(f"nlgs_strips must be an integer in [1, 64], got {self.nlgs_strips!r}")
 
 
 @dataclass(frozen=True)
@@ -133,6 +145,8 @@ class Simulation:
         params.validate()
         if backend not in ("numba", "reference"):
             raise ValueError(f"unknown backend {backend!r}")
+        if backend == "reference" and params.nlgs_order != "sequential":
+            raise ValueError("the reference backend sweeps in the sequential order only")
         self.backend = backend
         self._step = kernels.step if backend == "numba" else reference.step
         self.params = params
@@ -201,6 +215,8 @@ class Simulation:
         self.par[P_MARGIN] = params.margin
         self.par[P_BETA] = params.beta
         self.par[P_SLOP] = params.slop
+        self.par[P_ORDER] = NLGS_ORDERS.index(params.nlgs_order)
+        self.par[P_STRIPS] = params.nlgs_strips
         self.par[P_T] = t0
         self.set_drive(self.drive)
         self.qm = np.zeros_like(self.q)
@@ -263,6 +279,7 @@ class Simulation:
 
     def step(self) -> np.ndarray:
         """Advance one time step; returns the statistics array (layout.ST_*)."""
+        self.par[P_THREADS] = numba.get_num_threads()
         while True:
             nc = self._step(self.q, self.v, self.invm, self.fext, self.kind, self.mat, self.voff,
                             self.vbody, self.radius, self.wnorm, self.mutab, self.par, self.qm,

@@ -1,0 +1,253 @@
+"""NLGS in a coloured order: strips of the box swept side by side, on several threads.
+
+The sequential sweep (solve.nlgs) visits the contacts in detection order; a contact's update
+reads and writes the velocities of its two bodies, so two updates can run at the same time only
+when they share no body that moves. This order groups the contacts so that they do:
+
+    strips     the box cut along x into K strips of equal width over the grain centres; every
+               mobile body (some invm > 0: grains, wall D) belongs to the strip of its centre,
+               clamped to [0, K−1]; fixed walls belong to none (nobody writes their v)
+    groups     internal s       both mobile bodies in strip s (or only one body mobile)
+               interface s      bodies in strips s and s + 1
+               leftover         bodies further apart (strips narrower than a contact's reach)
+    a sweep    1. the K internal groups, side by side (no body is in two strips)
+               2. the even interfaces side by side, 3. the odd ones, 4. the leftovers
+               each group in detection order, Gauss–Seidel within it
+
+Every update computes exactly what solve.nlgs's update computes (same local solve, same
+relaxation), on the velocities the previous updates left, and the sweep's norms are summed per
+group and then over the groups in a fixed order. So the result depends on K (a solver
+parameter) but not on the number of threads, nor on which thread runs which group: the same bits
+with NUMBA_NUM_THREADS = 1 or 2, on any machine. With K = 1 the order is the sequential one, bit
+for bit (tests/test_parallel.py). A phase runs on threads (numba prange) only when it has at
+least PAR_MIN_CONTACTS contacts and more than one thread is allowed; otherwise the same groups
+run in a plain loop (a parallel region costs microseconds: more than a sweep of the paper box).
+
+Stopping rule, error checks and statistics are solve.nlgs's.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from .layout import (A, B, ERROR_EVERY, GRAIN, MU, RN, RT, SHIFT, ST_CONV, ST_ITER, ST_MDVOR,
+                     ST_NACT, ST_QDV, ST_QDVR, UN, UT, WNN, WNT, WTT, CNA, CNB, CTA, CTB, NX, NY)
+from .solve import local_velocity, natural_map_error, solve_local
+
+PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread (measured: README)
+NSUM = 6                  # per-group sums: dv², wr², dv²r², wr·r, dv·r, active contacts
+
+
+@njit(cache=True)
+def strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff, mobile):
+    """Order the contacts by group (module docstring) into perm[:nc]; goff (2K + 1,) gets the
+    group offsets: internal s at K·0 + s, interface s at K + s (s < K − 1), leftovers at 2K − 1.
+    mobile[i] = 1 for a body with some invm > 0."""
+    nb = qm.shape[0]
+    xmin = np.inf
+    xmax = -np.inf
+    for i in range(nb):
+        mobile[i] = 1 if (invm[i, 0] > 0.0 or invm[i, 1] > 0.0 or invm[i, 2] > 0.0) else 0
+        if kind[i] == GRAIN:
+            xmin = min(xmin, qm[i, 0])
+            xmax = max(xmax, qm[i, 0])
+    width = (xmax - xmin) / nstrip if xmax > xmin else 1.0
+    strip = np.empty(nb, np.int64)
+    for i in range(nb):
+        s = int((qm[i, 0] - xmin) / width) if mobile[i] else -1
+        strip[i] = -1 if not mobile[i] else max(0, min(nstrip - 1, s))
+    ngroup = 2 * nstrip
+    group = np.empty(nc, np.int64)
+    goff[:] = 0
+    for c in range(nc):
+        sa = strip[cint[c, A]]
+        sb = strip[cint[c, B]]
+        if sa < 0:
+            sa = sb
+        if sb < 0:
+            sb = sa
+        lo = max(0, min(sa, sb))
+        hi = max(0, max(sa, sb))
+        if lo == hi:
+            g = lo
+        elif hi == lo + 1:
+            g = nstrip + lo
+        else:
+            g = ngroup - 1
+        group[c] = g
+        goff[g + 1] += 1
+    for g in range(ngroup):
+        goff[g + 1] += goff[g]
+    fill = goff[:-1].copy()
+    for c in range(nc):           # stable: detection order within a group
+        perm[fill[group[c]]] = c
+        fill[group[c]] += 1
+
+
+@njit(cache=True)
+def _push(v, invm, mobile, cint, cflt, c, drn, drt):
+    """v += M⁻¹ Hᵀ Δr for contact c, as solve.apply_impulse, leaving fixed bodies untouched (their
+    v would not change; not writing it keeps strips that share a wall free of shared writes)."""
+    a = cint[c, A]
+    b = cint[c, B]
+    nx = cflt[c, NX]
+    ny = cflt[c, NY]
+    px = nx * drn - ny * drt
+    py = ny * drn + nx * drt
+    if mobile[a]:
+        v[a, 0] -= invm[a, 0] * px
+        v[a, 1] -= invm[a, 1] * py
+        v[a, 2] -= invm[a, 2] * (cflt[c, CNA] * drn + cflt[c, CTA] * drt)
+    if mobile[b]:
+        v[b, 0] += invm[b, 0] * px
+        v[b, 1] += invm[b, 1] * py
+        v[b, 2] += invm[b, 2] * (cflt[c, CNB] * drn + cflt[c, CTB] * drt)
+
+
+@njit(cache=True)
+def _sweep_group(v, invm, mobile, cint, cflt, perm, lo, hi, relax, sums, g):
+    """One Gauss–Seidel pass over contacts perm[lo:hi]: solve.nlgs's update, its norms summed
+    into sums[g]."""
+    s_dvdv = 0.0
+    s_wrwr = 0.0
+    s_dvdvrr = 0.0
+    s_wrr = 0.0
+    s_dvor = 0.0
+    nact = 0
+    for p in range(lo, hi):
+        c = perm[p]
+        wnn = cflt[c, WNN]
+        wnt = cflt[c, WNT]
+        wtt = cflt[c, WTT]
+        rn0 = cflt[c, RN]
+        rt0 = cflt[c, RT]
+        un, ut = local_velocity(v, cint, cflt, c)
+        bn = un - wnn * rn0 - wnt * rt0
+        bt = ut - wnt * rn0 - wtt * rt0
+        mu = cflt[c, MU]
+        rn, rt, st = solve_local(wnn, wnt, wtt, mu, bn + cflt[c, SHIFT], bt)
+        if relax != 1.0:
+            rn = max(0.0, rn0 + relax * (rn - rn0))
+            rt = min(mu * rn, max(-mu * rn, rt0 + relax * (rt - rt0)))
+        _push(v, invm, mobile, cint, cflt, c, rn - rn0, rt - rt0)
+        cflt[c, RN] = rn
+        cflt[c, RT] = rt
+        cint[c, 3] = st
+        wrn = wnn * rn + wnt * rt
+        wrt = wnt * rn + wtt * rt
+        un = wrn + bn
+        ut = wrt + bt
+        dvn = un - cflt[c, UN]
+        dvt = ut - cflt[c, UT]
+        cflt[c, UN] = un
+        cflt[c, UT] = ut
+        if rn > 0.0:
+            nact += 1
+            dv2 = dvn * dvn + dvt * dvt
+            s_dvdv += dv2
+            s_wrwr += wrn * wrn + wrt * wrt
+            s_dvdvrr += dv2 * (rn * rn + rt * rt)
+            s_wrr += wrn * rn + wrt * rt
+            s_dvor += rn * dvn + rt * dvt
+    sums[g, 0] = s_dvdv
+    sums[g, 1] = s_wrwr
+    sums[g, 2] = s_dvdvrr
+    sums[g, 3] = s_wrr
+    sums[g, 4] = s_dvor
+    sums[g, 5] = nact
+
+
+@njit(cache=True, parallel=True)
+def _phase_threads(v, invm, mobile, cint, cflt, perm, goff, g0, step, n, relax, sums):
+    """Groups g0, g0 + step, … (n of them) at the same time: they share no mobile body."""
+    for k in prange(n):
+        g = g0 + k * step
+        _sweep_group(v, invm, mobile, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
+
+
+@njit(cache=True)
+def _phase(v, invm, mobile, cint, cflt, perm, goff, g0, step, n, relax, sums, threads):
+    """The same groups as _phase_threads, in one thread unless it pays (module docstring)."""
+    size = 0
+    busy = 0
+    for k in range(n):
+        m = goff[g0 + k * step + 1] - goff[g0 + k * step]
+        size += m
+        busy += 1 if m > 0 else 0
+    if threads and busy > 1 and size >= PAR_MIN_CONTACTS:
+        _phase_threads(v, invm, mobile, cint, cflt, perm, goff, g0, step, n, relax, sums)
+    else:
+        for k in range(n):
+            g = g0 + k * step
+            _sweep_group(v, invm, mobile, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
+
+
+@njit(cache=True)
+def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax,
+                  nstrip, nthreads, stats):
+    """solve.nlgs with the sweep in the coloured order (module docstring), K = nstrip strips;
+    nthreads = numba.get_num_threads() of the caller (it is no numba-cacheable call inside)."""
+    nb = v.shape[0]
+    perm = np.empty(nc, np.int64)
+    goff = np.zeros(2 * nstrip + 1, np.int64)
+    mobile = np.empty(nb, np.int64)
+    strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff, mobile)
+    sums = np.zeros((2 * nstrip, NSUM))
+    threads = nthreads > 1
+    for c in range(nc):
+        un, ut = local_velocity(v, cint, cflt, c)
+        cflt[c, UN] = un
+        cflt[c, UT] = ut
+    it = 0
+    converged = nc == 0
+    qdv = 0.0
+    qdvr = 0.0
+    mdvor = 0.0
+    nact = 0
+    n_even = nstrip // 2                  # interfaces 0, 2, 4, … of the nstrip − 1
+    n_odd = (nstrip - 1) // 2
+    while not converged and it < max_iter:
+        it += 1
+        _phase(v, invm, mobile, cint, cflt, perm, goff, 0, 1, nstrip, relax, sums, threads)
+        _phase(v, invm, mobile, cint, cflt, perm, goff, nstrip, 2, n_even, relax, sums, threads)
+        _phase(v, invm, mobile, cint, cflt, perm, goff, nstrip + 1, 2, n_odd, relax, sums,
+               threads)
+        g = 2 * nstrip - 1
+        _sweep_group(v, invm, mobile, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
+        s_dvdv = 0.0
+        s_wrwr = 0.0
+        s_dvdvrr = 0.0
+        s_wrr = 0.0
+        s_dvor = 0.0
+        nact = 0
+        for g in range(2 * nstrip):       # a fixed order: the same sums on any thread count
+            if goff[g + 1] == goff[g]:
+                continue
+            s_dvdv += sums[g, 0]
+            s_wrwr += sums[g, 1]
+            s_dvdvrr += sums[g, 2]
+            s_wrr += sums[g, 3]
+            s_dvor += sums[g, 4]
+            nact += int(sums[g, 5])
+        if nact == 0:
+            qdv = qdvr = mdvor = 0.0
+            converged = it >= min_iter
+            continue
+        quad_wr = math.sqrt(s_wrwr / nact)
+        mean_wrr = s_wrr / nact
+        qdv = math.sqrt(s_dvdv / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
+        qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
+        mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
+        converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
+        if converged and error_tol > 0.0:
+            converged = (it % ERROR_EVERY == 0
+                         and natural_map_error(v, cint, cflt, nc) <= error_tol)
+    stats[ST_ITER] = it
+    stats[ST_CONV] = 1.0 if converged else 0.0
+    stats[ST_QDV] = qdv
+    stats[ST_QDVR] = qdvr
+    stats[ST_MDVOR] = mdvor
+    stats[ST_NACT] = nact
+    return converged
