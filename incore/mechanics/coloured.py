@@ -6,7 +6,9 @@ when they share no body that moves. This order groups the contacts so that they 
 
     strips     the box cut along x into K strips of equal width over the grain centres; every
                mobile body (some invm > 0: grains, wall D) belongs to the strip of its centre,
-               clamped to [0, K−1]; fixed walls belong to none (nobody writes their v)
+               clamped to [0, K−1]; fixed walls belong to none: an update adds M⁻¹ Hᵀ Δr = 0 to
+               their v, so the strips that touch a fixed wall all write back its unchanged value
+               and no result depends on how those writes interleave
     groups     internal s       both mobile bodies in strip s (or only one body mobile)
                interface s      bodies in strips s and s + 1
                leftover         bodies further apart (strips narrower than a contact's reach)
@@ -33,23 +35,23 @@ import numpy as np
 from numba import njit, prange
 
 from .layout import (A, B, ERROR_EVERY, GRAIN, MU, RN, RT, SHIFT, ST_CONV, ST_ITER, ST_MDVOR,
-                     ST_NACT, ST_QDV, ST_QDVR, UN, UT, WNN, WNT, WTT, CNA, CNB, CTA, CTB, NX, NY)
-from .solve import local_velocity, natural_map_error, solve_local
+                     ST_NACT, ST_QDV, ST_QDVR, UN, UT, WNN, WNT, WTT)
+from .solve import apply_impulse, local_velocity, natural_map_error, solve_local
 
 PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread (measured: README)
 NSUM = 6                  # per-group sums: dv², wr², dv²r², wr·r, dv·r, active contacts
 
 
 @njit(cache=True)
-def strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff, mobile):
+def strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff):
     """Order the contacts by group (module docstring) into perm[:nc]; goff (2K + 1,) gets the
-    group offsets: internal s at K·0 + s, interface s at K + s (s < K − 1), leftovers at 2K − 1.
-    mobile[i] = 1 for a body with some invm > 0."""
+    group offsets: internal s at s, interface s at K + s (s < K − 1), leftovers at 2K − 1."""
     nb = qm.shape[0]
+    mobile = np.empty(nb, np.bool_)     # some invm > 0
     xmin = np.inf
     xmax = -np.inf
     for i in range(nb):
-        mobile[i] = 1 if (invm[i, 0] > 0.0 or invm[i, 1] > 0.0 or invm[i, 2] > 0.0) else 0
+        mobile[i] = invm[i, 0] > 0.0 or invm[i, 1] > 0.0 or invm[i, 2] > 0.0
         if kind[i] == GRAIN:
             xmin = min(xmin, qm[i, 0])
             xmax = max(xmax, qm[i, 0])
@@ -87,27 +89,7 @@ def strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff, mobile):
 
 
 @njit(cache=True)
-def _push(v, invm, mobile, cint, cflt, c, drn, drt):
-    """v += M⁻¹ Hᵀ Δr for contact c, as solve.apply_impulse, leaving fixed bodies untouched (their
-    v would not change; not writing it keeps strips that share a wall free of shared writes)."""
-    a = cint[c, A]
-    b = cint[c, B]
-    nx = cflt[c, NX]
-    ny = cflt[c, NY]
-    px = nx * drn - ny * drt
-    py = ny * drn + nx * drt
-    if mobile[a]:
-        v[a, 0] -= invm[a, 0] * px
-        v[a, 1] -= invm[a, 1] * py
-        v[a, 2] -= invm[a, 2] * (cflt[c, CNA] * drn + cflt[c, CTA] * drt)
-    if mobile[b]:
-        v[b, 0] += invm[b, 0] * px
-        v[b, 1] += invm[b, 1] * py
-        v[b, 2] += invm[b, 2] * (cflt[c, CNB] * drn + cflt[c, CTB] * drt)
-
-
-@njit(cache=True)
-def _sweep_group(v, invm, mobile, cint, cflt, perm, lo, hi, relax, sums, g):
+def _sweep_group(v, invm, cint, cflt, perm, lo, hi, relax, sums, g):
     """One Gauss–Seidel pass over contacts perm[lo:hi]: solve.nlgs's update, its norms summed
     into sums[g]."""
     s_dvdv = 0.0
@@ -131,7 +113,7 @@ def _sweep_group(v, invm, mobile, cint, cflt, perm, lo, hi, relax, sums, g):
         if relax != 1.0:
             rn = max(0.0, rn0 + relax * (rn - rn0))
             rt = min(mu * rn, max(-mu * rn, rt0 + relax * (rt - rt0)))
-        _push(v, invm, mobile, cint, cflt, c, rn - rn0, rt - rt0)
+        apply_impulse(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
         cflt[c, RN] = rn
         cflt[c, RT] = rt
         cint[c, 3] = st
@@ -160,15 +142,15 @@ def _sweep_group(v, invm, mobile, cint, cflt, perm, lo, hi, relax, sums, g):
 
 
 @njit(cache=True, parallel=True)
-def _phase_threads(v, invm, mobile, cint, cflt, perm, goff, g0, step, n, relax, sums):
+def _phase_threads(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums):
     """Groups g0, g0 + step, … (n of them) at the same time: they share no mobile body."""
     for k in prange(n):
         g = g0 + k * step
-        _sweep_group(v, invm, mobile, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
+        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
 
 
 @njit(cache=True)
-def _phase(v, invm, mobile, cint, cflt, perm, goff, g0, step, n, relax, sums, threads):
+def _phase(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, threads):
     """The same groups as _phase_threads, in one thread unless it pays (module docstring)."""
     size = 0
     busy = 0
@@ -177,11 +159,11 @@ def _phase(v, invm, mobile, cint, cflt, perm, goff, g0, step, n, relax, sums, th
         size += m
         busy += 1 if m > 0 else 0
     if threads and busy > 1 and size >= PAR_MIN_CONTACTS:
-        _phase_threads(v, invm, mobile, cint, cflt, perm, goff, g0, step, n, relax, sums)
+        _phase_threads(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums)
     else:
         for k in range(n):
             g = g0 + k * step
-            _sweep_group(v, invm, mobile, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
+            _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
 
 
 @njit(cache=True)
@@ -189,11 +171,9 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
                   nstrip, nthreads, stats):
     """solve.nlgs with the sweep in the coloured order (module docstring), K = nstrip strips;
     nthreads = numba.get_num_threads() of the caller (it is no numba-cacheable call inside)."""
-    nb = v.shape[0]
     perm = np.empty(nc, np.int64)
     goff = np.zeros(2 * nstrip + 1, np.int64)
-    mobile = np.empty(nb, np.int64)
-    strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff, mobile)
+    strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff)
     sums = np.zeros((2 * nstrip, NSUM))
     threads = nthreads > 1
     for c in range(nc):
@@ -210,12 +190,12 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     n_odd = (nstrip - 1) // 2
     while not converged and it < max_iter:
         it += 1
-        _phase(v, invm, mobile, cint, cflt, perm, goff, 0, 1, nstrip, relax, sums, threads)
-        _phase(v, invm, mobile, cint, cflt, perm, goff, nstrip, 2, n_even, relax, sums, threads)
-        _phase(v, invm, mobile, cint, cflt, perm, goff, nstrip + 1, 2, n_odd, relax, sums,
+        _phase(v, invm, cint, cflt, perm, goff, 0, 1, nstrip, relax, sums, threads)
+        _phase(v, invm, cint, cflt, perm, goff, nstrip, 2, n_even, relax, sums, threads)
+        _phase(v, invm, cint, cflt, perm, goff, nstrip + 1, 2, n_odd, relax, sums,
                threads)
         g = 2 * nstrip - 1
-        _sweep_group(v, invm, mobile, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
+        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
         s_dvdv = 0.0
         s_wrwr = 0.0
         s_dvdvrr = 0.0
