@@ -1,6 +1,11 @@
 """`vibro bench`: the solver's speed on a prepared packing (default the packaged paper box;
 ν = 5 Hz, fmax = 2e4 N as a force whatever the box), as figures.
 
+One size, NLGS order and thread count per call: a row of the README's scale table. A packing
+bigger than any prepared one is made by tiling a sample (`tile`, incore/experiment/tile.py: the
+packaged box tiled 10 × 10 is 9,500 grains). `threads` is numba's thread count for the run (a
+runtime setting: the same bits with any value; only the coloured order uses more than one).
+
 Times are wall-clock per step (perf_counter_ns around each step; medians, since a shared
 machine is noisy). `ns_per_contact_sweep` divides the whole step time by the contact updates
 (contacts × sweeps) of the step, so it also carries detection and bookkeeping: an upper bound
@@ -14,11 +19,13 @@ import sys
 import time
 from importlib import resources
 
+import numba
 import numpy as np
 
 from incore.experiment.box import build_run
 from incore.experiment.params import RunParams
 from incore.experiment.sample import validate_sample
+from incore.experiment.tile import tile_sample
 from incore.mechanics.layout import ST_CONV, ST_ERROR, ST_ITER, ST_NC
 
 FIRST_STEP = """
@@ -64,22 +71,37 @@ def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float
     kernels.free_velocity(v0, sim.invm, sim.fext, p[L.P_H], -1, 0.0)
     solve.free_local_velocity(v0, cint, cflt, nc, p[L.P_H], p[L.P_THETA], p[L.P_BETA], p[L.P_SLOP])
     stats = np.zeros_like(sim.stats)
+    if sim.params.nlgs_order == "coloured":
+        from incore.mechanics.coloured import nlgs_coloured
+        nthreads, strips = numba.get_num_threads(), sim.params.nlgs_strips
+        sweep = lambda v: nlgs_coloured(v, sim.invm, sim.kind, qm, cint, cflt, nc, 1e-300, sweeps,
+                                        sweeps, 0.0, 1.0, strips, nthreads, stats)
+    else:
+        sweep = lambda v: solve.nlgs(v, sim.invm, cint, cflt, nc, 1e-300, sweeps, sweeps, 0.0,
+                                     1.0, stats)
     times = []
     for _ in range(repeats + 1):          # the first call may compile
         v = v0.copy()
         cflt[:nc, L.RN] = 0.0
         cflt[:nc, L.RT] = 0.0
         t0 = time.perf_counter_ns()
-        solve.nlgs(v, sim.invm, cint, cflt, nc, 1e-300, sweeps, sweeps, 0.0, 1.0, stats)
+        sweep(v)
         times.append(time.perf_counter_ns() - t0)
     return float(np.median(times[1:]) / (nc * sweeps))
 
 
 def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
-          fmax: float = 2.0e4) -> dict:
+          fmax: float = 2.0e4, nlgs_order: str = "sequential", nlgs_strips: int = 2,
+          threads: int | None = None, tile: tuple[int, int] = (1, 1)) -> dict:
     sample = sample or packaged_sample()
-    run = RunParams(nu=nu, fmax=fmax, duration=duration)
+    n_sample = len(sample["grains"])
+    if tuple(tile) != (1, 1):
+        sample = tile_sample(sample, *tile)
+    run = RunParams(nu=nu, fmax=fmax, duration=duration, nlgs_order=nlgs_order,
+                    nlgs_strips=nlgs_strips).validate()
     first_inner, first_total = first_step_seconds()   # also fills the compilation cache
+    if threads is not None:
+        numba.set_num_threads(threads)
     sim = build_run(sample, run)
     n = run.n_steps
     t_ns = np.zeros(n)
@@ -98,6 +120,11 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
     nlgs_ns = nlgs_ns_per_contact_sweep(sim)
     return {
         "n_grains": len(sample["grains"]),
+        "tiled_from": {"n_grains": n_sample, "tiles": list(tile)} if tuple(tile) != (1, 1) else None,
+        "nlgs_order": run.nlgs_order,
+        "nlgs_strips": run.nlgs_strips,
+        "threads": numba.get_num_threads(),
+        "threading_layer": _threading_layer(),
         "steps": n,
         "ms_per_step": float(np.median(t_ns) / 1e6),
         "ms_per_step_mean": float(t_ns.mean() / 1e6),
@@ -105,11 +132,13 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         "sweeps_per_step": float(it.mean()),
         "sweeps_per_step_max": int(it.max()),
         "contacts": float(nc.mean()),
+        "contacts_max": int(nc.max()),
         "ns_per_contact_sweep": float(t_ns.sum() / max(updates.sum(), 1.0)),
         "ns_per_contact_sweep_median": float(np.median(t_ns[updates > 0] / updates[updates > 0])),
         "nlgs_ns_per_contact_sweep": nlgs_ns,
         "converged_fraction": float(conv.mean()),
         "unconverged_steps": int(n - conv.sum()),
+        "cpu_ns_per_contact_sweep": float(cpu_s * 1e9 / max(updates.sum(), 1.0)),
         "error_median": float(np.median(err)),
         "error_max": float(err.max()),
         "first_step_s": float(first_inner),
@@ -118,3 +147,12 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         "error_tol": run.error_tol, "relax": run.relax, "beta": run.beta, "slop": run.slop,
         "dt": run.dt,
     }
+
+
+def _threading_layer() -> str:
+    """numba's threading layer once a parallel region has run ("none" before: the sequential
+    order never starts one)."""
+    try:
+        return numba.threading_layer()
+    except ValueError:
+        return "none"
