@@ -26,7 +26,7 @@ from incore.experiment.box import build_run
 from incore.experiment.params import RunParams
 from incore.experiment.sample import validate_sample
 from incore.experiment.tile import tile_sample
-from incore.mechanics.layout import ST_CONV, ST_ERROR, ST_ITER, ST_NC
+from incore.mechanics.layout import ST_CONV, ST_ERROR, ST_ITER, ST_NC, ST_THREADED
 
 FIRST_STEP = """
 import json, sys, time
@@ -99,6 +99,9 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         sample = tile_sample(sample, *tile)
     run = RunParams(nu=nu, fmax=fmax, duration=duration, nlgs_order=nlgs_order,
                     nlgs_strips=nlgs_strips).validate()
+    if threads is not None and not 1 <= threads <= numba.config.NUMBA_NUM_THREADS:
+        raise ValueError(f"threads must lie in [1, NUMBA_NUM_THREADS = "
+                         f"{numba.config.NUMBA_NUM_THREADS}], got {threads}")
     first_inner, first_total = first_step_seconds()   # also fills the compilation cache
     if threads is not None:
         numba.set_num_threads(threads)
@@ -109,12 +112,14 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
     it = np.zeros(n)
     conv = np.zeros(n)
     err = np.zeros(n)
+    threaded = np.zeros(n)
     cpu0 = time.process_time()
     for k in range(n):
         t0 = time.perf_counter_ns()
         st = sim.step()
         t_ns[k] = time.perf_counter_ns() - t0
         nc[k], it[k], conv[k], err[k] = st[ST_NC], st[ST_ITER], st[ST_CONV], st[ST_ERROR]
+        threaded[k] = st[ST_THREADED]
     cpu_s = time.process_time() - cpu0
     updates = nc * it
     nlgs_ns = nlgs_ns_per_contact_sweep(sim)
@@ -131,6 +136,7 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         "cpu_ms_per_step_mean": float(cpu_s / n * 1e3),   # process CPU: less noisy when shared
         "sweeps_per_step": float(it.mean()),
         "sweeps_per_step_max": int(it.max()),
+        "threaded_phases_per_sweep": float(threaded.sum() / max(it.sum(), 1.0)),
         "contacts": float(nc.mean()),
         "contacts_max": int(nc.max()),
         "ns_per_contact_sweep": float(t_ns.sum() / max(updates.sum(), 1.0)),

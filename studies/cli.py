@@ -83,13 +83,6 @@ def drive_scaling(text):
     return text
 
 
-def nlgs_order(text):
-    from incore.mechanics.layout import NLGS_ORDERS
-    if text not in NLGS_ORDERS:
-        raise argparse.ArgumentTypeError(f"choose {' or '.join(NLGS_ORDERS)}, got {text!r}")
-    return text
-
-
 def field_name(text):
     from .views.pictures import FIELDS
     if text == "none":
@@ -115,10 +108,8 @@ RUN_OPTIONS = [
      "NLGS also stops only when the step's natural-map error (column error) is at most this "
      "(0: the Quad rule alone) (1e-4)"),
     ("--relax", "relax", finite("pos"), "NLGS over-relaxation ω in (0, 2) (1)"),
-    ("--nlgs-order", "nlgs_order", nlgs_order,
-     "NLGS sweep order: sequential (detection order) or coloured (strips of the box side by "
-     "side, on NUMBA_NUM_THREADS threads; the same bits with any thread count, other bits than "
-     "sequential) (sequential)"),
+    ("--nlgs-order", "nlgs_order", str, "NLGS sweep order: sequential, or coloured (strips "
+     "side by side on NUMBA_NUM_THREADS threads: same bits on any number) (sequential)"),
     ("--nlgs-strips", "nlgs_strips", positive_count, "strips of the coloured order (2)"),
     ("--theta", "theta", finite("pos"), "θ of the Moreau–Jean scheme, in (0, 1] (0.5)"),
     ("--beta", "beta", finite("nonneg"), "fraction of an overlap beyond the slop removed per step, "
@@ -212,15 +203,11 @@ def build_parser() -> Parser:
     pb.add_argument("--sample", help="sample.json of any prepared packing (default: the packaged "
                     "paper box, seed 0; incore/data/box950_seed0.json is a 950-grain one)")
     pb.add_argument("--tile", nargs=2, metavar=("NX", "NY"), type=positive_count, default=(1, 1),
-                    help="bench NX × NY copies of the sample side by side (10 10: the paper box "
-                    "as 9,500 grains) (1 1)")
-    pb.add_argument("--nlgs-order", type=nlgs_order, default="sequential",
-                    help="NLGS sweep order: sequential or coloured (sequential)")
-    pb.add_argument("--nlgs-strips", type=positive_count, default=2,
-                    help="strips of the coloured order (2)")
-    pb.add_argument("--threads", type=positive_count, default=None,
-                    help="numba threads (default NUMBA_NUM_THREADS, the number of cores); changes "
-                    "no bits, only the coloured order uses more than one")
+                    help="NX × NY copies of the sample (10 10: the paper box as 9,500 grains)")
+    for flag, field, typ, hlp in (o for o in RUN_OPTIONS if o[1] in ("nlgs_order", "nlgs_strips")):
+        pb.add_argument(flag, dest=field, type=typ, default=None, help=hlp)
+    pb.add_argument("--threads", type=positive_count, default=None, help="numba threads (default "
+                    "NUMBA_NUM_THREADS); changes no bits, only the coloured order uses them")
 
     fields = "speed, size, rotation, displacement or none"
     pe = sub.add_parser("export", help="write a run's snapshots for ParaView",
@@ -456,20 +443,13 @@ def cmd_study(args):
 
 def cmd_bench(args):
     from .bench import bench
-    sample = None
-    if args.sample:
-        try:
-            sample = load_sample(args.sample)
-        except SampleError as e:
-            raise UsageError(str(e)) from None
-    import numba
-    if args.threads is not None and args.threads > numba.config.NUMBA_NUM_THREADS:
-        raise UsageError(f"--threads {args.threads}: at most NUMBA_NUM_THREADS = "
-                         f"{numba.config.NUMBA_NUM_THREADS}")
-    if args.nlgs_strips > 64:
-        raise UsageError(f"--nlgs-strips must be at most 64, got {args.nlgs_strips}")
-    res = bench(sample=sample, duration=args.duration, nlgs_order=args.nlgs_order,
-                nlgs_strips=args.nlgs_strips, threads=args.threads, tile=tuple(args.tile))
+    solver = {k: getattr(args, k) for k in ("nlgs_order", "nlgs_strips") if getattr(args, k)}
+    try:   # SampleError is a ValueError
+        sample = load_sample(args.sample) if args.sample else None
+        res = bench(sample=sample, duration=args.duration, threads=args.threads,
+                    tile=tuple(args.tile), **solver)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     if args.json:
         print(json.dumps(res))
     else:

@@ -35,7 +35,7 @@ import numpy as np
 from numba import njit, prange
 
 from .layout import (A, B, ERROR_EVERY, GRAIN, MU, RN, RT, SHIFT, ST_CONV, ST_ITER, ST_MDVOR,
-                     ST_NACT, ST_QDV, ST_QDVR, UN, UT, WNN, WNT, WTT)
+                     ST_NACT, ST_QDV, ST_QDVR, ST_THREADED, UN, UT, WNN, WNT, WTT)
 from .solve import apply_impulse, local_velocity, natural_map_error, solve_local
 
 PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread (measured: README)
@@ -151,7 +151,8 @@ def _phase_threads(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums):
 
 @njit(cache=True)
 def _phase(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, threads):
-    """The same groups as _phase_threads, in one thread unless it pays (module docstring)."""
+    """The same groups as _phase_threads, in one thread unless it pays (module docstring);
+    returns 1 when they ran on threads."""
     size = 0
     busy = 0
     for k in range(n):
@@ -160,10 +161,11 @@ def _phase(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, threads):
         busy += 1 if m > 0 else 0
     if threads and busy > 1 and size >= PAR_MIN_CONTACTS:
         _phase_threads(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums)
-    else:
-        for k in range(n):
-            g = g0 + k * step
-            _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
+        return 1
+    for k in range(n):
+        g = g0 + k * step
+        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
+    return 0
 
 
 @njit(cache=True)
@@ -186,14 +188,16 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     qdvr = 0.0
     mdvor = 0.0
     nact = 0
+    threaded = 0
     n_even = nstrip // 2                  # interfaces 0, 2, 4, … of the nstrip − 1
     n_odd = (nstrip - 1) // 2
     while not converged and it < max_iter:
         it += 1
-        _phase(v, invm, cint, cflt, perm, goff, 0, 1, nstrip, relax, sums, threads)
-        _phase(v, invm, cint, cflt, perm, goff, nstrip, 2, n_even, relax, sums, threads)
-        _phase(v, invm, cint, cflt, perm, goff, nstrip + 1, 2, n_odd, relax, sums,
-               threads)
+        threaded += _phase(v, invm, cint, cflt, perm, goff, 0, 1, nstrip, relax, sums, threads)
+        threaded += _phase(v, invm, cint, cflt, perm, goff, nstrip, 2, n_even, relax, sums,
+                           threads)
+        threaded += _phase(v, invm, cint, cflt, perm, goff, nstrip + 1, 2, n_odd, relax, sums,
+                           threads)
         g = 2 * nstrip - 1
         _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
         s_dvdv = 0.0
@@ -230,4 +234,5 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     stats[ST_QDVR] = qdvr
     stats[ST_MDVOR] = mdvor
     stats[ST_NACT] = nact
+    stats[ST_THREADED] = threaded
     return converged

@@ -47,9 +47,10 @@ NCF = 20
 FID_BASE = 128           # every feature id is < FID_BASE
 
 # step statistics returned by the step kernel, one float array; ST_ERROR is the natural-map
-# residual of the step's local problem (solve.natural_map_error), independent of the stopping rule
-ST_NC, ST_NACT, ST_ITER, ST_CONV, ST_QDV, ST_QDVR, ST_MDVOR, ST_OVERLAP, ST_ERROR = range(9)
-NSTAT = 9
+# residual of the step's local problem (solve.natural_map_error), independent of the stopping rule;
+# ST_THREADED: phases of the coloured order's sweeps that ran on threads (0 in the sequential one)
+ST_NC, ST_NACT, ST_ITER, ST_CONV, ST_QDV, ST_QDVR, ST_MDVOR, ST_OVERLAP, ST_ERROR, ST_THREADED = range(10)
+NSTAT = 10
 
 # Parameter vector of a step (floats), filled by the Python wrapper (system.Simulation).
 (P_H, P_THETA, P_TOL, P_MAXIT, P_MARGIN, P_T, P_FMEAN, P_FAMP, P_OMEGA, P_DRIVEN, P_BETA, P_SLOP,

@@ -1,0 +1,171 @@
+"""The solver at scale and on several threads (issue 12): the coloured NLGS order (coloured.py),
+big tiled packings (experiment/tile.py) and the broad phase's capacity.
+
+The coloured order must give the same bits on 1 and 2 threads, reduce to the sequential order
+with one strip, obey the same physics (a pile at rest stays at rest, impulses in the Coulomb cone,
+the same error tolerance reached); detection must find every contact of a packing with more than
+30,000 of them."""
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from importlib import resources
+
+import numpy as np
+import pytest
+from numba import njit
+from scipy.spatial import cKDTree
+
+from incore.experiment.box import build_run
+from incore.experiment.params import RunParams
+from incore.experiment.sample import validate_sample
+from incore.experiment.tile import tile_sample
+from incore.mechanics import coloured, detect
+from incore.mechanics.layout import (A, B, FID, GRAIN, P_MARGIN, ST_CONV, ST_ERROR, WALL,
+                                     contact_key)
+from incore.mechanics.system import FIXED
+
+BOX950 = resources.files("incore").joinpath("data/box950_seed0.json")
+
+
+def state_hash(sim):
+    keys, r = sim.impulse_memory()
+    return hashlib.sha256(sim.q.tobytes() + sim.v.tobytes() + keys.tobytes()
+                          + r.tobytes()).hexdigest()
+
+
+def test_one_strip_is_the_sequential_order_bit_for_bit(paper_sample):
+    """With K = 1 every contact is in one group, in detection order: coloured.py's copy of the
+    update must then compute exactly what solve.nlgs computes."""
+    sims = [build_run(paper_sample, RunParams(nlgs_order=o, nlgs_strips=1))
+            for o in ("sequential", "coloured")]
+    for sim in sims:
+        for _ in range(40):
+            sim.step()
+    assert state_hash(sims[0]) == state_hash(sims[1])
+    two = build_run(paper_sample, RunParams(nlgs_order="coloured", nlgs_strips=2))
+    for _ in range(40):
+        two.step()
+    assert state_hash(two) != state_hash(sims[0])   # two strips: another order, other bits
+
+
+def test_groups_of_a_phase_share_no_mobile_body(paper_sample):
+    """strip_groups' promise on a 9,500-grain packing, K = 2 and 5: every contact in exactly one
+    group; the groups run side by side (all internals; even interfaces; odd interfaces) never
+    touch the same mobile body."""
+    sim = build_run(tile_sample(paper_sample, 10, 10), RunParams())
+    sim.step()
+    nc = sim.nc
+    mobile = (sim.invm > 0).any(axis=1)
+    for k in (2, 5):
+        perm = np.empty(nc, np.int64)
+        goff = np.zeros(2 * k + 1, np.int64)
+        coloured.strip_groups(sim.qm, sim.invm, sim.kind, sim.cint, nc, k, perm, goff)
+        assert goff[-1] == nc and np.array_equal(np.sort(perm), np.arange(nc))
+        groups = [perm[goff[g]:goff[g + 1]] for g in range(2 * k)]
+        phases = [range(k), range(k, 2 * k - 1, 2), range(k + 1, 2 * k - 1, 2)]
+        for phase in phases:
+            owner = {}
+            for g in phase:
+                bodies = np.unique(sim.cint[groups[g]][:, [A, B]])
+                for b in bodies[mobile[bodies]]:
+                    assert owner.setdefault(int(b), g) == g, f"body {b} in groups {owner[b]}, {g}"
+        assert sum(len(groups[g]) for g in range(k)) > 0.8 * nc   # most run side by side
+
+
+RUN_THREADS = """
+import hashlib, json, sys
+import numba
+from importlib import resources
+from incore.experiment.box import build_run
+from incore.experiment.params import RunParams
+from incore.experiment.tile import tile_sample
+from incore.mechanics.layout import ST_THREADED
+s = json.loads(resources.files("incore").joinpath("data/paper_box_seed0.json").read_text())
+sim = build_run(tile_sample(s, 3, 3), RunParams(nlgs_order="coloured"))
+for _ in range(15):
+    sim.step()
+keys, r = sim.impulse_memory()
+print(hashlib.sha256(sim.q.tobytes() + sim.v.tobytes() + r.tobytes()).hexdigest(),
+      numba.get_num_threads(), int(sim.stats[ST_THREADED]), sim.nc)
+"""
+
+
+def test_same_bits_on_one_and_two_threads():
+    """855 grains (the paper box tiled 3 × 3: ~2,500 contacts, enough for the strips to run on
+    threads), 15 steps, in fresh processes with NUMBA_NUM_THREADS = 1 and 2."""
+    out = {}
+    for n in (1, 2):
+        env = dict(os.environ, NUMBA_NUM_THREADS=str(n))
+        res = subprocess.run([sys.executable, "-c", RUN_THREADS], env=env, capture_output=True,
+                             text=True, check=True, timeout=600)
+        out[n] = res.stdout.split()
+    assert out[1][1] == "1" and out[2][1] == "2"
+    assert int(out[1][2]) == 0 and int(out[2][2]) >= 200   # the strips did run on threads
+    assert out[1][0] == out[2][0]
+
+
+def test_coloured_pile_stays_at_rest(paper_sample):
+    """The settled packing, every wall fixed, 0.25 s in the coloured order: it does not move."""
+    s = paper_sample
+    sim = build_run(s, RunParams(fmax=0.0, slop=s["solver"]["slop"], nlgs_order="coloured"))
+    sim.set_wall_control("right", 0, FIXED)
+    start = sim.q[: sim.n_grains].copy()
+    vmax = 0.0
+    for _ in range(1000):
+        sim.step()
+        vmax = max(vmax, sim.grain_speed().max())
+    assert vmax < 1e-4
+    assert np.abs(sim.q[: sim.n_grains, :2] - start[:, :2]).max() < 1e-5
+
+
+def test_coloured_impulses_in_the_cone_and_error_tolerance_reached(paper_sample):
+    """The driven box through its initial contraction: every step converged, to the same
+    natural-map error tolerance as the sequential order, with r_n ≥ 0 and |r_t| ≤ μ r_n."""
+    run = RunParams(nlgs_order="coloured", nlgs_strips=3)
+    sim = build_run(paper_sample, run)
+    for _ in range(300):
+        st = sim.step()
+        assert st[ST_CONV] == 1.0 and st[ST_ERROR] <= run.error_tol
+        c = sim.contacts()
+        assert (c["rn"] >= 0).all()
+        assert (np.abs(c["rt"]) <= c["mu"] * c["rn"] * (1 + 1e-12) + 1e-18).all()
+
+
+@njit(cache=True)
+def _narrow_phase_of(pairs, walls, grains, qm, wnorm, vworld, voff, margin, cint, cflt):
+    nc = 0
+    for k in range(pairs.shape[0]):
+        nc = detect.collide_polygons(pairs[k, 0], pairs[k, 1], vworld, voff, margin, 0.4, cint,
+                                     cflt, nc)
+    for w in walls:
+        for i in grains:
+            nc = detect.collide_wall(w, i, qm, wnorm, vworld, voff, margin, 0.4, cint, cflt, nc)
+    return nc
+
+
+def test_detection_finds_every_contact_of_a_30000_contact_packing():
+    """The 950-grain box tiled 4 × 3 (11,400 grains): the cell grid's contacts are exactly those
+    of the narrow phase run on every pair a k-d tree finds within the bounding radii (and every
+    grain against every wall), and the step stores them all."""
+    s = validate_sample(tile_sample(json.loads(BOX950.read_text()), 4, 3))
+    sim = build_run(s, RunParams())
+    sim.step()
+    assert sim.nc > 30_000 and sim.cint.shape[0] >= sim.nc
+    q, margin = sim.qm, sim.par[P_MARGIN]
+    nc = detect.detect_contacts(q, sim.kind, sim.voff, sim.vworld, sim.radius, sim.wnorm,
+                                sim.mat, sim.mutab, margin, sim.cint, sim.cflt)
+    got = np.sort(contact_key(sim.cint[:nc, A], sim.cint[:nc, B],
+                                            sim.cint[:nc, FID], len(q)))
+    grains = np.flatnonzero(sim.kind == GRAIN)
+    tree = cKDTree(q[grains, :2])
+    pairs = tree.query_pairs(2 * sim.radius.max() + margin, output_type="ndarray")
+    pairs = grains[pairs]
+    d = np.hypot(*(q[pairs[:, 1], :2] - q[pairs[:, 0], :2]).T)
+    pairs = np.sort(pairs[d < sim.radius[pairs].sum(axis=1) + margin], axis=1)
+    cint, cflt = np.zeros_like(sim.cint), np.zeros_like(sim.cflt)
+    n2 = _narrow_phase_of(pairs, np.flatnonzero(sim.kind == WALL), grains, q, sim.wnorm,
+                          sim.vworld, sim.voff, margin, cint, cflt)
+    want = np.sort(contact_key(cint[:n2, A], cint[:n2, B], cint[:n2, FID], len(q)))
+    assert n2 == nc and np.array_equal(got, want)
