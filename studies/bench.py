@@ -92,7 +92,7 @@ def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float
 
 def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
           fmax: float = 2.0e4, nlgs_order: str = "sequential", nlgs_strips: int = 2,
-          threads: int | None = None, tile: tuple[int, int] = (1, 1)) -> dict:
+          threads: int | None = None, tile: tuple[int, int] = (1, 1), ab_steps: int = 100) -> dict:
     sample = sample or packaged_sample()
     n_sample = len(sample["grains"])
     if tuple(tile) != (1, 1):
@@ -123,12 +123,16 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
     cpu_s = time.process_time() - cpu0
     updates = nc * it
     nlgs_ns = nlgs_ns_per_contact_sweep(sim)
+    threads_now = numba.get_num_threads()
+    ab = (thread_ab(sim, min(n, ab_steps), threads_now)
+          if run.nlgs_order == "coloured" and threads_now > 1 and ab_steps > 0 else None)
     return {
         "n_grains": len(sample["grains"]),
         "tiled_from": {"n_grains": n_sample, "tiles": list(tile)} if tuple(tile) != (1, 1) else None,
         "nlgs_order": run.nlgs_order,
         "nlgs_strips": run.nlgs_strips,
-        "threads": numba.get_num_threads(),
+        "threads": threads_now,
+        "threads_ab": ab,
         "threading_layer": _threading_layer(),
         "steps": n,
         "ms_per_step": float(np.median(t_ns) / 1e6),
@@ -153,6 +157,27 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         "error_tol": run.error_tol, "relax": run.relax, "beta": run.beta, "slop": run.slop,
         "dt": run.dt,
     }
+
+
+def thread_ab(sim, steps: int, threads: int) -> dict:
+    """Speed-up of `threads` threads over one, measured on a shared machine: the run goes on for
+    `steps` steps alternating 1 and `threads` threads step by step (same bits either way), so both
+    see the same load; per pair of steps, the ratio of their wall times per contact-sweep. CPU
+    time is per process (all threads), so only wall time can show a speed-up."""
+    per = {1: [], threads: []}
+    for k in range(steps):
+        n = 1 if k % 2 == 0 else threads
+        numba.set_num_threads(n)
+        t0 = time.perf_counter_ns()
+        st = sim.step()
+        per[n].append((time.perf_counter_ns() - t0) / max(st[ST_NC] * st[ST_ITER], 1.0))
+    numba.set_num_threads(threads)
+    one, many = np.array(per[1]), np.array(per[threads])
+    m = min(len(one), len(many))
+    return {"pairs": m, "ns_per_contact_sweep_1": float(np.median(one)),
+            f"ns_per_contact_sweep_{threads}": float(np.median(many)),
+            "speedup_median": float(np.median(one[:m] / many[:m])),
+            "speedup_quartiles": [float(x) for x in np.percentile(one[:m] / many[:m], [25, 75])]}
 
 
 def _threading_layer() -> str:

@@ -22,8 +22,8 @@ from incore.experiment.params import RunParams
 from incore.experiment.sample import validate_sample
 from incore.experiment.tile import tile_sample
 from incore.mechanics import coloured, detect
-from incore.mechanics.layout import (A, B, FID, GRAIN, P_MARGIN, ST_CONV, ST_ERROR, WALL,
-                                     contact_key)
+from incore.mechanics.layout import (A, B, FID, GAP, GRAIN, MU, NX, NY, P_MARGIN, PX, PY,
+                                     ST_CONV, ST_ERROR, WALL, contact_key)
 from incore.mechanics.system import FIXED
 
 BOX950 = resources.files("incore").joinpath("data/box950_seed0.json")
@@ -169,3 +169,23 @@ def test_detection_finds_every_contact_of_a_30000_contact_packing():
                           sim.vworld, sim.voff, margin, cint, cflt)
     want = np.sort(contact_key(cint[:n2, A], cint[:n2, B], cint[:n2, FID], len(q)))
     assert n2 == nc and np.array_equal(got, want)
+
+
+def test_detection_on_threads_gives_the_one_thread_contacts_in_order(paper_sample):
+    """The broad phase's row bands on 2 threads: the same rows, bit for bit and in the same
+    order, as one thread (so even the sequential NLGS order keeps its bits)."""
+    import numba
+    sim = build_run(tile_sample(paper_sample, 10, 10), RunParams())
+    sim.step()
+    assert numba.get_num_threads() == 2 or numba.config.NUMBA_NUM_THREADS < 2
+    out = []
+    for threads in (1, 2):
+        cint, cflt = np.zeros_like(sim.cint), np.full_like(sim.cflt, np.nan)
+        nc = detect.detect_contacts(sim.qm, sim.kind, sim.voff, sim.vworld, sim.radius,
+                                    sim.wnorm, sim.mat, sim.mutab, sim.par[P_MARGIN], cint, cflt,
+                                    threads)
+        out.append((nc, cint[:nc].copy(), cflt[:nc, :MU + 1].copy()))
+    assert out[0][0] == out[1][0] > detect.DETECT_PAR_MIN
+    assert np.array_equal(out[0][1], out[1][1])
+    cols = [NX, NY, GAP, PX, PY, MU]
+    assert np.array_equal(out[0][2][:, cols].view(np.int64), out[1][2][:, cols].view(np.int64))

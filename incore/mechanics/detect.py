@@ -1,7 +1,8 @@
 """Contact detection at the predicted configuration: the first stage of the step.
 
     transform_vertices   world coordinates of every grain vertex at q_m
-    detect_contacts      broad phase (uniform cell grid, O(N)) and the narrow phase per pair:
+    detect_contacts      broad phase (uniform cell grid, O(N); row bands on threads when big)
+                         and the narrow phase per pair:
     collide_polygons     polygon–polygon, Box2D's reference-face clipping (0, 1 or 2 points)
     collide_wall         polygon–half-plane (the two vertices closest to the face)
 
@@ -14,7 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .layout import (A, B, FID, FLIP_TOL, GAP, GRAIN, MU, NX, NY, OPEN, PX, PY, STATUS, WALL)
 
@@ -182,14 +183,17 @@ def collide_wall(iw, ig, qm, wnorm, vw, voff, margin, mu, cint, cflt, nc):
 
 
 # ----------------------------------------------------------------------------- broad phase
-@njit(cache=True)
-def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt):
-    """All contact points at configuration qm; returns their number (may exceed capacity).
+DETECT_CHUNKS = 8         # row bands of the cell grid detected side by side (fixed: the contact
+                          # order is the one-thread order whatever the number of threads)
+DETECT_PAR_MIN = 2000     # grains below which detection runs in one thread
 
-    Broad phase on a uniform cell grid (cell = largest bounding diameter + margin, counting sort
-    of the grain centres, half stencil of neighbour cells): O(N). Walls are tested against every
-    grain by the distance of its centre to the wall face: O(N·walls).
-    """
+
+@njit(cache=True)
+def _cell_grid(qm, kind, radius, margin):
+    """Counting sort of the grain centres into a uniform grid of cells (cell = largest bounding
+    diameter + margin): (start, order, gx, gy); order[start[c]:start[c+1]] are cell c's grains.
+    The grid covers the grains' bounding box, its cell count held to at most 4 per grain + 16
+    (a cell is doubled until then: a grain flung far away cannot exhaust the memory)."""
     nb = qm.shape[0]
     ng = 0
     rmax = 0.0
@@ -205,60 +209,132 @@ def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, c
             xmax = max(xmax, qm[i, 0])
             ymin = min(ymin, qm[i, 1])
             ymax = max(ymax, qm[i, 1])
+    cell = 2.0 * rmax + margin
+    while (xmax - xmin) / cell * ((ymax - ymin) / cell) > 4.0 * ng + 16.0:
+        cell *= 2.0
+    gx = int((xmax - xmin) / cell) + 1
+    gy = int((ymax - ymin) / cell) + 1
+    ncell = gx * gy
+    cell_of = np.empty(nb, np.int64)
+    start = np.zeros(ncell + 1, np.int64)
+    for i in range(nb):
+        if kind[i] == GRAIN:
+            cx = min(int((qm[i, 0] - xmin) / cell), gx - 1)
+            cy = min(int((qm[i, 1] - ymin) / cell), gy - 1)
+            cell_of[i] = cy * gx + cx
+            start[cell_of[i] + 1] += 1
+    for c in range(ncell):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(ng, np.int64)
+    for i in range(nb):
+        if kind[i] == GRAIN:
+            order[fill[cell_of[i]]] = i
+            fill[cell_of[i]] += 1
+    return start, order, gx, gy
+
+
+@njit(cache=True)
+def _cell_contacts(c0, c1, start, order, gx, gy, qm, voff, vworld, radius, mat, mutab, margin,
+                   cint, cflt):
+    """Grain–grain contacts of cells c0 … c1 − 1 with the grains of their half stencil (same
+    cell, later entries; then E, NW, N, NE), in cell order, into cint/cflt from row 0; returns
+    their number (may exceed the arrays' length)."""
+    nc = 0
+    for c in range(c0, c1):
+        cx = c % gx
+        cy = c // gx
+        for p in range(start[c], start[c + 1]):
+            i = order[p]
+            for nbr in range(5):
+                if nbr == 0:
+                    ox, oy = 0, 0
+                elif nbr == 1:
+                    ox, oy = 1, 0
+                elif nbr == 2:
+                    ox, oy = -1, 1
+                elif nbr == 3:
+                    ox, oy = 0, 1
+                else:
+                    ox, oy = 1, 1
+                kx = cx + ox
+                ky = cy + oy
+                if kx < 0 or kx >= gx or ky >= gy:
+                    continue
+                c2 = ky * gx + kx
+                p0 = p + 1 if nbr == 0 else start[c2]
+                for p2 in range(p0, start[c2 + 1]):
+                    j = order[p2]
+                    dx = qm[j, 0] - qm[i, 0]
+                    dy = qm[j, 1] - qm[i, 1]
+                    rr = radius[i] + radius[j] + margin
+                    if dx * dx + dy * dy < rr * rr:
+                        a, b = (i, j) if i < j else (j, i)
+                        nc = collide_polygons(a, b, vworld, voff, margin,
+                                              mutab[mat[a], mat[b]], cint, cflt, nc)
+    return nc
+
+
+@njit(cache=True, parallel=True)
+def _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, radius,
+                      mat, mutab, margin, cint, cflt):
+    """Band k's contacts into rows k·share … (k+1)·share − 1, all bands at the same time."""
+    for k in prange(bounds.shape[0] - 1):
+        lo = k * share
+        counts[k] = _cell_contacts(bounds[k], bounds[k + 1], start, order, gx, gy, qm, voff,
+                                   vworld, radius, mat, mutab, margin, cint[lo:lo + share],
+                                   cflt[lo:lo + share])
+
+
+@njit(cache=True)
+def _grain_contacts(qm, kind, voff, vworld, radius, mat, mutab, margin, cint, cflt, nthreads):
+    """Every grain–grain contact, in cell order; on threads for big packings: DETECT_CHUNKS
+    bands of cell rows, each into its share of the arrays, then moved together in band order,
+    which is the one-thread order (falls back to one thread when a band overflows its share)."""
+    start, order, gx, gy = _cell_grid(qm, kind, radius, margin)
+    ncell = gx * gy
+    nbands = min(DETECT_CHUNKS, gy)
+    share = cint.shape[0] // max(nbands, 1)
+    if nthreads > 1 and order.shape[0] >= DETECT_PAR_MIN and nbands > 1:
+        bounds = np.empty(nbands + 1, np.int64)
+        for k in range(nbands + 1):
+            bounds[k] = (k * gy // nbands) * gx
+        counts = np.zeros(nbands, np.int64)
+        _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, radius,
+                          mat, mutab, margin, cint, cflt)
+        if counts.max() <= share:
+            nc = 0
+            for k in range(nbands):
+                for r in range(k * share, k * share + counts[k]):   # rows move up: never over
+                    if nc != r:                                     # a row not yet moved
+                        cint[nc, :] = cint[r, :]
+                        for col in (NX, NY, GAP, PX, PY, MU):
+                            cflt[nc, col] = cflt[r, col]
+                    nc += 1
+            return nc
+    return _cell_contacts(0, ncell, start, order, gx, gy, qm, voff, vworld, radius, mat, mutab,
+                          margin, cint, cflt)
+
+
+@njit(cache=True)
+def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
+                    nthreads=1):
+    """All contact points at configuration qm; returns their number (may exceed capacity).
+
+    Broad phase on a uniform cell grid (counting sort of the grain centres, half stencil of
+    neighbour cells): O(N), on nthreads threads for big packings with the same contacts in the
+    same order. Walls are tested against every grain by the distance of its centre to the wall
+    face: O(N·walls).
+    """
+    nb = qm.shape[0]
+    ng = 0
+    for i in range(nb):
+        if kind[i] == GRAIN:
+            ng += 1
     nc = 0
     if ng > 0:
-        cell = 2.0 * rmax + margin
-        gx = int((xmax - xmin) / cell) + 1
-        gy = int((ymax - ymin) / cell) + 1
-        ncell = gx * gy
-        cell_of = np.empty(nb, np.int64)
-        start = np.zeros(ncell + 1, np.int64)
-        for i in range(nb):
-            if kind[i] == GRAIN:
-                cx = min(int((qm[i, 0] - xmin) / cell), gx - 1)
-                cy = min(int((qm[i, 1] - ymin) / cell), gy - 1)
-                cell_of[i] = cy * gx + cx
-                start[cell_of[i] + 1] += 1
-        for c in range(ncell):
-            start[c + 1] += start[c]
-        fill = start[:-1].copy()
-        order = np.empty(ng, np.int64)
-        for i in range(nb):
-            if kind[i] == GRAIN:
-                order[fill[cell_of[i]]] = i
-                fill[cell_of[i]] += 1
-        for c in range(ncell):
-            cx = c % gx
-            cy = c // gx
-            for p in range(start[c], start[c + 1]):
-                i = order[p]
-                # same cell (later entries), then the half stencil E, NW, N, NE
-                for nbr in range(5):
-                    if nbr == 0:
-                        ox, oy = 0, 0
-                    elif nbr == 1:
-                        ox, oy = 1, 0
-                    elif nbr == 2:
-                        ox, oy = -1, 1
-                    elif nbr == 3:
-                        ox, oy = 0, 1
-                    else:
-                        ox, oy = 1, 1
-                    kx = cx + ox
-                    ky = cy + oy
-                    if kx < 0 or kx >= gx or ky >= gy:
-                        continue
-                    c2 = ky * gx + kx
-                    p0 = p + 1 if nbr == 0 else start[c2]
-                    for p2 in range(p0, start[c2 + 1]):
-                        j = order[p2]
-                        dx = qm[j, 0] - qm[i, 0]
-                        dy = qm[j, 1] - qm[i, 1]
-                        rr = radius[i] + radius[j] + margin
-                        if dx * dx + dy * dy < rr * rr:
-                            a, b = (i, j) if i < j else (j, i)
-                            nc = collide_polygons(a, b, vworld, voff, margin,
-                                                  mutab[mat[a], mat[b]], cint, cflt, nc)
+        nc = _grain_contacts(qm, kind, voff, vworld, radius, mat, mutab, margin, cint, cflt,
+                             nthreads)
     for w in range(nb):
         if kind[w] != WALL:
             continue

@@ -105,7 +105,8 @@ def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
     margin = par[P_MARGIN]
     predict_positions(q, v, h, theta, qm)
     transform_vertices(qm, kind, voff, vbody, vworld)
-    nc = detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt)
+    nc = detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
+                         int(par[P_THREADS]))
     if nc > cint.shape[0]:
         return -nc
     build_local_problem(qm, invm, cint, cflt, nc)
