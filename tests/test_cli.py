@@ -71,6 +71,8 @@ BAD_FLAGS = {
     "stride-zero": ["--stride", "0"],
     "max-iter-fraction": ["--max-iter", "1.5"],
     "engine-unknown": ["--engine", "lmgc90"],
+    "nlgs-order-unknown": ["--nlgs-order", "red-black"],
+    "nlgs-strips-zero": ["--nlgs-strips", "0"],
 }
 
 
@@ -211,6 +213,9 @@ def test_prepare_bad_flags(tmp_path, cache, flags):
 def test_bench_bad_input(tmp_path, cache):
     assert_usage_error(vibro("bench", "--duration", "0", cache=cache))
     assert_usage_error(vibro("bench", "--sample", tmp_path / "none.json", cache=cache))
+    assert_usage_error(vibro("bench", "--threads", "999", cache=cache))
+    assert_usage_error(vibro("bench", "--nlgs-order", "red-black", cache=cache))
+    assert_usage_error(vibro("bench", "--tile", "0", "2", cache=cache))
 
 
 def test_run_missing_out(cache):
@@ -350,10 +355,11 @@ def test_interrupted_run_resumes_without_loss(tmp_path, monkeypatch):
 # --------------------------------------------------------------------------- help
 HELP = {
     (): ["prepare", "run", "bench", "--version"],
-    ("run",): ["--nu", "--fmax", "--fmin", "--dt", "--duration", "--mu", "--mu-vwall",
+    ("run",): ["--nu", "--fmax", "--fmin", "--dt", "--duration", "--mu", "--mu-vwall", "--nlgs-order",
                "--sample", "--config", "--out", "--quiet", "--stride"],
     ("prepare",): ["--seed", "--n-grains", "--width", "--out"],
-    ("bench",): ["--json", "--duration", "--sample"],
+    ("bench",): ["--json", "--duration", "--sample", "--tile", "--nlgs-order", "--nlgs-strips",
+                 "--threads"],
 }
 
 
