@@ -24,6 +24,8 @@ with NUMBA_NUM_THREADS = 1 or 2, on any machine. With K = 1 the order is the seq
 for bit (tests/test_parallel.py). A phase runs on threads (numba prange) only when it has at
 least PAR_MIN_CONTACTS contacts and more than one thread is allowed; otherwise the same groups
 run in a plain loop (a parallel region costs microseconds: more than a sweep of the paper box).
+A sweep joins its threads at least once, so on a machine whose cores are all busy with other jobs
+every join waits for a time slice: use one thread there (README, *The solver at scale*).
 
 Stopping rule, error checks and statistics are solve.nlgs's.
 """
@@ -38,7 +40,9 @@ from .layout import (A, B, ERROR_EVERY, GRAIN, MU, RN, RT, SHIFT, ST_CONV, ST_IT
                      ST_NACT, ST_QDV, ST_QDVR, ST_THREADED, UN, UT, WNN, WNT, WTT)
 from .solve import apply_impulse, local_velocity, natural_map_error, solve_local
 
-PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread (measured: README)
+PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread: at ~20 ns a contact,
+                          # 1,500 take 30 µs, against a 2-thread tbb region's 2–15 µs on a quiet
+                          # machine (median 16–68 µs, mean 0.1–0.5 ms with 10–20 jobs on 2 cores)
 NSUM = 6                  # per-group sums: dv², wr², dv²r², wr·r, dv·r, active contacts
 
 
