@@ -92,7 +92,7 @@ def strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff):
         fill[group[c]] += 1
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def _sweep_group(v, invm, cint, cflt, perm, lo, hi, relax, sums, g):
     """One Gauss–Seidel pass over contacts perm[lo:hi]: solve.nlgs's update, its norms summed
     into sums[g]."""

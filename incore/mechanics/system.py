@@ -13,6 +13,7 @@ import numba
 import numpy as np
 
 from . import kernels, reference
+from .detect import DETECT_PAR_MIN
 from .layout import (GRAIN, MAX_VERTICES, NCF, NLGS_ORDERS, NPAR, NSTAT, P_BETA, P_DRIVEN, P_FAMP,
                      P_FMEAN, P_ORDER, P_STRIPS, P_THREADS,
                      P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX, P_SLOP, P_T, P_THETA, P_TOL,
@@ -279,7 +280,10 @@ class Simulation:
 
     def step(self) -> np.ndarray:
         """Advance one time step; returns the statistics array (layout.ST_*)."""
-        self.par[P_THREADS] = numba.get_num_threads()
+        # numba's thread count, read at every step (numba.set_num_threads may change it; no bits
+        # depend on it); a paper-size run in the sequential order never starts the threads
+        threaded = self.params.nlgs_order != "sequential" or self.n_grains >= DETECT_PAR_MIN
+        self.par[P_THREADS] = numba.get_num_threads() if threaded else 1
         while True:
             nc = self._step(self.q, self.v, self.invm, self.fext, self.kind, self.mat, self.voff,
                             self.vbody, self.radius, self.wnorm, self.mutab, self.par, self.qm,
