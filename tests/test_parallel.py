@@ -181,11 +181,16 @@ def test_detection_on_threads_gives_the_one_thread_contacts_in_order(paper_sampl
     out = []
     for threads in (1, 2):
         cint, cflt = np.zeros_like(sim.cint), np.full_like(sim.cflt, np.nan)
-        nc = detect.detect_contacts(sim.qm, sim.kind, sim.voff, sim.vworld, sim.radius,
-                                    sim.wnorm, sim.mat, sim.mutab, sim.par[P_MARGIN], cint, cflt,
-                                    threads)
+        nc = detect.detect_contacts_threaded(sim.qm, sim.kind, sim.voff, sim.vworld, sim.radius,
+                                             sim.wnorm, sim.mat, sim.mutab, sim.par[P_MARGIN],
+                                             cint, cflt, threads)
         out.append((nc, cint[:nc].copy(), cflt[:nc, :MU + 1].copy()))
-    assert out[0][0] == out[1][0] > detect.DETECT_PAR_MIN
+    cint, cflt = np.zeros_like(sim.cint), np.full_like(sim.cflt, np.nan)
+    nc = detect.detect_contacts(sim.qm, sim.kind, sim.voff, sim.vworld, sim.radius, sim.wnorm,
+                                sim.mat, sim.mutab, sim.par[P_MARGIN], cint, cflt)
+    out.append((nc, cint[:nc].copy(), cflt[:nc, :MU + 1].copy()))
+    assert out[0][0] == out[1][0] == out[2][0] > detect.DETECT_PAR_MIN
+    assert np.array_equal(out[0][1], out[2][1])
     assert np.array_equal(out[0][1], out[1][1])
     cols = [NX, NY, GAP, PX, PY, MU]
     assert np.array_equal(out[0][2][:, cols].view(np.int64), out[1][2][:, cols].view(np.int64))

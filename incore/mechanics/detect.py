@@ -287,54 +287,36 @@ def _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vwo
 
 
 @njit(cache=True)
-def _grain_contacts(qm, kind, voff, vworld, radius, mat, mutab, margin, cint, cflt, nthreads):
-    """Every grain–grain contact, in cell order; on threads for big packings: DETECT_CHUNKS
+def _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, radius, mat, mutab,
+                               margin, cint, cflt):
+    """The grain–grain contacts of _cell_contacts over the whole grid, on threads: DETECT_CHUNKS
     bands of cell rows, each into its share of the arrays, then moved together in band order,
-    which is the one-thread order (falls back to one thread when a band overflows its share)."""
-    start, order, gx, gy = _cell_grid(qm, kind, radius, margin)
-    ncell = gx * gy
+    which is the one-thread order; returns their number, or −1 when a band overflowed its share."""
     nbands = min(DETECT_CHUNKS, gy)
-    share = cint.shape[0] // max(nbands, 1)
-    if nthreads > 1 and order.shape[0] >= DETECT_PAR_MIN and nbands > 1:
-        bounds = np.empty(nbands + 1, np.int64)
-        for k in range(nbands + 1):
-            bounds[k] = (k * gy // nbands) * gx
-        counts = np.zeros(nbands, np.int64)
-        _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, radius,
-                          mat, mutab, margin, cint, cflt)
-        if counts.max() <= share:
-            nc = 0
-            for k in range(nbands):
-                for r in range(k * share, k * share + counts[k]):   # rows move up: never over
-                    if nc != r:                                     # a row not yet moved
-                        cint[nc, :] = cint[r, :]
-                        for col in (NX, NY, GAP, PX, PY, MU):
-                            cflt[nc, col] = cflt[r, col]
-                    nc += 1
-            return nc
-    return _cell_contacts(0, ncell, start, order, gx, gy, qm, voff, vworld, radius, mat, mutab,
-                          margin, cint, cflt)
+    share = cint.shape[0] // nbands
+    bounds = np.empty(nbands + 1, np.int64)
+    for k in range(nbands + 1):
+        bounds[k] = (k * gy // nbands) * gx
+    counts = np.zeros(nbands, np.int64)
+    _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, radius,
+                      mat, mutab, margin, cint, cflt)
+    if counts.max() > share:
+        return -1
+    nc = 0
+    for k in range(nbands):
+        for r in range(k * share, k * share + counts[k]):   # rows only move up: never over
+            if nc != r:                                     # a row not yet moved
+                cint[nc, :] = cint[r, :]
+                for col in (NX, NY, GAP, PX, PY, MU):
+                    cflt[nc, col] = cflt[r, col]
+            nc += 1
+    return nc
 
 
 @njit(cache=True)
-def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
-                    nthreads=1):
-    """All contact points at configuration qm; returns their number (may exceed capacity).
-
-    Broad phase on a uniform cell grid (counting sort of the grain centres, half stencil of
-    neighbour cells): O(N), on nthreads threads for big packings with the same contacts in the
-    same order. Walls are tested against every grain by the distance of its centre to the wall
-    face: O(N·walls).
-    """
+def _wall_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt, nc):
+    """Every grain against every wall, by the distance of its centre to the face: O(N·walls)."""
     nb = qm.shape[0]
-    ng = 0
-    for i in range(nb):
-        if kind[i] == GRAIN:
-            ng += 1
-    nc = 0
-    if ng > 0:
-        nc = _grain_contacts(qm, kind, voff, vworld, radius, mat, mutab, margin, cint, cflt,
-                             nthreads)
     for w in range(nb):
         if kind[w] != WALL:
             continue
@@ -346,3 +328,44 @@ def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, c
                 nc = collide_wall(w, i, qm, wnorm, vworld, voff, margin,
                                   mutab[mat[w], mat[i]], cint, cflt, nc)
     return nc
+
+
+@njit(cache=True)
+def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt):
+    """All contact points at configuration qm; returns their number (may exceed capacity).
+
+    Broad phase on a uniform cell grid (_cell_grid: counting sort of the grain centres, half
+    stencil of neighbour cells): O(N); then the walls against every grain (O(N·walls))."""
+    nc = 0
+    for i in range(qm.shape[0]):
+        if kind[i] == GRAIN:
+            start, order, gx, gy = _cell_grid(qm, kind, radius, margin)
+            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, radius, mat,
+                                mutab, margin, cint, cflt)
+            break
+    return _wall_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
+                          nc)
+
+
+@njit(cache=True)
+def detect_contacts_threaded(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint,
+                             cflt, nthreads):
+    """detect_contacts, its grain–grain part on nthreads threads for DETECT_PAR_MIN grains or
+    more: the same contacts in the same rows, bit for bit (a separate kernel, so that the
+    sequential step never compiles a parallel region)."""
+    ng = 0
+    for i in range(qm.shape[0]):
+        if kind[i] == GRAIN:
+            ng += 1
+    nc = 0
+    if ng > 0:
+        start, order, gx, gy = _cell_grid(qm, kind, radius, margin)
+        nc = -1
+        if nthreads > 1 and ng >= DETECT_PAR_MIN and gy > 1:
+            nc = _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, radius, mat,
+                                            mutab, margin, cint, cflt)
+        if nc < 0:
+            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, radius, mat,
+                                mutab, margin, cint, cflt)
+    return _wall_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
+                          nc)

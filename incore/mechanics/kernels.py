@@ -51,7 +51,7 @@ from numba.core.registry import CPUDispatcher as Dispatcher
 
 from . import coloured, detect, layout, solve
 from .coloured import nlgs_coloured
-from .detect import detect_contacts, transform_vertices
+from .detect import detect_contacts, detect_contacts_threaded, transform_vertices
 from .layout import (GAP, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX,
                      P_SLOP, P_T, P_THETA, P_TOL, ST_ERROR, ST_NC, ST_OVERLAP, ORDER_COLOURED,
                      P_ORDER, P_STRIPS, P_THREADS, ST_THREADED)
@@ -96,34 +96,22 @@ def drive_force(t, fmean, famp, omega):
 
 # ----------------------------------------------------------------------------- the step
 @njit(cache=True)
-def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
-         qm, vworld, cint, cflt, wkeys, wr, wcount, react, stats):
-    """One Moreau–Jean step from t = par[P_T]; returns the number of contacts, or −n when the
-    contact arrays (capacity) were too small for the n contacts (nothing is advanced then)."""
+def _local_problem(q, v, invm, fext, par, qm, cint, cflt, nc, wkeys, wr, wcount, kind):
+    """From the detected contacts to the start of NLGS: W, v_free, q, the warm start."""
     h = par[P_H]
     theta = par[P_THETA]
-    margin = par[P_MARGIN]
-    predict_positions(q, v, h, theta, qm)
-    transform_vertices(qm, kind, voff, vbody, vworld)
-    nc = detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
-                         int(par[P_THREADS]))
-    if nc > cint.shape[0]:
-        return -nc
     build_local_problem(qm, invm, cint, cflt, nc)
     fdrive = -drive_force(par[P_T] + theta * h, par[P_FMEAN], par[P_FAMP], par[P_OMEGA])
     free_velocity(v, invm, fext, h, int(par[P_DRIVEN]), fdrive)
     free_local_velocity(v, cint, cflt, nc, h, theta, par[P_BETA], par[P_SLOP])
     warm_start(v, invm, cint, cflt, nc, wkeys, wr, wcount[0])
-    if int(par[P_ORDER]) == ORDER_COLOURED:
-        nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]),
-                      int(par[P_MAXIT]), par[P_ETOL], par[P_RELAX], int(par[P_STRIPS]),
-                      int(par[P_THREADS]), stats)
-    else:
-        nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
-             par[P_ETOL], par[P_RELAX], stats)
-        stats[ST_THREADED] = 0.0
+
+
+@njit(cache=True)
+def _finish(q, v, par, qm, cint, cflt, nc, wkeys, wr, wcount, react, stats):
+    """After NLGS: the error, q⁺, the impulse memory, the reactions and the step's statistics."""
     stats[ST_ERROR] = natural_map_error(v, cint, cflt, nc)
-    update_positions(qm, v, h, theta, q)
+    update_positions(qm, v, par[P_H], par[P_THETA], q)
     wcount[0] = store_impulses(cint, cflt, nc, q.shape[0], wkeys, wr)
     contact_reactions(cint, cflt, nc, react)
     overlap = 0.0
@@ -131,9 +119,53 @@ def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
         overlap = max(overlap, -cflt[c, GAP])
     stats[ST_NC] = nc
     stats[ST_OVERLAP] = overlap
-    par[P_T] += h
+    par[P_T] += par[P_H]
+
+
+@njit(cache=True)
+def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
+         qm, vworld, cint, cflt, wkeys, wr, wcount, react, stats):
+    """One Moreau–Jean step from t = par[P_T]; returns the number of contacts, or −n when the
+    contact arrays (capacity) were too small for the n contacts (nothing is advanced then).
+    One thread, the sequential NLGS order (step_threaded: the same on threads)."""
+    predict_positions(q, v, par[P_H], par[P_THETA], qm)
+    transform_vertices(qm, kind, voff, vbody, vworld)
+    nc = detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, par[P_MARGIN], cint,
+                         cflt)
+    if nc > cint.shape[0]:
+        return -nc
+    _local_problem(q, v, invm, fext, par, qm, cint, cflt, nc, wkeys, wr, wcount, kind)
+    nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]), par[P_ETOL],
+         par[P_RELAX], stats)
+    stats[ST_THREADED] = 0.0
+    _finish(q, v, par, qm, cint, cflt, nc, wkeys, wr, wcount, react, stats)
     return nc
 
+
+@njit(cache=True)
+def step_threaded(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
+                  qm, vworld, cint, cflt, wkeys, wr, wcount, react, stats):
+    """`step` on par[P_THREADS] threads: detection in row bands (the same contacts in the same
+    order) and NLGS in the order par[P_ORDER] (the coloured one on threads); the same bits as
+    `step` in the sequential order, and on any number of threads in either."""
+    nthreads = int(par[P_THREADS])
+    predict_positions(q, v, par[P_H], par[P_THETA], qm)
+    transform_vertices(qm, kind, voff, vbody, vworld)
+    nc = detect_contacts_threaded(qm, kind, voff, vworld, radius, wnorm, mat, mutab,
+                                  par[P_MARGIN], cint, cflt, nthreads)
+    if nc > cint.shape[0]:
+        return -nc
+    _local_problem(q, v, invm, fext, par, qm, cint, cflt, nc, wkeys, wr, wcount, kind)
+    if int(par[P_ORDER]) == ORDER_COLOURED:
+        nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]),
+                      int(par[P_MAXIT]), par[P_ETOL], par[P_RELAX], int(par[P_STRIPS]),
+                      nthreads, stats)
+    else:
+        nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
+             par[P_ETOL], par[P_RELAX], stats)
+        stats[ST_THREADED] = 0.0
+    _finish(q, v, par, qm, cint, cflt, nc, wkeys, wr, wcount, react, stats)
+    return nc
 
 
 def _drop_stale_cache(dispatcher, modules):

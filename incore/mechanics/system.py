@@ -218,6 +218,7 @@ class Simulation:
         self.par[P_SLOP] = params.slop
         self.par[P_ORDER] = NLGS_ORDERS.index(params.nlgs_order)
         self.par[P_STRIPS] = params.nlgs_strips
+        self.par[P_THREADS] = 1
         self.par[P_T] = t0
         self.set_drive(self.drive)
         self.qm = np.zeros_like(self.q)
@@ -282,10 +283,13 @@ class Simulation:
         """Advance one time step; returns the statistics array (layout.ST_*)."""
         # numba's thread count, read at every step (numba.set_num_threads may change it; no bits
         # depend on it); a paper-size run in the sequential order never starts the threads
-        threaded = self.params.nlgs_order != "sequential" or self.n_grains >= DETECT_PAR_MIN
-        self.par[P_THREADS] = numba.get_num_threads() if threaded else 1
+        step = self._step
+        if self.backend == "numba" and (self.params.nlgs_order != "sequential"
+                                        or self.n_grains >= DETECT_PAR_MIN):
+            self.par[P_THREADS] = numba.get_num_threads()
+            step = kernels.step_threaded
         while True:
-            nc = self._step(self.q, self.v, self.invm, self.fext, self.kind, self.mat, self.voff,
+            nc = step(self.q, self.v, self.invm, self.fext, self.kind, self.mat, self.voff,
                             self.vbody, self.radius, self.wnorm, self.mutab, self.par, self.qm,
                             self.vworld, self.cint, self.cflt, self.wkeys, self.wr, self.wcount,
                             self.react, self.stats)
