@@ -1,6 +1,7 @@
 """Numba kernels of one Moreau–Jean time step, on flat arrays only (layout in `layout.py`).
 
-This module holds the step itself and its kinematics; the stages it calls live by stage:
+This module holds the step itself (`step`: one thread, the sequential NLGS order;
+`step_threaded`: detection and the coloured order on numba's threads) and its kinematics; the stages it calls live by stage:
 `detect.py` (vertices, broad and narrow phase) and `solve.py` (local problem, warm start, NLGS,
 reactions, impulse memory).
 
