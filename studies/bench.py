@@ -180,6 +180,17 @@ def thread_ab(sim, steps: int, threads: int) -> dict:
             "speedup_quartiles": [float(x) for x in np.percentile(one[:m] / many[:m], [25, 75])]}
 
 
+def add_bench_options(pb, run_options, positive_count):
+    """`vibro bench`'s options for size, order and threads (the CLI passes its run options and
+    integer type, so the flags read as `vibro run`'s)."""
+    pb.add_argument("--tile", nargs=2, metavar=("NX", "NY"), type=positive_count, default=(1, 1),
+                    help="NX × NY copies of the sample (10 10: the paper box as 9,500 grains)")
+    for flag, field, typ, hlp in (o for o in run_options if o[1] in ("nlgs_order", "nlgs_strips")):
+        pb.add_argument(flag, dest=field, type=typ, default=None, help=hlp)
+    pb.add_argument("--threads", type=positive_count, default=None, help="numba threads (default "
+                    "NUMBA_NUM_THREADS); changes no bits, only the coloured order uses them")
+
+
 def _threading_layer() -> str:
     """numba's threading layer once a parallel region has run ("none" before: the sequential
     order never starts one)."""

@@ -26,6 +26,7 @@ from incore.experiment.sample import SampleError, load_sample
 from incore.experiment.rundir import (RunDirError, check_out, check_parent, execute, params_record,
                                      write_json)
 
+from .bench import add_bench_options
 from .running import samples
 from .views.snapshots import OutputError, SnapshotError
 
@@ -183,7 +184,9 @@ def build_parser() -> Parser:
                         "OUT/summary.json, OUT/report.md. A killed study started again resumes.")
     ps.add_argument("name", metavar="NAME", help="built-in study (paper: the paper's; crosscheck: incore "
                     "against YADE on the same packings; convergence: incore against its own "
-                    "time step, NLGS tolerances and overlap treatment) or a study .toml file")
+                    "time step, NLGS tolerances and overlap treatment; size: the paper's laws in "
+                    "boxes of 95, 380 and 950 grains, same fmax or same stress; longtime: φ over 250 "
+                    "periods, its logarithmic and stretched-exponential fits, ν_c from long runs) or a study .toml file")
     ps.add_argument("--quick", action="store_true", help="the study's [quick] variant: fewer seeds and points")
     ps.add_argument("--jobs", type=positive_count, default=None,
                     help="worker processes of the local pool (default: the number of cores)")
@@ -202,12 +205,7 @@ def build_parser() -> Parser:
     pb.add_argument("--duration", type=finite("pos"), default=1.0, help="simulated time [s] (1)")
     pb.add_argument("--sample", help="sample.json of any prepared packing (default: the packaged "
                     "paper box, seed 0; incore/data/box950_seed0.json is a 950-grain one)")
-    pb.add_argument("--tile", nargs=2, metavar=("NX", "NY"), type=positive_count, default=(1, 1),
-                    help="NX × NY copies of the sample (10 10: the paper box as 9,500 grains)")
-    for flag, field, typ, hlp in (o for o in RUN_OPTIONS if o[1] in ("nlgs_order", "nlgs_strips")):
-        pb.add_argument(flag, dest=field, type=typ, default=None, help=hlp)
-    pb.add_argument("--threads", type=positive_count, default=None, help="numba threads (default "
-                    "NUMBA_NUM_THREADS); changes no bits, only the coloured order uses them")
+    add_bench_options(pb, RUN_OPTIONS, positive_count)
 
     fields = "speed, size, rotation, displacement or none"
     pe = sub.add_parser("export", help="write a run's snapshots for ParaView",
@@ -438,6 +436,8 @@ def cmd_study(args):
         parts = ", ".join(f"{e['nu']:g} Hz {100 * e['numerical_part']['signed']:+.0f} %"
                           for e in conv["per_nu"] if e["numerical_part"]["n"])
         print(f"numerical part of the default's Δx_max (against {conv['finest']}): {parts}")
+    for v, a in (s.get("size") or {}).get("answers", {}).items():
+        print(f"{v}: C(N = {a['C']['n_hi']}) / C(N = {a['C']['n_lo']}) = {a['C']['value']:.3g}")
     return 1 if info["failed"] else 0
 
 
