@@ -26,6 +26,7 @@ from incore.experiment.sample import SampleError, load_sample
 from incore.experiment.rundir import (RunDirError, check_out, check_parent, execute, params_record,
                                      write_json)
 
+from .bench import add_bench_options
 from .running import samples
 from .views.snapshots import OutputError, SnapshotError
 
@@ -108,6 +109,9 @@ RUN_OPTIONS = [
      "NLGS also stops only when the step's natural-map error (column error) is at most this "
      "(0: the Quad rule alone) (1e-4)"),
     ("--relax", "relax", finite("pos"), "NLGS over-relaxation ω in (0, 2) (1)"),
+    ("--nlgs-order", "nlgs_order", str, "NLGS sweep order: sequential, or coloured (strips "
+     "side by side on NUMBA_NUM_THREADS threads: same bits on any number) (sequential)"),
+    ("--nlgs-strips", "nlgs_strips", positive_count, "strips of the coloured order (2)"),
     ("--theta", "theta", finite("pos"), "θ of the Moreau–Jean scheme, in (0, 1] (0.5)"),
     ("--beta", "beta", finite("nonneg"), "fraction of an overlap beyond the slop removed per step, "
      "in [0, θ) (0.05)"),
@@ -201,6 +205,7 @@ def build_parser() -> Parser:
     pb.add_argument("--duration", type=finite("pos"), default=1.0, help="simulated time [s] (1)")
     pb.add_argument("--sample", help="sample.json of any prepared packing (default: the packaged "
                     "paper box, seed 0; incore/data/box950_seed0.json is a 950-grain one)")
+    add_bench_options(pb, RUN_OPTIONS, positive_count)
 
     fields = "speed, size, rotation, displacement or none"
     pe = sub.add_parser("export", help="write a run's snapshots for ParaView",
@@ -438,13 +443,13 @@ def cmd_study(args):
 
 def cmd_bench(args):
     from .bench import bench
-    sample = None
-    if args.sample:
-        try:
-            sample = load_sample(args.sample)
-        except SampleError as e:
-            raise UsageError(str(e)) from None
-    res = bench(sample=sample, duration=args.duration)
+    solver = {k: getattr(args, k) for k in ("nlgs_order", "nlgs_strips") if getattr(args, k)}
+    try:   # SampleError is a ValueError
+        sample = load_sample(args.sample) if args.sample else None
+        res = bench(sample=sample, duration=args.duration, threads=args.threads,
+                    tile=tuple(args.tile), **solver)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     if args.json:
         print(json.dumps(res))
     else:
