@@ -21,6 +21,17 @@ from incore.experiment.params import RunParams
 from incore.experiment.sample import validate_sample
 from incore.mechanics.layout import ST_CONV, ST_ERROR, ST_ITER, ST_NC
 
+# Solver settings `vibro bench` takes (the flags of `vibro run`)
+SOLVER_FIELDS = ("tol", "min_iter", "max_iter", "error_tol", "relax", "anderson")
+
+
+def solver_overrides(options: dict) -> dict:
+    """The SOLVER_FIELDS given (not None) in options, validated as RunParams (ValueError)."""
+    given = {f: options[f] for f in SOLVER_FIELDS if options.get(f) is not None}
+    RunParams(**given).validate()
+    return given
+
+
 FIRST_STEP = """
 import json, sys, time
 t0 = time.perf_counter()
@@ -76,9 +87,10 @@ def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float
 
 
 def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
-          fmax: float = 2.0e4) -> dict:
+          fmax: float = 2.0e4, **solver) -> dict:
+    """solver: RunParams overrides of the solver's settings (tol, min_iter, anderson, ...)."""
     sample = sample or packaged_sample()
-    run = RunParams(nu=nu, fmax=fmax, duration=duration)
+    run = RunParams(nu=nu, fmax=fmax, duration=duration, **solver)
     first_inner, first_total = first_step_seconds()   # also fills the compilation cache
     sim = build_run(sample, run)
     n = run.n_steps
@@ -115,6 +127,6 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         "first_step_s": float(first_inner),
         "first_process_s": float(first_total),
         "tol": run.tol, "max_iter": run.max_iter, "min_iter": run.min_iter,
-        "error_tol": run.error_tol, "relax": run.relax, "beta": run.beta, "slop": run.slop,
+        "error_tol": run.error_tol, "relax": run.relax, "anderson": run.anderson, "beta": run.beta, "slop": run.slop,
         "dt": run.dt,
     }

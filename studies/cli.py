@@ -21,6 +21,7 @@ except ModuleNotFoundError:  # Python 3.10
 
 from incore import __version__
 from incore.experiment.params import RunParams
+from .bench import SOLVER_FIELDS
 from incore.experiment.prepare import PrepConfig, PrepError, paper_aspect_width, prepare
 from incore.experiment.sample import SampleError, load_sample
 from incore.experiment.rundir import (RunDirError, check_out, check_parent, execute, params_record,
@@ -108,6 +109,8 @@ RUN_OPTIONS = [
      "NLGS also stops only when the step's natural-map error (column error) is at most this "
      "(0: the Quad rule alone) (1e-4)"),
     ("--relax", "relax", finite("pos"), "NLGS over-relaxation ω in (0, 2) (1)"),
+    ("--anderson", "anderson", count, "depth of Anderson acceleration of the NLGS sweeps, in "
+     "[0, 20] (0: plain NLGS; README 'Accelerated NLGS')"),
     ("--theta", "theta", finite("pos"), "θ of the Moreau–Jean scheme, in (0, 1] (0.5)"),
     ("--beta", "beta", finite("nonneg"), "fraction of an overlap beyond the slop removed per step, "
      "in [0, θ) (0.05)"),
@@ -197,6 +200,8 @@ def build_parser() -> Parser:
                         "sweep, the first step's cost in a fresh process.")
     pb.add_argument("--json", action="store_true", help="print one JSON object")
     pb.add_argument("--duration", type=finite("pos"), default=1.0, help="simulated time [s] (1)")
+    for flag, field, typ, text in (o for o in RUN_OPTIONS if o[1] in SOLVER_FIELDS):
+        pb.add_argument(flag, dest=field, type=typ, default=None, help=text)
     pb.add_argument("--sample", help="sample.json of any prepared packing (default: the packaged "
                     "paper box, seed 0; incore/data/box950_seed0.json is a 950-grain one)")
 
@@ -433,14 +438,18 @@ def cmd_study(args):
 
 
 def cmd_bench(args):
-    from .bench import bench
+    from .bench import bench, solver_overrides
     sample = None
     if args.sample:
         try:
             sample = load_sample(args.sample)
         except SampleError as e:
             raise UsageError(str(e)) from None
-    res = bench(sample=sample, duration=args.duration)
+    try:
+        overrides = solver_overrides(vars(args))
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    res = bench(sample=sample, duration=args.duration, **overrides)
     if args.json:
         print(json.dumps(res))
     else:

@@ -16,7 +16,7 @@ DRIVE_SCALINGS = ("force", "stress")
 # Fields added after runs were made whose default changes nothing (output only): a params.json
 # without them means the default, and a run key leaves them out at their default, so the keys
 # and folders of earlier runs stay what they were.
-LATER_FIELDS = {"fclib_every": 0.0}
+LATER_FIELDS = {"fclib_every": 0.0, "anderson": 0}
 
 
 def with_later_defaults(params: dict) -> dict:
@@ -49,6 +49,7 @@ class RunParams:
     min_iter: int = 200          # NLGS sweeps before the first convergence check
     error_tol: float = 1.0e-4    # NLGS also needs the natural-map error ≤ this; 0: Quad alone
     relax: float = 1.0           # NLGS over-relaxation ω in (0, 2)
+    anderson: int = 0            # depth of Anderson acceleration of NLGS (0: plain NLGS)
     margin: float = 1.0e-3       # m
     beta: float = 0.05           # fraction of an overlap removed per step
     slop: float = 0.0            # m, overlaps below this are not corrected
@@ -79,10 +80,11 @@ class RunParams:
                              f"got {self.drive_scaling!r}")
         if self.fmin > self.fmax:
             raise ValueError(f"fmin ({self.fmin}) must not exceed fmax ({self.fmax})")
-        for name in ("stride", "max_iter", "min_iter", "seed"):
+        for name in ("stride", "max_iter", "min_iter", "seed", "anderson"):
             val = getattr(self, name)
-            if not isinstance(val, int) or isinstance(val, bool) or val < (0 if name == "seed" else 1):
-                raise ValueError(f"{name} must be an integer >= {0 if name == 'seed' else 1}, got {val!r}")
+            if not isinstance(val, int) or isinstance(val, bool) or val < (0 if name in ("seed", "anderson") else 1):
+                low = 0 if name in ("seed", "anderson") else 1
+                raise ValueError(f"{name} must be an integer >= {low}, got {val!r}")
         self.solver().validate()
         self.friction().table()
         return self
@@ -108,7 +110,7 @@ class RunParams:
     def solver(self) -> SolverParams:
         return SolverParams(dt=self.dt, theta=self.theta, tol=self.tol, max_iter=self.max_iter,
                             min_iter=self.min_iter, error_tol=self.error_tol,
-                            relax=self.relax,
+                            relax=self.relax, anderson=self.anderson,
                             margin=self.margin, beta=self.beta, slop=self.slop)
 
     def friction(self) -> Friction:

@@ -159,7 +159,8 @@ def execute(sample: dict, run: RunParams, out, sample_path=None, progress=None,
     resumed = False
     if state == "resume" and ckpt.exists():
         with np.load(ckpt, allow_pickle=False) as z:
-            sim.q[:], sim.v[:], sim.par[:] = z["q"], z["v"], z["par"]
+            sim.q[:], sim.v[:] = z["q"], z["v"]
+            sim.par[:len(z["par"])] = z["par"]    # a checkpoint from before P_ANDERSON: plain
             sim.set_impulse_memory(z["wkeys"], z["wr"])
             sim.steps, sim.unconverged_steps = int(z["steps"]), int(z["unconverged"])
             rows = [list(r) for r in z["rows"]]

@@ -49,9 +49,11 @@ from pathlib import Path
 from numba import njit
 from numba.core.registry import CPUDispatcher as Dispatcher
 
-from . import detect, layout, solve
+from . import accel, detect, layout, solve
+from .accel import anderson_nlgs
 from .detect import detect_contacts, transform_vertices
 from .layout import (GAP, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX,
+                     P_ANDERSON,
                      P_SLOP, P_T, P_THETA, P_TOL, ST_ERROR, ST_NC, ST_OVERLAP)
 from .solve import (build_local_problem, contact_reactions, free_local_velocity,
                     natural_map_error, nlgs, store_impulses, warm_start)
@@ -111,8 +113,12 @@ def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
     free_velocity(v, invm, fext, h, int(par[P_DRIVEN]), fdrive)
     free_local_velocity(v, cint, cflt, nc, h, theta, par[P_BETA], par[P_SLOP])
     warm_start(v, invm, cint, cflt, nc, wkeys, wr, wcount[0])
-    nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]), par[P_ETOL],
-         par[P_RELAX], stats)
+    if par[P_ANDERSON] > 0.0:
+        anderson_nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
+                      par[P_ETOL], par[P_RELAX], int(par[P_ANDERSON]), stats)
+    else:
+        nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
+             par[P_ETOL], par[P_RELAX], stats)
     stats[ST_ERROR] = natural_map_error(v, cint, cflt, nc)
     update_positions(qm, v, h, theta, q)
     wcount[0] = store_impulses(cint, cflt, nc, q.shape[0], wkeys, wr)
@@ -141,8 +147,8 @@ def _drop_stale_cache(dispatcher, modules):
         dispatcher._cache.flush()
 
 
-for _mod, _deps in ((detect, (layout,)), (solve, (layout,)),
-                    (sys.modules[__name__], (detect, solve, layout))):
+for _mod, _deps in ((detect, (layout,)), (solve, (layout,)), (accel, (solve, layout)),
+                    (sys.modules[__name__], (accel, detect, solve, layout))):
     for _f in list(vars(_mod).values()):
         if isinstance(_f, Dispatcher) and _f.__module__ == _mod.__name__:
             _drop_stale_cache(_f, (_mod,) + _deps)

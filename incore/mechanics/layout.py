@@ -53,8 +53,8 @@ NSTAT = 9
 
 # Parameter vector of a step (floats), filled by the Python wrapper (system.Simulation).
 (P_H, P_THETA, P_TOL, P_MAXIT, P_MARGIN, P_T, P_FMEAN, P_FAMP, P_OMEGA, P_DRIVEN, P_BETA, P_SLOP,
- P_MINIT, P_ETOL, P_RELAX) = range(15)
-NPAR = 15
+ P_MINIT, P_ETOL, P_RELAX, P_ANDERSON) = range(16)
+NPAR = 16                # P_ANDERSON: depth of accel.anderson_nlgs, 0 = plain solve.nlgs
 
 # Constants of the algorithm that both backends must share to find the same contacts.
 FLIP_TOL = 1.0e-6    # m: prefer polygon A as reference unless B separates by more (stable ids)

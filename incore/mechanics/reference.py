@@ -60,6 +60,7 @@ import numpy as np
 
 from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, MU, NX, NY, OPEN, P_BETA, P_DRIVEN,
                      P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX, P_SLOP, P_T,
+                     P_ANDERSON,
                      P_THETA, P_TOL, PX, PY, QN, QT, RN, RT, SHIFT, SLIDE, SLIDE_TOL, STATUS,
                      STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ERROR, ST_ITER, ST_MDVOR, ST_NACT,
                      ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR, ERROR_EVERY, contact_key, split_key)
@@ -377,8 +378,13 @@ def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
     free_velocity(v, invm, fext, h, int(par[P_DRIVEN]), fdrive)
     free_local_velocity(v, cint, cflt, nc, h, theta, par[P_BETA], par[P_SLOP])
     warm_start(v, invm, cint, cflt, nc, wkeys, wr, int(wcount[0]))
-    nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
-         par[P_ETOL], par[P_RELAX], stats)
+    if par[P_ANDERSON] > 0.0:
+        from .reference_accel import anderson_nlgs   # it imports this module
+        anderson_nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
+                      par[P_ETOL], par[P_RELAX], int(par[P_ANDERSON]), stats)
+    else:
+        nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
+             par[P_ETOL], par[P_RELAX], stats)
     stats[ST_ERROR] = natural_map_error(v, cint, cflt, nc)
     update_positions(qm, v, h, theta, q)
     wcount[0] = store_impulses(cint, cflt, nc, q.shape[0], wkeys, wr)

@@ -13,11 +13,13 @@ import numpy as np
 
 from . import kernels, reference
 from .layout import (GRAIN, MAX_VERTICES, NCF, NPAR, NSTAT, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN,
-                     P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX, P_SLOP, P_T, P_THETA, P_TOL,
+                     P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX, P_SLOP, P_ANDERSON, P_T, P_THETA, P_TOL,
                      ST_CONV, WALL)
 
 # Materials (index into the friction table).
 MAT_GRAIN, MAT_HWALL, MAT_VWALL = 0, 1, 2
+
+MAX_ANDERSON = 20     # deepest Anderson history allowed (each pair costs O(contacts) per sweep)
 
 # Degree-of-freedom controls of a wall.
 FIXED, IMPOSED, FREE = "fixed", "imposed", "free"
@@ -37,6 +39,7 @@ class SolverParams:
     slop: float = 0.0           # m, overlaps below this get no correction velocity
     error_tol: float = 1.0e-4   # NLGS also needs natural-map error ≤ this (0: Quad alone)
     relax: float = 1.0          # NLGS relaxation ω: r ← proj_K(r + ω (r_local − r)), in (0, 2)
+    anderson: int = 0           # depth of Anderson acceleration of NLGS (accel.py); 0: plain
 
     def validate(self):
         if not (np.isfinite(self.dt) and self.dt > 0):
@@ -55,6 +58,8 @@ class SolverParams:
             raise ValueError(f"slop must be a length >= 0, got {self.slop}")
         if not (np.isfinite(self.relax) and 0.0 < self.relax < 2.0):
             raise ValueError(f"relax must lie in (0, 2), got {self.relax}")
+        if not (0 <= int(self.anderson) <= MAX_ANDERSON):
+            raise ValueError(f"anderson must lie in [0, {MAX_ANDERSON}], got {self.anderson}")
         if not (np.isfinite(self.error_tol) and self.error_tol >= 0):
             raise ValueError(f"error_tol must be a number >= 0, got {self.error_tol}")
         if not (np.isfinite(self.margin) and self.margin > 0):
@@ -198,6 +203,7 @@ class Simulation:
         self.par[P_MINIT] = params.min_iter
         self.par[P_ETOL] = params.error_tol
         self.par[P_RELAX] = params.relax
+        self.par[P_ANDERSON] = params.anderson
         self.par[P_MARGIN] = params.margin
         self.par[P_BETA] = params.beta
         self.par[P_SLOP] = params.slop
