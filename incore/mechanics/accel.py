@@ -141,8 +141,8 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
     g = np.empty(n2)          # the sweep's result G(x), contiguous
     f_old = np.empty(n2)
     g_old = np.empty(n2)
-    dF = np.empty((m, n2))
-    dG = np.empty((m, n2))
+    dF = np.empty((n2, m))      # secant pairs, one row per unknown
+    dG = np.empty((n2, m))
     gram = np.zeros((m, m))
     rhs = np.zeros(m)         # ΔF_pᵀ f of the current f, kept up to date column by column
     gamma = np.empty(m)
@@ -198,10 +198,10 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
             fn += fi * fi
             if kk > 0:
                 dfi = fi - f_old[i]
-                dF[j, i] = dfi
-                dG[j, i] = gi - g_old[i]
+                dF[i, j] = dfi
+                dG[i, j] = gi - g_old[i]
                 for p in range(kk):
-                    dots[p] += dF[p, i] * dfi
+                    dots[p] += dF[i, p] * dfi
                 dots[m] += dfi * fi
             f_old[i] = fi
             g_old[i] = gi
@@ -224,8 +224,8 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
                 rn = g[2 * c]
                 rt = g[2 * c + 1]
                 for p in range(k):
-                    rn -= gamma[p] * dG[p, 2 * c]
-                    rt -= gamma[p] * dG[p, 2 * c + 1]
+                    rn -= gamma[p] * dG[2 * c, p]
+                    rt -= gamma[p] * dG[2 * c + 1, p]
                 mu = cflt[c, MU]
                 rn = max(0.0, rn)
                 rt = min(mu * rn, max(-mu * rn, rt))
