@@ -15,9 +15,7 @@ least-squares smallest:
 
 and the body velocities are moved by M⁻¹ Hᵀ (x_{k+1} − G(x_k)) so they carry the new impulses.
 Safeguard: when a sweep's residual ‖f‖ grows over the previous one, the history is dropped and
-the iteration restarts from plain sweeps. A step not converged after AA_BUDGET · max_iter sweeps
-continues with plain sweeps (measured: without this, 0.3–6 % of the steps stagnated at max_iter
-with an error up to 1e-2, where plain NLGS converges).
+the iteration restarts from plain sweeps.
 
 Stopping rule: at least min_iter sweeps and the natural-map error ≤ error_tol, checked at every
 ERROR_EVERY-th sweep, on the state right after a sweep (before any extrapolation), so the answer
@@ -43,7 +41,6 @@ from .layout import (ERROR_EVERY, MU, RN, RT, SHIFT, ST_CONV, ST_ITER, ST_MDVOR,
                      ST_QDVR, UN, UT, WNN, WNT, WTT)
 from .solve import apply_impulse, local_velocity, natural_map_error, solve_local
 
-AA_BUDGET = 0.25     # fraction of max_iter sweeps extrapolated at most; plain NLGS after
 REG = 1.0e-10        # Tikhonov term of the normal equations, relative to their mean diagonal
 
 
@@ -156,7 +153,6 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
         cflt[c, UT] = ut
         x[2 * c] = cflt[c, RN]
         x[2 * c + 1] = cflt[c, RT]
-    budget = max(1, int(AA_BUDGET * max_iter))
     k = 0                     # secant pairs held (ring slots 0..k−1, or all m once full)
     head = 0                  # next slot to write
     have_old = False
@@ -186,8 +182,6 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
                 converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
         if converged or it >= max_iter:
             break
-        if it >= budget:                  # not converged in its budget: plain sweeps from here
-            continue
         # one pass: g = G(x), f = g − x and its norm, the candidate secant pair in slot head,
         # its dot products with the held pairs and with f; then f, g become the old ones
         j = head

@@ -16,7 +16,6 @@ from .layout import (A, B, ERROR_EVERY, MU, QN, QT, RN, RT, SHIFT, STATUS, ST_CO
 from .reference import _jacobians, solve_local
 
 REG = 1.0e-10
-AA_BUDGET = 0.25     # fraction of max_iter sweeps extrapolated at most (accel.py)
 
 
 def error_of(W, q, mu, r):
@@ -92,9 +91,6 @@ def anderson_solve(W, q, mu, r0, depth, tol=1e-300, min_iter=1, max_iter=100, er
                 converged = max(quad[:3]) < 1.0 and it >= min_iter
         if converged or it >= max_iter:
             break
-        if it >= max(1, int(AA_BUDGET * max_iter)):    # plain sweeps from here
-            x = r.copy()
-            continue
         g = r.copy()
         f = g - x
         if f_old is not None and f @ f > f_old @ f_old:
