@@ -28,6 +28,18 @@ from incore.experiment.sample import validate_sample
 from incore.experiment.tile import tile_sample
 from incore.mechanics.layout import ST_CONV, ST_ERROR, ST_ITER, ST_NC, ST_THREADED
 
+# Solver settings `vibro bench` takes (the flags of `vibro run`)
+SOLVER_FIELDS = ("tol", "min_iter", "max_iter", "error_tol", "relax", "anderson", "nlgs_order",
+                 "nlgs_strips")
+
+
+def solver_overrides(options: dict) -> dict:
+    """The SOLVER_FIELDS given (not None) in options, validated as RunParams (ValueError)."""
+    given = {f: options[f] for f in SOLVER_FIELDS if options.get(f) is not None}
+    RunParams(**given).validate()
+    return given
+
+
 FIRST_STEP = """
 import json, sys, time
 t0 = time.perf_counter()
@@ -91,14 +103,15 @@ def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float
 
 
 def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
-          fmax: float = 2.0e4, nlgs_order: str = "sequential", nlgs_strips: int = 2,
-          threads: int | None = None, tile: tuple[int, int] = (1, 1), ab_steps: int = 100) -> dict:
+          fmax: float = 2.0e4, threads: int | None = None, tile: tuple[int, int] = (1, 1),
+          ab_steps: int = 100, **solver) -> dict:
+    """solver: RunParams overrides of the solver's settings (tol, min_iter, anderson,
+    nlgs_order, nlgs_strips, ...)."""
     sample = sample or packaged_sample()
     n_sample = len(sample["grains"])
     if tuple(tile) != (1, 1):
         sample = tile_sample(sample, *tile)
-    run = RunParams(nu=nu, fmax=fmax, duration=duration, nlgs_order=nlgs_order,
-                    nlgs_strips=nlgs_strips).validate()
+    run = RunParams(nu=nu, fmax=fmax, duration=duration, **solver).validate()
     if threads is not None and not 1 <= threads <= numba.config.NUMBA_NUM_THREADS:
         raise ValueError(f"threads must lie in [1, NUMBA_NUM_THREADS = "
                          f"{numba.config.NUMBA_NUM_THREADS}], got {threads}")
@@ -154,7 +167,7 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         "first_step_s": float(first_inner),
         "first_process_s": float(first_total),
         "tol": run.tol, "max_iter": run.max_iter, "min_iter": run.min_iter,
-        "error_tol": run.error_tol, "relax": run.relax, "beta": run.beta, "slop": run.slop,
+        "error_tol": run.error_tol, "relax": run.relax, "anderson": run.anderson, "beta": run.beta, "slop": run.slop,
         "dt": run.dt,
     }
 
@@ -181,12 +194,12 @@ def thread_ab(sim, steps: int, threads: int) -> dict:
 
 
 def add_bench_options(pb, run_options, positive_count):
-    """`vibro bench`'s options for size, order and threads (the CLI passes its run options and
-    integer type, so the flags read as `vibro run`'s)."""
+    """`vibro bench`'s options for size and threads (its solver flags, SOLVER_FIELDS, are `vibro
+    run`'s)."""
+    for flag, field, typ, text in (o for o in run_options if o[1] in SOLVER_FIELDS):
+        pb.add_argument(flag, dest=field, type=typ, default=None, help=text)
     pb.add_argument("--tile", nargs=2, metavar=("NX", "NY"), type=positive_count, default=(1, 1),
                     help="NX × NY copies of the sample (10 10: the paper box as 9,500 grains)")
-    for flag, field, typ, hlp in (o for o in run_options if o[1] in ("nlgs_order", "nlgs_strips")):
-        pb.add_argument(flag, dest=field, type=typ, default=None, help=hlp)
     pb.add_argument("--threads", type=positive_count, default=None, help="numba threads (default "
                     "NUMBA_NUM_THREADS); changes no bits, only the coloured order uses them")
 

@@ -105,13 +105,13 @@ RUN_OPTIONS = [
     ("--tol", "tol", finite("pos"), "NLGS 'Quad' tolerance (1.666e-4)"),
     ("--max-iter", "max_iter", count, "NLGS sweeps per step at most (2000)"),
     ("--min-iter", "min_iter", count, "NLGS sweeps before convergence is checked (200)"),
-    ("--error-tol", "error_tol", finite("nonneg"),
-     "NLGS also stops only when the step's natural-map error (column error) is at most this "
-     "(0: the Quad rule alone) (1e-4)"),
+    ("--error-tol", "error_tol", finite("nonneg"), "NLGS also stops only when the step's "
+     "natural-map error (column error) is at most this (0: the Quad rule alone) (1e-4)"),
     ("--relax", "relax", finite("pos"), "NLGS over-relaxation ω in (0, 2) (1)"),
     ("--nlgs-order", "nlgs_order", str, "NLGS sweep order: sequential, or coloured (strips "
      "side by side on NUMBA_NUM_THREADS threads: same bits on any number) (sequential)"),
     ("--nlgs-strips", "nlgs_strips", positive_count, "strips of the coloured order (2)"),
+    ("--anderson", "anderson", count, "Anderson acceleration depth of NLGS, in [0, 20] (0: plain)"),
     ("--theta", "theta", finite("pos"), "θ of the Moreau–Jean scheme, in (0, 1] (0.5)"),
     ("--beta", "beta", finite("nonneg"), "fraction of an overlap beyond the slop removed per step, "
      "in [0, θ) (0.05)"),
@@ -442,12 +442,11 @@ def cmd_study(args):
 
 
 def cmd_bench(args):
-    from .bench import bench
-    solver = {k: getattr(args, k) for k in ("nlgs_order", "nlgs_strips") if getattr(args, k)}
+    from .bench import bench, solver_overrides
     try:   # SampleError is a ValueError
         sample = load_sample(args.sample) if args.sample else None
         res = bench(sample=sample, duration=args.duration, threads=args.threads,
-                    tile=tuple(args.tile), **solver)
+                    tile=tuple(args.tile), **solver_overrides(vars(args)))
     except ValueError as e:
         raise UsageError(str(e)) from None
     if args.json:

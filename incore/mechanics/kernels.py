@@ -13,7 +13,7 @@ The step (θ-method, Jean 1999; as in LMGC90):
     v_free = v + h M⁻¹ F(t + θh)                   free_velocity
     q = Hᵀ v_free + (s(g)/(θh), 0)                 free_local_velocity
     v = v_free + M⁻¹ H r_prev (matched ids)        warm_start
-    nonlinear Gauss–Seidel on (W, q, μ)            nlgs (or nlgs_coloured: SolverParams.nlgs_order)
+    nonlinear Gauss–Seidel on (W, q, μ)            nlgs (nlgs_coloured, anderson_nlgs: SolverParams)
     natural-map residual of (W, q, μ; r)           natural_map_error
     q⁺ = q_m + θ h v⁺                               update_positions
     keep (pair, feature) → r for the next step     store_impulses
@@ -50,12 +50,13 @@ from pathlib import Path
 from numba import njit
 from numba.core.registry import CPUDispatcher as Dispatcher
 
-from . import coloured, detect, layout, solve
+from . import accel, coloured, detect, layout, solve
+from .accel import anderson_nlgs
 from .coloured import nlgs_coloured
 from .detect import detect_contacts, detect_contacts_threaded, transform_vertices
 from .layout import (GAP, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX,
                      P_SLOP, P_T, P_THETA, P_TOL, ST_ERROR, ST_NC, ST_OVERLAP, ORDER_COLOURED,
-                     P_ORDER, P_STRIPS, P_THREADS, ST_THREADED)
+                     P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON, ST_THREADED)
 from .solve import (build_local_problem, contact_reactions, free_local_velocity,
                     natural_map_error, nlgs, store_impulses, warm_start)
 
@@ -109,6 +110,18 @@ def _local_problem(q, v, invm, fext, par, qm, cint, cflt, nc, wkeys, wr, wcount,
 
 
 @njit(cache=True)
+def _sequential_nlgs(v, invm, cint, cflt, nc, par, stats):
+    """NLGS in the detection order: plain (solve.nlgs) or Anderson-accelerated (accel.py) when
+    par[P_ANDERSON] > 0."""
+    if par[P_ANDERSON] > 0.0:
+        anderson_nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
+                      par[P_ETOL], par[P_RELAX], int(par[P_ANDERSON]), stats)
+    else:
+        nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
+             par[P_ETOL], par[P_RELAX], stats)
+
+
+@njit(cache=True)
 def _finish(q, v, par, qm, cint, cflt, nc, wkeys, wr, wcount, react, stats):
     """After NLGS: the error, q⁺, the impulse memory, the reactions and the step's statistics."""
     stats[ST_ERROR] = natural_map_error(v, cint, cflt, nc)
@@ -136,8 +149,7 @@ def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
     if nc > cint.shape[0]:
         return -nc
     _local_problem(q, v, invm, fext, par, qm, cint, cflt, nc, wkeys, wr, wcount, kind)
-    nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]), par[P_ETOL],
-         par[P_RELAX], stats)
+    _sequential_nlgs(v, invm, cint, cflt, nc, par, stats)
     stats[ST_THREADED] = 0.0
     _finish(q, v, par, qm, cint, cflt, nc, wkeys, wr, wcount, react, stats)
     return nc
@@ -162,8 +174,7 @@ def step_threaded(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab
                       int(par[P_MAXIT]), par[P_ETOL], par[P_RELAX], int(par[P_STRIPS]),
                       nthreads, stats)
     else:
-        nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
-             par[P_ETOL], par[P_RELAX], stats)
+        _sequential_nlgs(v, invm, cint, cflt, nc, par, stats)
         stats[ST_THREADED] = 0.0
     _finish(q, v, par, qm, cint, cflt, nc, wkeys, wr, wcount, react, stats)
     return nc
@@ -184,7 +195,8 @@ def _drop_stale_cache(dispatcher, modules):
 
 
 for _mod, _deps in ((detect, (layout,)), (solve, (layout,)), (coloured, (solve, layout)),
-                    (sys.modules[__name__], (detect, solve, coloured, layout))):
+                    (accel, (solve, layout)),
+                    (sys.modules[__name__], (accel, detect, solve, coloured, layout))):
     for _f in list(vars(_mod).values()):
         if isinstance(_f, Dispatcher) and _f.__module__ == _mod.__name__:
             _drop_stale_cache(_f, (_mod,) + _deps)

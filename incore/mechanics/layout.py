@@ -54,8 +54,8 @@ NSTAT = 10
 
 # Parameter vector of a step (floats), filled by the Python wrapper (system.Simulation).
 (P_H, P_THETA, P_TOL, P_MAXIT, P_MARGIN, P_T, P_FMEAN, P_FAMP, P_OMEGA, P_DRIVEN, P_BETA, P_SLOP,
- P_MINIT, P_ETOL, P_RELAX, P_ORDER, P_STRIPS, P_THREADS) = range(18)
-NPAR = 18
+ P_MINIT, P_ETOL, P_RELAX, P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON) = range(19)
+NPAR = 19                # P_ANDERSON: depth of accel.anderson_nlgs, 0 = plain solve.nlgs
 # P_THREADS: numba's thread count, set by the wrapper before each step (a runtime setting that
 # changes no bits: it only lets the coloured order use threads, see coloured.py)
 

@@ -15,12 +15,14 @@ import numpy as np
 from . import kernels, reference
 from .detect import DETECT_PAR_MIN
 from .layout import (GRAIN, MAX_VERTICES, NCF, NLGS_ORDERS, NPAR, NSTAT, P_BETA, P_DRIVEN, P_FAMP,
-                     P_FMEAN, P_ORDER, P_STRIPS, P_THREADS,
+                     P_FMEAN, P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON,
                      P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX, P_SLOP, P_T, P_THETA, P_TOL,
                      ST_CONV, WALL)
 
 # Materials (index into the friction table).
 MAT_GRAIN, MAT_HWALL, MAT_VWALL = 0, 1, 2
+
+MAX_ANDERSON = 20     # deepest Anderson history allowed (each pair costs O(contacts) per sweep)
 
 # Degree-of-freedom controls of a wall.
 FIXED, IMPOSED, FREE = "fixed", "imposed", "free"
@@ -44,6 +46,7 @@ class SolverParams:
                                      # (strips side by side, on numba's threads: coloured.py)
     nlgs_strips: int = 2        # strips of the coloured order (its bits depend on it, never on
                                 # the number of threads); 2 keeps 2 cores busy
+    anderson: int = 0           # depth of Anderson acceleration of NLGS (accel.py); 0: plain
 
     def validate(self):
         if not (np.isfinite(self.dt) and self.dt > 0):
@@ -62,6 +65,8 @@ class SolverParams:
             raise ValueError(f"slop must be a length >= 0, got {self.slop}")
         if not (np.isfinite(self.relax) and 0.0 < self.relax < 2.0):
             raise ValueError(f"relax must lie in (0, 2), got {self.relax}")
+        if not (0 <= int(self.anderson) <= MAX_ANDERSON):
+            raise ValueError(f"anderson must lie in [0, {MAX_ANDERSON}], got {self.anderson}")
         if not (np.isfinite(self.error_tol) and self.error_tol >= 0):
             raise ValueError(f"error_tol must be a number >= 0, got {self.error_tol}")
         if not (np.isfinite(self.margin) and self.margin > 0):
@@ -72,6 +77,8 @@ class SolverParams:
         if isinstance(self.nlgs_strips, bool) or not isinstance(self.nlgs_strips, (int, np.integer)) \
                 or not 1 <= self.nlgs_strips <= 64:
             raise ValueError(f"nlgs_strips must be an integer in [1, 64], got {self.nlgs_strips!r}")
+        if int(self.anderson) > 0 and self.nlgs_order != "sequential":
+            raise ValueError("anderson acceleration runs in the sequential NLGS order only")
 
 
 @dataclass(frozen=True)
@@ -213,6 +220,7 @@ class Simulation:
         self.par[P_MINIT] = params.min_iter
         self.par[P_ETOL] = params.error_tol
         self.par[P_RELAX] = params.relax
+        self.par[P_ANDERSON] = params.anderson
         self.par[P_MARGIN] = params.margin
         self.par[P_BETA] = params.beta
         self.par[P_SLOP] = params.slop
