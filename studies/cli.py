@@ -143,7 +143,9 @@ def build_parser() -> Parser:
                         "jammed when the lid force stays above 5e4 N·(n/95)·s (1.4 M v/dt, M the "
                         "packing's mass) for 40 steps; the compression gives up after 20 s (the "
                         "same share of H at every size). For 95 grains in 0.4 m this is the "
-                        "paper's protocol exactly. sample.json records the resolved values "
+                        "paper's protocol exactly; a bigger box compresses its loose packing at twice the "
+                        "step and at most 10 sweeps until it starts to resist, then jams and settles "
+                        "with the paper box's solver. sample.json records the resolved values "
                         "(prep.resolved). A packing that does not jam or come to rest in time: "
                         "one line on stderr, exit 2, nothing written.")
     pp.add_argument("--seed", type=count, default=0, help="random seed of the grains (0)")

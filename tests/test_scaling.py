@@ -1,5 +1,6 @@
 """Bigger boxes (issue 12): the preparation protocol scaled with the box, the drive's scaling
 ("force" or "stress"), `vibro bench --sample`, and the packaged 950-grain packing driven at 5 Hz."""
+import hashlib
 import json
 from importlib import resources
 
@@ -9,8 +10,8 @@ import pytest
 
 from incore.experiment.box import build_run, highest_point
 from incore.experiment.params import PAPER_WALL_HEIGHT, RunParams
-from incore.experiment.prepare import (PrepConfig, paper_aspect_width, resolve_protocol,
-                                       square_network)
+from incore.experiment.prepare import (PREP_SOLVER, PrepConfig, paper_aspect_width, prepare,
+                                       resolve_protocol, square_network)
 from incore.experiment.rundir import execute
 from incore.experiment.sample import validate_sample
 from incore.mechanics.system import FIXED
@@ -26,14 +27,25 @@ def test_paper_aspect_width_is_whole_network_columns():
 
 
 def test_paper_box_resolves_to_the_fixed_protocol():
-    """95 grains in 0.4 m: the scaled protocol is today's numbers, bit for bit (so the 95-grain
-    packings do not change)."""
+    """95 grains in 0.4 m: the scaled protocol is today's numbers, bit for bit, and the whole
+    compression runs with the preparation's solver (no fast compression): the 95-grain packings
+    do not change."""
     cfg = PrepConfig()
     _, _, height = square_network(cfg, 0)
-    res = resolve_protocol(cfg, height)
-    assert res["height_scale"] == 1.0
-    assert (res["lid_speed"], res["stop_force"], res["stop_steps"], res["max_compress_time"]) == (
-        0.05, 5.0e4, 40, 20.0)
+    assert resolve_protocol(cfg, height) == {"height_scale": 1.0, "lid_speed": 0.05,
+                                             "stop_force": 5.0e4, "stop_steps": 40,
+                                             "max_compress_time": 20.0}
+
+
+def test_small_box_preparation_is_unchanged():
+    """A box no bigger than the paper's is prepared exactly as before the fast compression of
+    bigger boxes: the whole sample (but the package version) of 12 grains in 0.2 m, seed 1,
+    hashes to the value the code of main at c4839f3 gives (and seeds 0 and 1 of the paper's box
+    give the same bytes as there, checked once: README, "Bigger boxes")."""
+    s = prepare(1, PrepConfig(n_grains=12, width=0.2))
+    s.pop("version")
+    digest = hashlib.sha256(json.dumps(s, sort_keys=True).encode()).hexdigest()
+    assert digest == "4253508c27a2fb28744fb1cb1a69549136db462b133eb69bddc3a269322345c0"
 
 
 def test_scaled_criterion_follows_height_and_grain_count():
@@ -45,8 +57,17 @@ def test_scaled_criterion_follows_height_and_grain_count():
     assert res["lid_speed"] == pytest.approx(0.05 * s)
     assert res["stop_force"] == pytest.approx(5.0e4 * 10 * s)
     assert res["max_compress_time"] == 20.0
+    # bigger than the paper's box: the loose packing is compressed at twice the step and at
+    # most 10 sweeps, until the lid force passes 5 % of the stop force or a step leaves an
+    # overlap of 4 times the lid's travel in a step
+    assert (res["compress_solver"], res["compress_dt"], res["compress_min_iter"],
+            res["compress_max_iter"]) == ("fast", 2 * PREP_SOLVER.dt, 1, 10)
+    assert res["stop_steps"] == 40                      # counted in steps of PREP_SOLVER.dt
+    assert res["switch_force"] == pytest.approx(0.05 * res["stop_force"])
+    assert res["switch_overlap"] == pytest.approx(4 * res["lid_speed"] * 5e-4)
     fixed = resolve_protocol(PrepConfig(n_grains=950, width=1.25, scaled=False), height)
     assert (fixed["lid_speed"], fixed["stop_force"]) == (0.05, 5.0e4)
+    assert "compress_solver" not in fixed               # the fixed protocol: PREP_SOLVER throughout
 
 
 @pytest.fixture(scope="module")

@@ -25,6 +25,11 @@ and never exceed 0.5 M v / dt for 40 steps). A jammed packing pushed at the impo
 answers with a force that grows every step, to 100 M v / dt within 0.1 s. The paper's 5e4 N is
 1.4 M v / dt for its 176 kg at 0.05 m/s; 40 steps of it carry 57 times the momentum M v, which a
 loose packing cannot absorb. `sample.json` records the resolved values in `prep.resolved`.
+
+Boxes with more grains than the paper's compress the loose packing with a cheaper solver
+(`FAST_COMPRESS`: twice the step, at most 10 sweeps) until it starts to resist, then jam and
+settle with `PREP_SOLVER`; `prep.resolved` holds the fast compression's settings and `log` the
+time of the switch (`compress_precise_from`). The paper's box keeps `PREP_SOLVER` throughout.
 """
 from __future__ import annotations
 
@@ -40,6 +45,7 @@ from ..mechanics.system import (FIXED, IMPOSED, MAT_HWALL, Friction, Grain, Simu
                                 SolverParams)
 from .box import box_walls, control_volume, cv_fraction, highest_point
 from .sample import SAMPLE_FORMAT, impulses_record
+from ..mechanics.layout import P_H, P_MAXIT, P_MINIT, ST_ITER, ST_OVERLAP
 
 PAPER_N_GRAINS = 95        # the paper's box: 95 grains on 8 columns × 12 rows of network sites
 PAPER_COLUMNS = 8
@@ -78,18 +84,57 @@ def paper_aspect_width(n_grains: int, pitch: float = 0.05) -> float:
     return cols * pitch
 
 
-def resolve_protocol(cfg: PrepConfig, height: float) -> dict:
-    """The compression's lid speed, stop force, sustain and time limit for a network `height`
-    high (see the module's doc); unscaled when cfg.scaled is False."""
+# The preparation's own solver settings: it needs a jammed packing brought to rest, not the
+# converged wall velocity of a driven run, so it keeps the settings it was made with before the
+# run defaults changed (issue 11: min_iter 200 and error_tol 1e-4 cost it 4x the sweeps; with
+# slop 0 a 300-grain pile kept jittering at 0.11 mm/s, above the rest criterion, for 5 s). A
+# run (slop 0) removes the sub-µm overlaps left below this slop in its first steps, inside the
+# initial contraction. sample.json records the settings under "solver".
+PREP_SOLVER = SolverParams(min_iter=50, error_tol=0.0, slop=5.0e-7)
+
+# Boxes with more grains than the paper's compress with a cheaper solver while the packing is
+# loose (README, "Bigger boxes"): a zero-g packing hit by the lid is a gas of collisions, which no
+# step needs resolved to 50+ sweeps. Twice the step, and at most 10 sweeps (no minimum), until
+# the packing starts to resist: the lid force passes `switch_force` of the stop force, or a step
+# leaves an overlap above `switch_overlap` times the lid's travel in a step (a loose packing's
+# collisions leave at most about 1.3 times it; measured on 950 grains). From then on, through
+# the jamming and the settle, PREP_SOLVER. The paper's box (and smaller) keeps PREP_SOLVER
+# throughout, so its packings do not change.
+FAST_COMPRESS = {"dt_factor": 2, "min_iter": 1, "max_iter": 10, "switch_force": 0.05,
+                 "switch_overlap": 4.0}
+
+
+def resolve_protocol(cfg: PrepConfig, height: float, solver: SolverParams = PREP_SOLVER) -> dict:
+    """The compression's lid speed, stop force, sustain, time limit and solver for a network
+    `height` high (see the module's doc); the fixed protocol when cfg.scaled is False."""
     if not cfg.scaled:
-        return {"height_scale": 1.0, "lid_speed": cfg.lid_speed, "stop_force": cfg.stop_force,
-                "stop_steps": cfg.stop_steps, "max_compress_time": cfg.max_compress_time}
-    s = height / (PAPER_ROWS * cfg.pitch)      # the same product as square_network's height
-    v = cfg.lid_speed * s
-    return {"height_scale": s, "lid_speed": v,
-            "stop_force": cfg.stop_force * (cfg.n_grains / PAPER_N_GRAINS) * s,
-            "stop_steps": cfg.stop_steps,
-            "max_compress_time": cfg.max_compress_time}   # v ∝ H: the same share of H
+        res = {"height_scale": 1.0, "lid_speed": cfg.lid_speed, "stop_force": cfg.stop_force,
+               "max_compress_time": cfg.max_compress_time}
+    else:
+        s = height / (PAPER_ROWS * cfg.pitch)      # the same product as square_network's height
+        res = {"height_scale": s, "lid_speed": cfg.lid_speed * s,
+               "stop_force": cfg.stop_force * (cfg.n_grains / PAPER_N_GRAINS) * s,
+               "max_compress_time": cfg.max_compress_time}   # v ∝ H: the same share of H
+    res["stop_steps"] = cfg.stop_steps        # steps of solver.dt (a fast step counts as 2)
+    if cfg.scaled and cfg.n_grains > PAPER_N_GRAINS:
+        # (absent: the whole compression ran with `solver`, as in the paper's box)
+        dt = FAST_COMPRESS["dt_factor"] * solver.dt
+        res.update(compress_solver="fast", compress_dt=dt,
+                   compress_min_iter=FAST_COMPRESS["min_iter"],
+                   compress_max_iter=FAST_COMPRESS["max_iter"],
+                   switch_force=FAST_COMPRESS["switch_force"] * res["stop_force"],
+                   switch_overlap=FAST_COMPRESS["switch_overlap"] * res["lid_speed"] * dt)
+    return res
+
+
+def _use_solver(sim: Simulation, dt: float, min_iter: int, max_iter: int):
+    """Change the step and the sweeps of a running simulation; the warm-start impulses (N·s over
+    one step) are rescaled to the new step."""
+    n = int(sim.wcount[0])
+    sim.wr[:n] *= dt / sim.dt
+    sim.par[P_H] = dt
+    sim.par[P_MINIT] = min_iter
+    sim.par[P_MAXIT] = max_iter
 
 
 def square_network(cfg: PrepConfig, seed: int) -> tuple[list[Grain], np.ndarray, float]:
@@ -122,38 +167,40 @@ def square_network(cfg: PrepConfig, seed: int) -> tuple[list[Grain], np.ndarray,
     return grains, d, rows * cfg.pitch
 
 
-# The preparation's own solver settings: it needs a jammed packing brought to rest, not the
-# converged wall velocity of a driven run, so it keeps the settings it was made with before the
-# run defaults changed (issue 11: min_iter 200 and error_tol 1e-4 cost it 4x the sweeps; with
-# slop 0 a 300-grain pile kept jittering at 0.11 mm/s, above the rest criterion, for 5 s). A
-# run (slop 0) removes the sub-µm overlaps left below this slop in its first steps, inside the
-# initial contraction. sample.json records the settings under "solver".
-PREP_SOLVER = SolverParams(min_iter=50, error_tol=0.0, slop=5.0e-7)
-
-
 def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams = PREP_SOLVER,
             friction: Friction = Friction(), progress=None) -> dict:
     """Prepare one packing and return its sample dictionary (the content of sample.json).
 
     progress: optional callable(phase: str, t: float, info: dict) called every 200 steps."""
     grains, d, height = square_network(cfg, seed)
-    res = resolve_protocol(cfg, height)
     lid_y0 = height
     sim = Simulation(grains, box_walls(cfg.width, lid_y0), gravity=(0.0, 0.0),
                      friction=friction, params=solver)
+    res = resolve_protocol(cfg, height, solver)
+    fast = res.get("compress_solver") == "fast"
+    if fast:
+        _use_solver(sim, res["compress_dt"], res["compress_min_iter"], res["compress_max_iter"])
     report = progress or (lambda *a: None)
     log = {}
     mass = float(sim.mass[: sim.n_grains].sum())
-    res["stop_force_over_Mv_dt"] = res["stop_force"] / (mass * res["lid_speed"] / sim.dt)
+    res["stop_force_over_Mv_dt"] = res["stop_force"] / (mass * res["lid_speed"] / solver.dt)
     # 1. zero-g compression by the lid at constant speed, until the lid force is sustained
     sim.set_wall_control("lid", 1, IMPOSED, velocity=-res["lid_speed"])
-    above = 0
+    above = 0        # steps of solver.dt with the lid force above the stop force
+    units = FAST_COMPRESS["dt_factor"] if fast else 1
     while above < res["stop_steps"]:
         sim.step()
         f_lid = sim.wall_force("lid")[1]         # compressive: the grains push the lid up
-        above = above + 1 if f_lid > res["stop_force"] else 0
+        above = above + units if f_lid > res["stop_force"] else 0
+        if units > 1 and (f_lid > res["switch_force"]
+                          or sim.stats[ST_OVERLAP] > res["switch_overlap"]):
+            _use_solver(sim, solver.dt, solver.min_iter, solver.max_iter)   # jamming: precise
+            units = 1
+            log["compress_precise_from"] = sim.t
+            log["compress_fast_steps"] = sim.steps
         if sim.steps % 200 == 0:
-            report("compress", sim.t, {"lid_y": sim.q[sim.wall_index["lid"], 1], "f_lid": f_lid})
+            report("compress", sim.t, {"lid_y": sim.q[sim.wall_index["lid"], 1], "f_lid": f_lid,
+                                       "contacts": sim.nc, "sweeps": sim.stats[ST_ITER]})
         if sim.t > res["max_compress_time"]:
             raise PrepError(f"the packing did not jam within {res['max_compress_time']:g} s of "
                             f"compression (lid at {sim.q[sim.wall_index['lid'], 1]:.3f} m, "
@@ -163,6 +210,8 @@ def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams 
     log["compress_time"] = sim.t
     log["lid_y_jammed"] = float(sim.q[lid, 1])
     log["compress_unconverged_steps"] = sim.unconverged_steps
+    if units > 1:   # jammed before the switch: the settle with `solver` all the same
+        _use_solver(sim, solver.dt, solver.min_iter, solver.max_iter)
     # 2. lid stopped, gravity on, lid raised by lid_gap and fixed
     sim.set_wall_control("lid", 1, FIXED)
     sim.q[lid, 1] += cfg.lid_gap
@@ -175,7 +224,8 @@ def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams 
         sim.step()
         rest = rest + sim.dt if sim.grain_speed().max() < cfg.rest_speed else 0.0
         if sim.steps % 200 == 0:
-            report("settle", sim.t - t0, {"max_speed": float(sim.grain_speed().max())})
+            report("settle", sim.t - t0, {"max_speed": float(sim.grain_speed().max()),
+                                          "contacts": sim.nc, "sweeps": sim.stats[ST_ITER]})
         if sim.t - t0 >= cfg.min_settle and rest >= cfg.rest_time:
             break
         if sim.t - t0 > cfg.max_settle:
