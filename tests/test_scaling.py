@@ -77,7 +77,7 @@ def sample300(tmp_path_factory):
     return validate_sample(json.loads((out / "sample.json").read_text()))
 
 
-@pytest.mark.slow
+@pytest.mark.slow     # ~10 s of CPU (the preparation), minutes of wall time on a loaded machine
 def test_scaled_preparation_of_300_grains(sample300):
     s = sample300
     assert len(s["grains"]) == 300 and s["box"]["width"] == pytest.approx(0.70)
@@ -92,6 +92,13 @@ def test_scaled_preparation_of_300_grains(sample300):
     assert 5.0 < s["log"]["compress_time"] < 10.0
     assert 0.33 < s["log"]["lid_y_jammed"] / height < 0.38
     assert 0.70 < s["phi_top"] < 0.85 and 0.72 < s["phi_cv"] < 0.85
+    # the loose packing was compressed fast (5e-4 s, <= 10 sweeps) for most of the way, and the
+    # jamming ran with the full solver: the switch came after 5 s and less than 0.5 s before the
+    # jam (seed 0: at 7.58 s, jammed at 7.75 s)
+    assert res["compress_solver"] == "fast" and res["compress_dt"] == 5e-4
+    log = s["log"]
+    assert 5.0 < log["compress_precise_from"] < log["compress_time"] < log["compress_precise_from"] + 0.5
+    assert abs(log["compress_fast_steps"] - log["compress_precise_from"] / 5e-4) < 1.5   # all at 5e-4 s
     assert s["box"]["height"] - s["top"] == pytest.approx(0.01, abs=1e-9)
     # at rest: every wall fixed, the packing does not move
     sim = build_run(s, RunParams(fmax=0.0, slop=s["solver"]["slop"]))   # the law it was made under
