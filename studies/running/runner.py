@@ -14,6 +14,7 @@ cluster every worker must see OUT at the same path (a shared file system).
 from __future__ import annotations
 
 import importlib
+import os
 import multiprocessing
 import sys
 import time
@@ -144,6 +145,9 @@ def _pool(jobs, scheduler):
         return client, das_completed, client.close
     if jobs <= 1:
         return None, None, lambda: None
+    # workers share the cores: one numba thread each (threads change no bits, only the speed;
+    # a worker with 2,000+ grains would otherwise open parallel regions on busy cores)
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     ex = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
     return ex, as_completed, ex.shutdown
 
