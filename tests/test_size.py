@@ -225,3 +225,14 @@ def test_quick_size_study_schema_and_physics(quick):
     # the generic table is the paper's box and drive alone
     assert s["runs"] == len(runs[(runs["engine"] == "force") & (runs["n_grains"] == 95)])
     print(f"quick size study: {wall:.0f} s")
+
+
+def test_big_box_cache_key_follows_the_fast_compression(monkeypatch):
+    """A bigger box's cached packing is keyed on the fast compression's settings (they live in
+    the code, not in PrepConfig), the paper box's key does not depend on them."""
+    from incore.experiment import prepare as prep
+    small, big = samples.study_config(9.81), samples.study_config(9.81, 950)
+    before = samples.sample_key(0, small), samples.sample_key(0, big)
+    monkeypatch.setitem(prep.FAST_COMPRESS, "max_iter", 11)
+    after = samples.sample_key(0, small), samples.sample_key(0, big)
+    assert after[0] == before[0] and after[1] != before[1]

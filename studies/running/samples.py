@@ -15,7 +15,8 @@ import os
 from pathlib import Path
 
 from incore import __version__
-from incore.experiment.prepare import PAPER_N_GRAINS, PrepConfig, paper_aspect_width, prepare
+from incore.experiment.prepare import (FAST_COMPRESS, PAPER_N_GRAINS, PrepConfig,
+                                       paper_aspect_width, prepare)
 from incore.experiment.sample import SampleError, load_sample
 from incore.experiment.rundir import write_json
 
@@ -37,8 +38,14 @@ def estimated_prep_cost(n_grains: int) -> float:
 
 
 def sample_key(seed: int, cfg: PrepConfig = PrepConfig()) -> str:
-    return hashlib.sha256(json.dumps([__version__, seed, dataclasses.asdict(cfg)],
-                                     sort_keys=True).encode()).hexdigest()[:16]
+    """The cache key of a packing: the seed and the settings it is prepared with, and for a box
+    bigger than the paper's the fast compression's settings (prepare.FAST_COMPRESS: they are in
+    the code, not in PrepConfig; a packing made before them is not served). The paper box's keys
+    are what they always were."""
+    blob = [__version__, seed, dataclasses.asdict(cfg)]
+    if cfg.scaled and cfg.n_grains > PAPER_N_GRAINS:
+        blob.append(FAST_COMPRESS)
+    return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def prepared_sample(seed: int, cfg: PrepConfig = PrepConfig(), progress=None) -> dict:
