@@ -1,9 +1,6 @@
 """The `vibro` command line: prepare a packing, run the driven box, benchmark the solver, look
-at a run (ParaView series, animation, still picture).
-
-Bad input gets one line on stderr ("vibro: error: ...") and exit code 2, before anything is
-written.
-"""
+at a run (ParaView series, animation, still picture). Bad input gets one line on stderr
+("vibro: error: ...") and exit code 2, before anything is written."""
 from __future__ import annotations
 
 import argparse
