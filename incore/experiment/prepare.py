@@ -127,6 +127,17 @@ def resolve_protocol(cfg: PrepConfig, height: float, solver: SolverParams = PREP
     return res
 
 
+# SolverParams fields added after packings were made, left out of sample.json at their defaults
+# so that a packing prepared as before has the same bytes as before
+LATER_SOLVER_FIELDS = {"nlgs_order": "sequential", "nlgs_strips": 2, "anderson": 0}
+
+
+def solver_record(solver: SolverParams) -> dict:
+    """The solver settings as sample.json records them (LATER_SOLVER_FIELDS only when changed)."""
+    return {k: v for k, v in dataclasses.asdict(solver).items()
+            if not (k in LATER_SOLVER_FIELDS and v == LATER_SOLVER_FIELDS[k])}
+
+
 def _use_solver(sim: Simulation, dt: float, min_iter: int, max_iter: int):
     """Change the step and the sweeps of a running simulation; the warm-start impulses (N·s over
     one step) are rescaled to the new step."""
@@ -244,7 +255,7 @@ def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams 
         "version": __version__,
         "seed": int(seed),
         "prep": dict(dataclasses.asdict(cfg), resolved=res),
-        "solver": dataclasses.asdict(solver),
+        "solver": solver_record(solver),
         "grains": [{"vertices": sim.vbody[sim.voff[i]: sim.voff[i + 1]].tolist(),
                     "x": float(sim.q[i, 0]), "y": float(sim.q[i, 1]),
                     "theta": float(sim.q[i, 2]), "mass": float(sim.mass[i]),
