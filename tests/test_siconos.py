@@ -28,7 +28,7 @@ import scipy.sparse as sp
 import incore
 from incore.experiment import fclib
 from incore.experiment.box import build_run
-from incore.experiment.params import RunParams, without_later_defaults
+from incore.experiment.params import LATER_FIELDS, RunParams, without_later_defaults
 from incore.experiment.rundir import check_out, execute, params_record
 from incore.experiment.sample import load_sample
 from incore.mechanics.layout import P_ETOL, P_MAXIT, ST_ERROR, WNN, WNT, WTT
@@ -212,7 +212,7 @@ def test_run_writes_fclib_files_that_survive_a_resume(tmp_path):
 
 def test_the_new_field_changes_no_key_and_no_finished_folder(tmp_path):
     params = dataclasses.asdict(RunParams())
-    old = {k: v for k, v in params.items() if k != "fclib_every"}      # a params.json of before
+    old = {k: v for k, v in params.items() if k not in LATER_FIELDS}   # a params.json of before
     assert run_key("incore", params) == run_key("incore", old)
     assert without_later_defaults(params) == old
     assert run_key("incore", dataclasses.asdict(RunParams(fclib_every=0.1))) != run_key("incore", params)
