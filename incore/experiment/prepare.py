@@ -43,6 +43,7 @@ from .. import __version__
 from ..mechanics.geometry import DEFAULT_DENSITY, make_grains, mass_properties
 from ..mechanics.system import (FIXED, IMPOSED, MAT_HWALL, Friction, Grain, Simulation,
                                 SolverParams)
+from .params import without_later_defaults
 from .box import box_walls, control_volume, cv_fraction, highest_point
 from .sample import SAMPLE_FORMAT, impulses_record
 from ..mechanics.layout import P_H, P_MAXIT, P_MINIT, ST_ITER, ST_OVERLAP
@@ -127,15 +128,11 @@ def resolve_protocol(cfg: PrepConfig, height: float, solver: SolverParams = PREP
     return res
 
 
-# SolverParams fields added after packings were made, left out of sample.json at their defaults
-# so that a packing prepared as before has the same bytes as before
-LATER_SOLVER_FIELDS = {"nlgs_order": "sequential", "nlgs_strips": 2, "anderson": 0}
-
-
 def solver_record(solver: SolverParams) -> dict:
-    """The solver settings as sample.json records them (LATER_SOLVER_FIELDS only when changed)."""
-    return {k: v for k, v in dataclasses.asdict(solver).items()
-            if not (k in LATER_SOLVER_FIELDS and v == LATER_SOLVER_FIELDS[k])}
+    """The solver settings as sample.json records them: the fields added after packings were
+    made (params.LATER_FIELDS) only when changed, so a packing prepared as before has the same
+    bytes as before."""
+    return without_later_defaults(dataclasses.asdict(solver))
 
 
 def _use_solver(sim: Simulation, dt: float, min_iter: int, max_iter: int):
