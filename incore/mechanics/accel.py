@@ -37,58 +37,11 @@ import math
 import numpy as np
 from numba import njit
 
-from .layout import (ERROR_EVERY, MU, RN, RT, SHIFT, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
-                     ST_QDVR, UN, UT, WNN, WNT, WTT)
-from .solve import apply_impulse, local_velocity, natural_map_error, solve_local
+from .layout import (ERROR_EVERY, MU, RN, RT, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV, ST_QDVR,
+                     UN, UT)
+from .solve import apply_impulse, local_velocity, natural_map_error, sweep
 
 REG = 1.0e-10        # Tikhonov term of the normal equations, relative to their mean diagonal
-
-
-@njit(cache=True)
-def _sweep(v, invm, cint, cflt, nc, relax):
-    """One NLGS sweep in contact order (as solve.nlgs); returns the Quad sums
-    (Σ|ΔV|², Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active count)."""
-    s_dvdv = 0.0
-    s_wrwr = 0.0
-    s_dvdvrr = 0.0
-    s_wrr = 0.0
-    s_dvor = 0.0
-    nact = 0
-    for c in range(nc):
-        wnn = cflt[c, WNN]
-        wnt = cflt[c, WNT]
-        wtt = cflt[c, WTT]
-        rn0 = cflt[c, RN]
-        rt0 = cflt[c, RT]
-        un, ut = local_velocity(v, cint, cflt, c)
-        bn = un - wnn * rn0 - wnt * rt0
-        bt = ut - wnt * rn0 - wtt * rt0
-        mu = cflt[c, MU]
-        rn, rt, st = solve_local(wnn, wnt, wtt, mu, bn + cflt[c, SHIFT], bt)
-        if relax != 1.0:
-            rn = max(0.0, rn0 + relax * (rn - rn0))
-            rt = min(mu * rn, max(-mu * rn, rt0 + relax * (rt - rt0)))
-        apply_impulse(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
-        cflt[c, RN] = rn
-        cflt[c, RT] = rt
-        cint[c, 3] = st
-        wrn = wnn * rn + wnt * rt
-        wrt = wnt * rn + wtt * rt
-        un = wrn + bn
-        ut = wrt + bt
-        dvn = un - cflt[c, UN]
-        dvt = ut - cflt[c, UT]
-        cflt[c, UN] = un
-        cflt[c, UT] = ut
-        if rn > 0.0:
-            nact += 1
-            dv2 = dvn * dvn + dvt * dvt
-            s_dvdv += dv2
-            s_wrwr += wrn * wrn + wrt * wrt
-            s_dvdvrr += dv2 * (rn * rn + rt * rt)
-            s_wrr += wrn * rn + wrt * rt
-            s_dvor += rn * dvn + rt * dvt
-    return s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact
 
 
 @njit(cache=True)
@@ -165,7 +118,7 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
     nact = 0
     while not converged and it < max_iter:
         it += 1
-        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = _sweep(v, invm, cint, cflt, nc, relax)
+        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep(v, invm, cint, cflt, nc, relax)
         if nact == 0:
             qdv = qdvr = mdvor = 0.0
             converged = it >= min_iter

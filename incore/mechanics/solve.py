@@ -167,6 +167,53 @@ def solve_local(wnn, wnt, wtt, mu, bn, bt):
 
 
 @njit(cache=True)
+def sweep(v, invm, cint, cflt, nc, relax):
+    """One NLGS sweep in contact order (nlgs's, and accel.anderson_nlgs's); returns the Quad sums
+    (Σ|ΔV|², Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active count)."""
+    s_dvdv = 0.0
+    s_wrwr = 0.0
+    s_dvdvrr = 0.0
+    s_wrr = 0.0
+    s_dvor = 0.0
+    nact = 0
+    for c in range(nc):
+        wnn = cflt[c, WNN]
+        wnt = cflt[c, WNT]
+        wtt = cflt[c, WTT]
+        rn0 = cflt[c, RN]
+        rt0 = cflt[c, RT]
+        un, ut = local_velocity(v, cint, cflt, c)
+        bn = un - wnn * rn0 - wnt * rt0
+        bt = ut - wnt * rn0 - wtt * rt0
+        mu = cflt[c, MU]
+        rn, rt, st = solve_local(wnn, wnt, wtt, mu, bn + cflt[c, SHIFT], bt)
+        if relax != 1.0:
+            rn = max(0.0, rn0 + relax * (rn - rn0))
+            rt = min(mu * rn, max(-mu * rn, rt0 + relax * (rt - rt0)))
+        apply_impulse(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
+        cflt[c, RN] = rn
+        cflt[c, RT] = rt
+        cint[c, 3] = st
+        wrn = wnn * rn + wnt * rt
+        wrt = wnt * rn + wtt * rt
+        un = wrn + bn
+        ut = wrt + bt
+        dvn = un - cflt[c, UN]
+        dvt = ut - cflt[c, UT]
+        cflt[c, UN] = un
+        cflt[c, UT] = ut
+        if rn > 0.0:
+            nact += 1
+            dv2 = dvn * dvn + dvt * dvt
+            s_dvdv += dv2
+            s_wrwr += wrn * wrn + wrt * wrt
+            s_dvdvrr += dv2 * (rn * rn + rt * rt)
+            s_wrr += wrn * rn + wrt * rt
+            s_dvor += rn * dvn + rt * dvt
+    return s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact
+
+
+@njit(cache=True)
 def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax, stats):
     """Nonlinear Gauss–Seidel over the contacts until converged or max_iter sweeps.
 
@@ -190,46 +237,7 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax, sta
     nact = 0
     while not converged and it < max_iter:
         it += 1
-        s_dvdv = 0.0
-        s_wrwr = 0.0
-        s_dvdvrr = 0.0
-        s_wrr = 0.0
-        s_dvor = 0.0
-        nact = 0
-        for c in range(nc):
-            wnn = cflt[c, WNN]
-            wnt = cflt[c, WNT]
-            wtt = cflt[c, WTT]
-            rn0 = cflt[c, RN]
-            rt0 = cflt[c, RT]
-            un, ut = local_velocity(v, cint, cflt, c)
-            bn = un - wnn * rn0 - wnt * rt0
-            bt = ut - wnt * rn0 - wtt * rt0
-            mu = cflt[c, MU]
-            rn, rt, st = solve_local(wnn, wnt, wtt, mu, bn + cflt[c, SHIFT], bt)
-            if relax != 1.0:      # over-relaxation, projected back onto the Coulomb cone
-                rn = max(0.0, rn0 + relax * (rn - rn0))
-                rt = min(mu * rn, max(-mu * rn, rt0 + relax * (rt - rt0)))
-            apply_impulse(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
-            cflt[c, RN] = rn
-            cflt[c, RT] = rt
-            cint[c, 3] = st
-            wrn = wnn * rn + wnt * rt
-            wrt = wnt * rn + wtt * rt
-            un = wrn + bn
-            ut = wrt + bt
-            dvn = un - cflt[c, UN]
-            dvt = ut - cflt[c, UT]
-            cflt[c, UN] = un
-            cflt[c, UT] = ut
-            if rn > 0.0:
-                nact += 1
-                dv2 = dvn * dvn + dvt * dvt
-                s_dvdv += dv2
-                s_wrwr += wrn * wrn + wrt * wrt
-                s_dvdvrr += dv2 * (rn * rn + rt * rt)
-                s_wrr += wrn * rn + wrt * rt
-                s_dvor += rn * dvn + rt * dvt
+        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep(v, invm, cint, cflt, nc, relax)
         if nact == 0:     # nothing pushes: every contact open, r = 0 solves the problem
             qdv = qdvr = mdvor = 0.0
             converged = it >= min_iter
