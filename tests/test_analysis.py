@@ -57,8 +57,11 @@ def test_windows_are_force_maxima_to_force_maxima():
     assert np.allclose(f, 2e4)   # every window ends on a force maximum
 
 
-def test_period_table_gives_back_the_waveform():
-    ts, truth = waveform()
+@pytest.mark.parametrize("fall", [0.03, 0.09])
+def test_period_table_gives_back_the_waveform(fall):
+    """fall 0.09 s: the contraction ends 0.02 s after the window's end (a tall pile's slow
+    return), and (c) is still found, in the next window."""
+    ts, truth = waveform(fall=fall)
     per = cycle.period_table(ts, NU, t_skip=0.0)
     assert len(per) == len(truth)
     for _, tr in truth.iterrows():
@@ -72,14 +75,14 @@ def test_period_table_gives_back_the_waveform():
         assert 0 <= p["t_a"] - tr.t_a < 0.05 * 0.04 + 2 * DT
         assert p["dt_r"] == pytest.approx(tr.t_b - tr.t_a, abs=0.003)
         # re-jamming is detected where |v| falls below the threshold: a little early
-        assert 0 <= tr.t_c - p["t_c"] < 0.1 * 0.03 + 2 * DT
+        assert 0 <= tr.t_c - p["t_c"] < 0.1 * fall + 2 * DT
         assert p["f3"] == pytest.approx(1000 + 1e6 * tr.t_b, rel=1e-3)
         assert p["f1"] == pytest.approx(1000 + 1e6 * p["t_a"], rel=1e-3)
         assert p["dphi_active"] == pytest.approx(1e-3, rel=0.02)
         # v_max of the passive state: (D + comp) π / (2 fall)
-        assert p["v_max"] == pytest.approx((1.2e-3) * math.pi / (2 * 0.03), rel=1e-3)
+        assert p["v_max"] == pytest.approx((1.2e-3) * math.pi / (2 * fall), rel=1e-3)
         assert p["v_max_active"] == pytest.approx(1e-3 * math.pi / (2 * 0.04), rel=1e-3)
-        assert 0.5 < p["jammed_fraction"] < 1.0
+        assert 0.25 < p["jammed_fraction"] < 1.0
 
 
 def test_transient_windows_are_flagged_and_left_out():
@@ -99,15 +102,19 @@ def test_a_wall_that_never_stops_has_no_jamming_instants():
     assert (per["jammed_time"] == 0).all()
 
 
-def test_states_follow_the_instants():
-    ts, _ = waveform()
+@pytest.mark.parametrize("fall", [0.03, 0.09])
+def test_states_follow_the_instants(fall):
+    ts, _ = waveform(fall=fall)
     per = cycle.period_table(ts, NU)
     st = cycle.label_states(ts, per)
     p = per.iloc[2]
     t = ts["t"]
     assert (st[(t > p.t_a + 1e-6) & (t <= p.t_b)] == "active").all()
     assert (st[(t > p.t_b) & (t < p.t_c)] == "passive").all()
-    assert (st[(t >= p.t_start) & (t < p.t_a)] == "jammed").all()
+    prev = per.iloc[1]          # its contraction may end inside this window
+    assert (st[(t >= max(p.t_start, prev.t_c)) & (t < p.t_a)] == "jammed").all()
+    assert (st[(t >= p.t_start) & (t < prev.t_c)] == "passive").all()
+    assert ((t >= p.t_start) & (t < prev.t_c)).any() == (fall > 0.05)
     assert (st[t < 0.1] == "transient").all()
 
 

@@ -30,6 +30,7 @@ import pandas as pd
 JAM_FLOOR = 1.0e-3     # m/s, smallest velocity threshold of the jammed state
 JAM_FRAC = 0.05        # fraction of the window's largest |v| taken as the jammed threshold
 T_SKIP = 0.1           # s, the initial contraction (gap filling): windows starting earlier are transient
+C_OVERRUN = 0.25       # periods: (c) is searched on this far past the window's end (a force maximum)
 
 PERIOD_COLUMNS = {
     "period": "k, index of the window [(k − 1/4)T, (k + 3/4)T)",
@@ -98,7 +99,9 @@ def period_table(ts: pd.DataFrame, nu: float, t_skip: float = T_SKIP,
       the fastest extension v_max_active is searched in [kT, (k + 0.6)T] (the force minimum is
       at (k + 1/4)T); (b) is the largest x from there to the start of the contraction (v < −v_jam);
       (a) the last jammed sample before the fastest extension; (c) the first jammed sample
-      after the fastest contraction that follows (b). A window whose fastest extension stays
+      after the fastest contraction that follows (b), searched on C_OVERRUN periods past the
+      window's end (half-way to the next force minimum), as a tall pile's wall may still be coming back when
+      the next period starts (its |v| ≤ this window's v_jam). A window whose fastest extension stays
       below v_jam has no (a), (b), (c); one without a jammed sample before the extension or
       after the contraction has t_a or t_c = NaN and the quantities that need it NaN."""
     t = ts["t"].to_numpy(float)
@@ -148,10 +151,15 @@ def period_table(ts: pd.DataFrame, nu: float, t_skip: float = T_SKIP,
         ib = ivmax + int(np.nanargmax(xw[ivmax: i_end + 1]))
         before = np.nonzero(jam[: ivmax + 1])[0]
         ia = int(before[-1]) if len(before) else None
+        # (c): the contraction may run past the window's end (a tall pile's wall comes back
+        # slowly), so it is followed on for C_OVERRUN periods, half-way to the next minimum
         ic = None
-        if ib < len(vw) - 1:
-            ivmin = ib + int(np.nanargmin(vw[ib:]))
-            after = np.nonzero(jam[ivmin:])[0]
+        ext = min(len(t), int(np.searchsorted(t, w.t_end + C_OVERRUN * T, "right"))) - lo
+        if ib < ext - 1:
+            vc = v[lo + ib: lo + ext]
+            ivmin = ib + int(np.nanargmin(vc))
+            with np.errstate(invalid="ignore"):
+                after = np.nonzero(np.abs(v[lo + ivmin: lo + ext]) <= vj)[0]
             ic = ivmin + int(after[0]) if len(after) else None
         g = lo   # offset into the run arrays
         r.update(t_b=tw[ib], x_b=xw[ib], f3=_smooth_at(t, fg, g + ib, half), phi_b=phi[g + ib],
@@ -162,11 +170,11 @@ def period_table(ts: pd.DataFrame, nu: float, t_skip: float = T_SKIP,
                      v_max_active=float(vw[ia: ib + 1].max()),
                      dphi_active=phi[g + ib] - phi[g + ia])
         if ic is not None:
-            r.update(t_c=tw[ic], x_j_next=xw[ic], f2=_smooth_at(t, fg, g + ic, half),
-                     phi_c=phi[g + ic], v_max=float(-vw[ib: ic + 1].min()),
+            r.update(t_c=t[g + ic], x_j_next=x[g + ic], f2=_smooth_at(t, fg, g + ic, half),
+                     phi_c=phi[g + ic], v_max=float(-v[g + ib: g + ic + 1].min()),
                      dphi_passive=phi[g + ic] - phi[g + ib])
         if ia is not None and ic is not None:
-            r["compaction"] = xw[ia] - xw[ic]
+            r["compaction"] = xw[ia] - x[g + ic]
         if ia is not None and f is not None:
             fa = f[lo: lo + ia + 1]      # the unloading while f > fmin + 0.3 (fmax − fmin),
             with np.errstate(invalid="ignore"):   # clear of the unjamming's onset
@@ -186,15 +194,12 @@ def label_states(ts: pd.DataFrame, periods: pd.DataFrame) -> pd.Series:
     t = ts["t"].to_numpy(float)
     lab = np.full(len(t), "unknown", dtype=object)
     for _, p in periods.iterrows():
-        inw = (t >= p.t_start) & (t < p.t_end)
-        if p.transient:
-            lab[inw] = "transient"
-            continue
-        lab[inw] = "jammed"
+        lab[(t >= p.t_start) & (t < p.t_end)] = "transient" if p.transient else "jammed"
+    for _, p in periods[~periods["transient"].astype(bool)].iterrows():
         if np.isfinite(p.t_a) and np.isfinite(p.t_b):
-            lab[inw & (t > p.t_a) & (t <= p.t_b)] = "active"
-        if np.isfinite(p.t_b) and np.isfinite(p.t_c):
-            lab[inw & (t > p.t_b) & (t < p.t_c)] = "passive"
+            lab[(t > p.t_a) & (t <= p.t_b)] = "active"
+        if np.isfinite(p.t_b) and np.isfinite(p.t_c):     # (c) may lie in the next window
+            lab[(t > p.t_b) & (t < p.t_c)] = "passive"
     return pd.Series(lab, index=ts.index, name="state")
 
 
