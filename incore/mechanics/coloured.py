@@ -36,9 +36,9 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .layout import (A, B, ERROR_EVERY, GRAIN, MU, RN, RT, SHIFT, ST_CONV, ST_ITER, ST_MDVOR,
-                     ST_NACT, ST_QDV, ST_QDVR, ST_THREADED, UN, UT, WNN, WNT, WTT)
-from .solve import apply_impulse, local_velocity, natural_map_error, solve_local
+from .layout import (A, B, ERROR_EVERY, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
+                     ST_QDVR, ST_THREADED, UN, UT)
+from .solve import local_velocity, natural_map_error, sweep_range
 
 PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread: at ~20 ns a contact,
                           # 1,500 take 30 µs, against a 2-thread tbb region's 2–15 µs on a quiet
@@ -94,49 +94,10 @@ def strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff):
 
 @njit(cache=True)
 def _sweep_group(v, invm, cint, cflt, perm, lo, hi, relax, sums, g):
-    """One Gauss–Seidel pass over contacts perm[lo:hi]: solve.nlgs's update, its norms summed
+    """One Gauss–Seidel pass over contacts perm[lo:hi] (solve.sweep_range), its Quad sums
     into sums[g]."""
-    s_dvdv = 0.0
-    s_wrwr = 0.0
-    s_dvdvrr = 0.0
-    s_wrr = 0.0
-    s_dvor = 0.0
-    nact = 0
-    for p in range(lo, hi):
-        c = perm[p]
-        wnn = cflt[c, WNN]
-        wnt = cflt[c, WNT]
-        wtt = cflt[c, WTT]
-        rn0 = cflt[c, RN]
-        rt0 = cflt[c, RT]
-        un, ut = local_velocity(v, cint, cflt, c)
-        bn = un - wnn * rn0 - wnt * rt0
-        bt = ut - wnt * rn0 - wtt * rt0
-        mu = cflt[c, MU]
-        rn, rt, st = solve_local(wnn, wnt, wtt, mu, bn + cflt[c, SHIFT], bt)
-        if relax != 1.0:
-            rn = max(0.0, rn0 + relax * (rn - rn0))
-            rt = min(mu * rn, max(-mu * rn, rt0 + relax * (rt - rt0)))
-        apply_impulse(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
-        cflt[c, RN] = rn
-        cflt[c, RT] = rt
-        cint[c, 3] = st
-        wrn = wnn * rn + wnt * rt
-        wrt = wnt * rn + wtt * rt
-        un = wrn + bn
-        ut = wrt + bt
-        dvn = un - cflt[c, UN]
-        dvt = ut - cflt[c, UT]
-        cflt[c, UN] = un
-        cflt[c, UT] = ut
-        if rn > 0.0:
-            nact += 1
-            dv2 = dvn * dvn + dvt * dvt
-            s_dvdv += dv2
-            s_wrwr += wrn * wrn + wrt * wrt
-            s_dvdvrr += dv2 * (rn * rn + rt * rt)
-            s_wrr += wrn * rn + wrt * rt
-            s_dvor += rn * dvn + rt * dvt
+    s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, cint, cflt, perm, lo, hi,
+                                                                relax)
     sums[g, 0] = s_dvdv
     sums[g, 1] = s_wrwr
     sums[g, 2] = s_dvdvrr

@@ -170,13 +170,27 @@ def solve_local(wnn, wnt, wtt, mu, bn, bt):
 def sweep(v, invm, cint, cflt, nc, relax):
     """One NLGS sweep in contact order (nlgs's, and accel.anderson_nlgs's); returns the Quad sums
     (Σ|ΔV|², Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active count)."""
+    return sweep_range(v, invm, cint, cflt, None, 0, nc, relax)
+
+
+@njit(cache=True)
+def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax):
+    """The NLGS update of contacts lo … hi−1 in turn (perm None), or of perm[lo:hi] (the coloured
+    order's groups): each local problem from the current v, solve_local, the impulse change
+    pushed into v; returns the Quad sums over the active contacts, as sweep.
+
+    One loop for both: numba compiles the perm-is-None case apart and prunes the branch."""
     s_dvdv = 0.0
     s_wrwr = 0.0
     s_dvdvrr = 0.0
     s_wrr = 0.0
     s_dvor = 0.0
     nact = 0
-    for c in range(nc):
+    for p in range(lo, hi):
+        if perm is None:
+            c = p
+        else:
+            c = perm[p]
         wnn = cflt[c, WNN]
         wnt = cflt[c, WNT]
         wtt = cflt[c, WTT]
