@@ -366,17 +366,8 @@ def cmd_run(args):
             sample = prepared_sample(run.seed, quiet=args.quiet)
         except PrepError as e:
             raise UsageError(str(e)) from None
-    progress = None
-    bar = None
-    if not args.quiet:
-        from tqdm import tqdm
-        bar = tqdm(total=run.n_steps, desc="run", unit="step", delay=2.0, file=sys.stderr,
-                   disable=not sys.stderr.isatty())
-
-        def progress(done, total):
-            bar.total = total
-            bar.n = done
-            bar.refresh()
+    from .running.progress import run_bar
+    progress, close_bar = run_bar(run.n_steps, args.quiet)   # tqdm on a tty, else a line a tenth
     if args.engine == "yade":
         from .running.yade_engine import YadeError, execute_yade
         try:
@@ -384,8 +375,7 @@ def cmd_run(args):
         except (YadeError, RunDirError) as e:
             raise UsageError(str(e)) from None
         finally:
-            if bar:
-                bar.close()
+            close_bar()
         print(f"wrote {out}: {info['steps']} YADE steps of {info['dt']:.3g} s, "
               f"{info['wall_time_s']:.1f} s")
         return
@@ -394,8 +384,7 @@ def cmd_run(args):
     except RunDirError as e:
         raise UsageError(str(e)) from None
     finally:
-        if bar:
-            bar.close()
+        close_bar()
     print(f"wrote {out}: {info['steps']} steps, {info['unconverged_steps']} not converged, "
           f"{info['wall_time_s']:.1f} s")
 

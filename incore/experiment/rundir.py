@@ -6,6 +6,11 @@
     snapshots.npz    grain states and contact forces at chosen instants
     run.json         what the run cost: wall time, steps, unconverged steps
     DONE             written last
+    progress.json    while the run goes: {"t", "duration", "steps", "n_steps", "fraction",
+                     "wall_s"} (simulated s done, of duration; steps done, of n_steps; wall s
+                     since this start), refreshed every PROGRESS_EVERY wall s and at every
+                     checkpoint, first at the start (a resumed run: the checkpoint's time);
+                     removed once DONE is written. It never touches the physics.
     fclib/           with run.fclib_every > 0: step_NNNNNNN.hdf5, the local problem (W, q, μ) of
                      the first step at or after every multiple of fclib_every and incore's
                      answer, in FCLIB's HDF5 layout (fclib.py); kept across a resume
@@ -67,7 +72,8 @@ def atomic_write(path: Path, write, mode="w"):
 
 
 RUN_FILES = ("params.json", "sample.json", "timeseries.csv", "snapshots.npz", "run.json", "DONE",
-             "checkpoint.npz")
+             "checkpoint.npz", "progress.json")
+PROGRESS_EVERY = 2.0     # wall s between two writes of a running run's progress.json
 _LEFTOVER = re.compile(r"\.(%s)\.[A-Za-z0-9_]{8}\.tmp" % "|".join(re.escape(f) for f in RUN_FILES))
 
 
@@ -181,7 +187,8 @@ def execute(sample: dict, run: RunParams, out, sample_path=None, progress=None,
         if fclib_dir.exists():
             fclib.remove_leftovers(fclib_dir)
     t_wall = time.perf_counter()
-    last_ckpt = t_wall
+    last_ckpt = last_prog = t_wall
+    _progress(out, sim, run, 0.0)
     next_snap = (len(snaps)) * snap_dt
     while sim.steps < n_steps:
         t0 = sim.t
@@ -195,9 +202,14 @@ def execute(sample: dict, run: RunParams, out, sample_path=None, progress=None,
             next_snap += snap_dt
         if progress and sim.steps % 50 == 0:
             progress(sim.steps, n_steps)
-        if time.perf_counter() - last_ckpt > checkpoint_every:
+        now = time.perf_counter()
+        if now - last_ckpt > checkpoint_every:
             _checkpoint(ckpt, sim, rows, snaps)
-            last_ckpt = time.perf_counter()
+            last_ckpt = last_prog = time.perf_counter()
+            _progress(out, sim, run, now - t_wall)
+        elif now - last_prog > PROGRESS_EVERY:
+            _progress(out, sim, run, now - t_wall)
+            last_prog = time.perf_counter()
     wall = time.perf_counter() - t_wall
     atomic_write(out / "timeseries.csv", lambda fh: _write_csv(fh, rows))
     _save_snapshots(out / "snapshots.npz", snaps)
@@ -208,9 +220,33 @@ def execute(sample: dict, run: RunParams, out, sample_path=None, progress=None,
         info["fclib_files"] = len(list(fclib_dir.glob("step_*.hdf5")))
     write_json(out / "run.json", info)
     atomic_write(out / "DONE", lambda fh: fh.write(time.strftime("%Y-%m-%dT%H:%M:%S\n")))
-    if ckpt.exists():
-        ckpt.unlink()
+    for f in (ckpt, out / "progress.json"):
+        if f.exists():
+            f.unlink()
     return info
+
+
+def _progress(out, sim, run, wall_s):
+    """progress.json of a running run (read by the study runner; see the module docstring)."""
+    write_json(out / "progress.json", {"t": float(sim.t), "duration": float(run.duration),
+                                       "steps": int(sim.steps), "n_steps": int(run.n_steps),
+                                       "fraction": min(1.0, sim.steps / run.n_steps),
+                                       "wall_s": round(float(wall_s), 3)})
+
+
+def read_progress(out) -> float | None:
+    """The fraction done (0..1) of the run in folder `out` from its progress.json; 1.0 once DONE
+    is there; None when it has not started or the file is unreadable (never raises)."""
+    out = Path(out)
+    try:
+        if (out / "DONE").exists():
+            return 1.0
+        rec = json.loads((out / "progress.json").read_text())
+        f = rec["fraction"] if "fraction" in rec else rec["t"] / rec["duration"]
+        f = float(f)
+    except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
+        return None
+    return min(1.0, max(0.0, f)) if f == f else None
 
 
 def _initial_row(rec: Recorder) -> list:

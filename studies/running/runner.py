@@ -14,12 +14,13 @@ cluster every worker must see OUT at the same path (a shared file system).
 from __future__ import annotations
 
 import importlib
+import math
 import os
 import multiprocessing
 import sys
 import time
 import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from incore.experiment.prepare import PAPER_N_GRAINS
@@ -27,6 +28,8 @@ from incore.experiment.sample import load_sample
 from incore.experiment.rundir import write_json
 
 from . import samples as samples_mod
+from . import progress as prog
+from .progress import Progress, poll, watching
 from .study import RunSpec, Study
 
 EXECUTORS = {"incore": "incore.experiment.rundir:execute", "yade": "studies.running.yade_engine:execute_yade"}
@@ -91,36 +94,6 @@ def run_task(spec: dict, sample_path: str, run_dir: str) -> dict:
                 "trace": traceback.format_exc()}
 
 
-class Progress:
-    """A tqdm bar with ETA on a terminal; otherwise one line per finished task (for logs)."""
-
-    def __init__(self, total, desc, unit, quiet=False):
-        self.total, self.desc, self.unit, self.quiet = total, desc, unit, quiet
-        self.done, self.n, self.t0 = 0.0, 0, time.perf_counter()
-        self.bar = None
-        if not quiet and sys.stderr.isatty():
-            from tqdm import tqdm
-            self.bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr,
-                            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} "
-                                       "{unit} [{elapsed}<{remaining}]")
-
-    def update(self, amount, label):
-        self.done += amount
-        self.n += 1
-        if self.bar is not None:
-            self.bar.update(amount)
-        elif not self.quiet:
-            el = time.perf_counter() - self.t0
-            eta = el / self.done * (self.total - self.done) if self.done > 0 else float("nan")
-            print(f"{self.desc}: {self.done:.1f}/{self.total:.1f} {self.unit} "
-                  f"({self.n} done, {el:.0f} s elapsed, ETA {eta:.0f} s) {label}",
-                  file=sys.stderr, flush=True)
-
-    def close(self):
-        if self.bar is not None:
-            self.bar.close()
-
-
 def check_scheduler(address: str, timeout: float = 10.0):
     """RuntimeError (one line) unless a dask.distributed scheduler answers at `address`."""
     try:
@@ -135,45 +108,62 @@ def check_scheduler(address: str, timeout: float = 10.0):
 
 
 def _pool(jobs, scheduler):
-    """An executor with submit() and an as_completed function: Dask client or process pool."""
+    """An executor with submit() (Dask client or process pool, or None: run here) and its close."""
     if scheduler:
         try:
-            from distributed import Client, as_completed as das_completed
+            from distributed import Client
         except ImportError:
             raise RuntimeError("--scheduler needs dask.distributed: pip install 'distributed'") from None
         client = Client(scheduler, timeout=10)
-        return client, das_completed, client.close
+        return client, client.close
     if jobs <= 1:
-        return None, None, lambda: None
+        return None, lambda: None
     # workers share the cores: one numba thread each (threads change no bits, only the speed;
     # a worker with 2,000+ grains would otherwise open parallel regions on busy cores)
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     ex = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
-    return ex, as_completed, ex.shutdown
+    return ex, ex.shutdown
+
+
+WAIT = 0.2    # wall s between two looks at the futures
 
 
 def _map(tasks, jobs, scheduler, progress, on_result):
-    """Run [(fn, args, weight, label)]; on_result(result) for each, as they finish."""
-    ex, completed, close = _pool(jobs, scheduler)
+    """Run [(fn, args, weight, label, run folder or None)]; on_result(result) for each, as they
+    finish. The run folders of the unfinished tasks are polled every progress.POLL_EVERY s."""
+    watch = {label: (d, w) for _, _, w, label, d in tasks if d is not None}
+    ex, close = _pool(jobs, scheduler)
     try:
         if ex is None:
-            for fn, args, w, label in tasks:
-                r = fn(*args)
+            with watching(watch, progress):
+                for fn, args, w, label, _ in tasks:
+                    r = fn(*args)
+                    on_result(r)
+                    progress.update(w, label)
+                    watch.pop(label, None)
+            return
+        futs = []
+        for fn, args, w, label, _ in tasks:
+            kw = {"pure": False, "key": f"vibro-{label}-{time.time_ns()}"} if scheduler else {}
+            futs.append((ex.submit(fn, *args, **kw), w, label))
+        last = time.perf_counter()
+        while futs:
+            ready = [f for f in futs if f[0].done()]
+            for f in ready:
+                fut, w, label = f
+                futs.remove(f)
+                watch.pop(label, None)
+                try:
+                    r = fut.result()
+                except Exception as e:   # a worker that died
+                    r = {"key": label, "ok": False, "error": f"{type(e).__name__}: {e}"}
                 on_result(r)
                 progress.update(w, label)
-            return
-        futs = {}
-        for fn, args, w, label in tasks:
-            kw = {"pure": False, "key": f"vibro-{label}-{time.time_ns()}"} if scheduler else {}
-            futs[ex.submit(fn, *args, **kw)] = (w, label)
-        for fut in completed(list(futs)):
-            w, label = futs[fut]
-            try:
-                r = fut.result()
-            except Exception as e:   # a worker that died
-                r = {"key": label, "ok": False, "error": f"{type(e).__name__}: {e}"}
-            on_result(r)
-            progress.update(w, label)
+            if futs and not ready:
+                if time.perf_counter() - last >= prog.POLL_EVERY:
+                    poll(watch, progress)
+                    last = time.perf_counter()
+                time.sleep(WAIT)
     finally:
         close()
 
@@ -199,10 +189,10 @@ def run_study(study: Study, out, jobs: int = 1, scheduler: str | None = None,
     need = sorted({(s.seed, s.params["g"], s.n_grains) for s in todo},
                   key=lambda p: (-p[2], p[0], p[1]))          # the biggest packings first
     preps = [(prepare_task, (seed, g, str(out / "samples" / sample_name(seed, g, n)), n),
-              samples_mod.estimated_prep_cost(n), sample_name(seed, g, n)[:-5])
+              samples_mod.estimated_prep_cost(n), sample_name(seed, g, n)[:-5], None)
              for seed, g, n in need if not (out / "samples" / sample_name(seed, g, n)).exists()]
     if preps:
-        bar = Progress(sum(t[2] for t in preps), f"prepare {len(preps)} packings",
+        bar = Progress(math.fsum(t[2] for t in preps), f"prepare {len(preps)} packings",
                        "est. s of work", quiet)
         _map(preps, jobs, scheduler, bar, collect)
         bar.close()
@@ -213,10 +203,12 @@ def run_study(study: Study, out, jobs: int = 1, scheduler: str | None = None,
             failed.append({"key": s.key, "ok": False, "error": "its packing could not be prepared"})
     runnable.sort(key=lambda s: -estimated_cost(s))        # longest first: shorter makespan
     tasks = [(run_task, (spec_record(s), str(out / "samples" / spec_sample(s)),
-                         str(out / "runs" / s.key)), estimated_cost(s), s.key)
-             for s in runnable]
+                         str(out / "runs" / s.key)), estimated_cost(s), s.key,
+              out / "runs" / s.key) for s in runnable]
+    for t in tasks:          # what a killed session's runs left: each run writes its own anew
+        (t[4] / "progress.json").unlink(missing_ok=True)
     if tasks:
-        bar = Progress(sum(t[2] for t in tasks), "runs", "est. s of work", quiet)
+        bar = Progress(math.fsum(t[2] for t in tasks), "runs", "est. s of work", quiet)
         _map(tasks, jobs, scheduler, bar, collect)
         bar.close()
     return {"failed": failed, "ran": len(runnable), "skipped": len(specs) - len(todo),

@@ -10,8 +10,10 @@ This module imports neither YADE nor anything that needs it: the study runner ca
 The folder is written like incore's: params.json (engine "yade", the same `params` as incore,
 plus `yade`: this engine's numerical settings, yade_scripts/defaults.json overridden
 by `options`) and sample.json here, then the script writes timeseries.csv, snapshots.npz,
-run.json and DONE. A finished folder (DONE, same params and settings) is skipped; an interrupted
-one (no DONE) is run again from the start — YADE runs are not checkpointed.
+run.json and DONE. While it goes, progress.json holds the fraction of its YADE steps done (the
+settle included; no "t": the steps are not simulated time), as incore's, from the script's
+`progress` lines. A finished folder (DONE, same params and settings) is skipped; an
+interrupted one (no DONE) is run again from the start — YADE runs are not checkpointed.
 """
 from __future__ import annotations
 
@@ -20,16 +22,18 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from incore import __version__
 from incore.experiment.params import RunParams
+from incore.experiment import rundir
 from incore.experiment.rundir import RunDirError, check_out, params_record, write_json
 
 ENGINE = "yade"
 INSTALL_HINT = "YADE is not installed (Debian/Ubuntu: apt-get install -y yade)"
 SCRIPT = Path(__file__).resolve().parents[2] / "yade_scripts" / "confined_box.py"
-OUTPUTS = ("timeseries.csv", "snapshots.npz", "run.json", "DONE")
+OUTPUTS = ("timeseries.csv", "snapshots.npz", "run.json", "DONE", "progress.json")
 
 # The engine's numerical settings (kn, dt_factor, ...; yade_scripts/README.md), shared with the
 # scripts; params.json records them resolved, so a folder says how it was made and a folder
@@ -99,17 +103,25 @@ def execute_yade(sample: dict, run: RunParams, out, sample_path=None, progress=N
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cmd = [yade_executable(), "-n", "-x", str(SCRIPT), str(out)]
     log_path = out / "yade.log"
+    t0 = last = time.perf_counter()
     with open(log_path, "w") as log:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True, env=env,
                                 cwd=out)
         for line in proc.stdout:
             if line.startswith("progress "):
+                done, total = map(int, line.split()[1:3])
                 if progress:
-                    done, total = map(int, line.split()[1:3])
                     progress(done, total)
+                if time.perf_counter() - last > rundir.PROGRESS_EVERY and total > 0:
+                    last = time.perf_counter()
+                    write_json(out / "progress.json", {"steps": done, "n_steps": total,
+                                                       "fraction": min(1.0, done / total),
+                                                       "wall_s": round(last - t0, 3)})
             else:
                 log.write(line)
         code = proc.wait()
+    if (out / "progress.json").exists():
+        (out / "progress.json").unlink()
     if code != 0 or not (out / "DONE").exists():
         tail = log_path.read_text().strip().splitlines()[-1:] or ["(no output)"]
         raise YadeError(f"YADE run failed (exit {code}): {tail[0]}; see {log_path}")
