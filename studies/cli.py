@@ -174,7 +174,7 @@ def build_parser() -> Parser:
     pr.add_argument("--sample", help="sample.json to start from (default: prepare one from --seed)")
     pr.add_argument("--config", help="TOML file of run parameters (names as in params.json)")
     pr.add_argument("--out", required=True, help="run directory to write")
-    pr.add_argument("--quiet", action="store_true", help="no progress bar")
+    pr.add_argument("--quiet", action="store_true", help="no progress output")
 
     ps = sub.add_parser("study", help="a whole study: runs, tables, figures, summary.json, report.md",
                         description="Prepare the packings and run every run of a study (a built-in "

@@ -175,3 +175,37 @@ def test_study_removes_progress_left_by_a_killed_session(tmp_path, monkeypatch):
     (tmp_path / "samples" / runner.spec_sample(spec)).write_text(SAMPLE.read_text())
     runner.run_study(st, tmp_path, quiet=True)
     assert seen == [None]
+
+
+FAKE_YADE = """#!{python}
+# stands in for `yade -n -x SCRIPT OUT`: progress lines as confined_box.py prints them, and
+# what progress.json held after each (read back from the folder the wrapper writes)
+import json, sys, time
+from pathlib import Path
+out = Path(sys.argv[-1])
+seen = []
+for i in range(1, 5):
+    print(f"progress {{i}} 8", flush=True)
+    time.sleep(0.3)
+    p = out / "progress.json"
+    seen.append(json.loads(p.read_text()) if p.exists() else None)
+(out / "seen.json").write_text(json.dumps(seen))
+(out / "run.json").write_text(json.dumps({{"steps": 8, "dt": 1e-5, "wall_time_s": 1.0}}))
+(out / "DONE").write_text("x")
+"""
+
+
+def test_yade_runs_write_progress_from_the_scripts_lines(tmp_path, monkeypatch):
+    import sys
+    from studies.running.yade_engine import execute_yade
+    exe = tmp_path / "yade"
+    exe.write_text(FAKE_YADE.format(python=sys.executable))
+    exe.chmod(0o755)
+    monkeypatch.setenv("VIBRO_YADE", str(exe))
+    monkeypatch.setattr(rundir, "PROGRESS_EVERY", 0.0)
+    d = tmp_path / "Y"
+    execute_yade(load_sample(SAMPLE), RunParams(duration=0.01), d)
+    seen = json.loads((d / "seen.json").read_text())
+    assert [s["fraction"] for s in seen] == [1 / 8, 2 / 8, 3 / 8, 4 / 8]
+    assert all(s["n_steps"] == 8 and "t" not in s for s in seen)
+    assert not (d / "progress.json").exists() and read_progress(d) == 1.0
