@@ -79,6 +79,8 @@ def test_resumed_run_starts_from_the_checkpoint_fraction(tmp_path, monkeypatch):
     with np.load(d / "checkpoint.npz") as z:
         k = int(z["steps"])
     assert 0 < k <= 100 and read_progress(d) == k / 200        # written with the checkpoint
+    assert rundir.checkpoint_fraction(d) == k / 200             # where the study's bar starts
+    assert rundir.checkpoint_fraction(tmp_path) == 0.0          # no run, no checkpoint
     first = []
     real = rundir._progress
 
@@ -209,3 +211,13 @@ def test_yade_runs_write_progress_from_the_scripts_lines(tmp_path, monkeypatch):
     assert [s["fraction"] for s in seen] == [1 / 8, 2 / 8, 3 / 8, 4 / 8]
     assert all(s["n_steps"] == 8 and "t" not in s for s in seen)
     assert not (d / "progress.json").exists() and read_progress(d) == 1.0
+
+
+def test_bar_starts_from_resumed_work_and_the_eta_counts_only_new_work(capsys, monkeypatch):
+    clock = iter([0.0, 10.0])
+    monkeypatch.setattr(prog, "_clock", lambda: next(clock))
+    monkeypatch.setattr(prog, "LINE_EVERY", 0.0)
+    bar = Progress(4.0, "runs", "s", start={"a": (0.5, 2.0), "b": (0.0, 2.0)})
+    assert bar.done == bar.initial == 1.0
+    bar.partial("a", 0.75, 2.0)            # 0.5 s of work done in 10 s: 2.5 s left take 50 s
+    assert "ETA 50 s" in capsys.readouterr().err

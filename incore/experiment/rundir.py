@@ -234,6 +234,19 @@ def _progress(out, sim, run, wall_s):
                                        "wall_s": round(float(wall_s), 3)})
 
 
+def checkpoint_fraction(out) -> float:
+    """The fraction of its steps an unfinished run in folder `out` will resume from (its
+    checkpoint's steps over its n_steps); 0.0 without a readable checkpoint (never raises)."""
+    out = Path(out)
+    try:
+        p = json.loads((out / "params.json").read_text())["params"]
+        with np.load(out / "checkpoint.npz", allow_pickle=False) as z:
+            steps = int(z["steps"])
+        return min(1.0, max(0.0, steps / int(round(p["duration"] / p["dt"]))))
+    except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
+        return 0.0
+
+
 def read_progress(out) -> float | None:
     """The fraction done (0..1) of the run in folder `out` from its progress.json; 1.0 once DONE
     is there; None when it has not started or the file is unreadable (never raises)."""

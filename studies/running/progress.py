@@ -1,17 +1,19 @@
 """Progress shown while a study or a run goes.
 
-    Progress(total, desc, unit, quiet)  the study's bar: tasks weighted by their estimated cost
-    watching(tasks, bar)                polls the run folders of the tasks in flight (their
-                                        progress.json, incore.experiment.rundir) and moves the bar
+    Progress(total, desc, unit, quiet, start)  the study's bar: tasks weighted by their
+                                        estimated cost
+    poll(watch, bar), watching(watch, bar)  read the run folders of the tasks in flight (their
+                                        progress.json, incore.experiment.rundir) into the bar
     run_bar(n_steps, quiet)             `vibro run`'s bar: (callback, close)
 
 A study's bar moves while its runs go: every POLL_EVERY wall seconds the runner reads each
 unfinished run's progress.json and counts fraction × the run's weight; a finished (or failed)
 run then books exactly its whole weight in place of that part, so the bar ends at its total and
-reaches it only then (a run in flight counts at most RUNNING_CAP of its weight). Only the run
-folders are read: it works the same for the local pool and for a Dask cluster on a shared file
-system, the workers send nothing. On a terminal a tqdm bar; otherwise (a log) one line per
-finished task and at most one line every LINE_EVERY seconds while they go.
+reaches it only then (a run in flight counts at most RUNNING_CAP of its weight). The bar starts
+from the checkpoints the unfinished runs will resume from (work the ETA's rate leaves out). Only
+the run folders are read: it works the same for the local pool and for a Dask cluster on a
+shared file system, the workers send nothing. On a terminal a tqdm bar; otherwise (a log) one
+line per finished task and at most one line every LINE_EVERY seconds while they go.
 """
 from __future__ import annotations
 
@@ -33,16 +35,22 @@ class Progress:
     """A tqdm bar with ETA on a terminal; otherwise lines for logs. update(w, label) books a
     finished task, partial(label, fraction, w) a task in flight."""
 
-    def __init__(self, total, desc, unit, quiet=False):
+    def __init__(self, total, desc, unit, quiet=False, start=None):
+        """start: {label: (fraction, weight)} of tasks partly done before (resumed runs'
+        checkpoints): the bar starts there and the ETA's rate counts only what is done now."""
         self.total, self.desc, self.unit, self.quiet = total, desc, unit, quiet
         self.n, self.t0 = 0, _clock()
-        self.booked, self.going, self.finished = [], {}, set()
+        self.booked, self.finished = [], set()
+        self.going = {k: min(RUNNING_CAP, max(0.0, f)) * w for k, (f, w) in (start or {}).items()
+                      if f > 0}
+        self.initial = self.done
         self.last_line, self.lock = self.t0, threading.Lock()
         self.shown = []        # every value shown (for the tests: the total is reached once)
         self.bar = None
         if not quiet and sys.stderr.isatty():
             from tqdm import tqdm
-            self.bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr,
+            self.bar = tqdm(total=total, initial=self.initial, desc=desc, unit=unit,
+                            file=sys.stderr,
                             bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} "
                                        "{unit} [{elapsed}<{remaining}]")
 
@@ -81,7 +89,8 @@ class Progress:
             return
         self.last_line = now
         el = now - self.t0
-        eta = el / done * (self.total - done) if done > 0 else float("nan")
+        now_done = done - self.initial
+        eta = el / now_done * (self.total - done) if now_done > 0 else float("nan")
         going = f", {len(self.going)} going" if self.going else ""
         print(f"{self.desc}: {done:.1f}/{self.total:.1f} {self.unit} ({self.n} done{going}, "
               f"{el:.0f} s elapsed, ETA {eta:.0f} s){' ' + label if label else ''}",

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from incore.experiment.prepare import PAPER_N_GRAINS
 from incore.experiment.sample import load_sample
-from incore.experiment.rundir import write_json
+from incore.experiment.rundir import checkpoint_fraction, write_json
 
 from . import samples as samples_mod
 from . import progress as prog
@@ -207,8 +207,9 @@ def run_study(study: Study, out, jobs: int = 1, scheduler: str | None = None,
               out / "runs" / s.key) for s in runnable]
     for t in tasks:          # what a killed session's runs left: each run writes its own anew
         (t[4] / "progress.json").unlink(missing_ok=True)
-    if tasks:
-        bar = Progress(math.fsum(t[2] for t in tasks), "runs", "est. s of work", quiet)
+    if tasks:                # the bar starts from the checkpoints the runs will resume from
+        start = {t[3]: (checkpoint_fraction(t[4]), t[2]) for t in tasks}
+        bar = Progress(math.fsum(t[2] for t in tasks), "runs", "est. s of work", quiet, start)
         _map(tasks, jobs, scheduler, bar, collect)
         bar.close()
     return {"failed": failed, "ran": len(runnable), "skipped": len(specs) - len(todo),
