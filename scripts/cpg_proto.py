@@ -3,7 +3,10 @@ assembled W, and the measurement against NLGS from the same warm start (issue 12
 
     python scripts/cpg_proto.py PROBLEMS.npz [MAX_ITER]
 
-PROBLEMS.npz from scripts/cpg_capture.py. Per problem: the sweeps NLGS (solve.sweep, the
+PROBLEMS.npz from scripts/cpg_capture.py. From Python (scripts/ on sys.path): main (NLGS against
+three CPG variants), main_mprgp (against mprgp_proto.mprgp), export (problems for
+siconos_scripts/cpg_check.py), from_zero (our methods from r = 0, as Siconos starts);
+scripts/cpg_table.py makes the README's table. Per problem: the sweeps NLGS (solve.sweep, the
 kernel's own) needs until the natural-map error (solve.natural_map_error) first reaches 1e-4 and
 1.6e-5, and the iterations CPG needs from the same warm start r⁰ (the variants below).
 
@@ -206,3 +209,27 @@ def main_mprgp(path, max_work=2000, only=None, shift_every=(5, 20), scaled=False
         rows.append(row)
         print(" ".join(str(x) if not isinstance(x, float) else f"{x:.3g}" for x in row), flush=True)
     return rows
+
+
+def from_zero(path, times, iters=(10, 30, 100, 300, 1000, 3000)):
+    """Errors after `iters` from r = 0 (as Siconos's fc2d_driver starts): NLGS sweeps, CPG
+    iterations, MPRGP W products; to set beside siconos_scripts/cpg_check.py's output."""
+    from mprgp_proto import mprgp
+    invm, probs = load(path)
+    for p in probs:
+        if not any(abs(p["t"] - t) < 1e-6 for t in times):
+            continue
+        W, q, mu, r0 = local(p, invm)
+        H = jacobian(p["cint"], p["cflt"], p["nc"], invm.shape[0])
+        z = dict(p, cflt=p["cflt"].copy(), v=p["v"] - invm * (H.T @ r0).reshape(-1, 3))
+        z["cflt"][:, L.RN] = 0.0
+        z["cflt"][:, L.RT] = 0.0
+        zero = np.zeros_like(r0)
+        en = nlgs_errors(z, invm, max(iters))
+        _, ec = cpg(W, q, mu, zero, max(iters))
+        _, hm = mprgp(W, q, mu, zero, max(iters), shift_every=5, scaled=True)
+        em = {w: e for w, e in hm}
+        last = lambda k: em.get(k, em[max(w for w in em if w <= k)])
+        print(f"t={p['t']:.3f} nc={p['nc']} | NLGS " + " ".join(f"{en[k - 1]:.1e}" for k in iters)
+              + " | CPG " + " ".join(f"{ec[k - 1]:.1e}" for k in iters)
+              + " | MPRGP " + " ".join(f"{last(k):.1e}" for k in iters), flush=True)

@@ -2,6 +2,7 @@
 start, NLGS against two projected conjugate gradients, per box size and phase.
 
     python scripts/cpg_table.py OUT.json SIZE=PROBLEMS.npz[,PROBLEMS.npz] ...
+    python scripts/cpg_table.py --summary OUT.json
 
 Problems from scripts/cpg_capture.py. Phase: jammed when wall D's |v_x| at the step's start is
 ≤ 2 mm/s, unjammed when ≥ 9 mm/s (in between: left out). Work: NLGS sweeps; CPG (Renouf–Alart
@@ -61,6 +62,15 @@ def main(out, specs):
                 print(json.dumps(row), flush=True)
     with open(out, "w") as f:
         json.dump(rows, f, indent=1)
+    summary(rows)
+
+
+def inf(x):
+    return np.inf if x is None else x
+
+
+def summary(rows):
+    """Per size and phase: medians of the work to each target and of the ratios to NLGS."""
     print("\nsize phase n | target: NLGS sweeps median [range]; CPG, MPRGP work median, "
           "median ratio to NLGS, reached")
     for size in dict.fromkeys(r["size"] for r in rows):
@@ -71,15 +81,20 @@ def main(out, specs):
             parts = []
             for t in cp.TARGETS:
                 nl = [r[f"nlgs_{t:g}"] for r in g]
-                s = f"{t:g}: NLGS {np.median([x or np.inf for x in nl]):.0f} [{min(nl)}, {max(nl)}]"
+                s = (f"{t:g}: NLGS {np.median([inf(x) for x in nl]):.0f} "
+                     f"[{min(map(inf, nl)):.0f}, {max(map(inf, nl)):.0f}] "
+                     f"({sum(x is not None for x in nl)}/{len(nl)})")
                 for m in ("cpg", "mprgp"):
                     w = [r[f"{m}_{t:g}"] for r in g]
                     rat = [ratio(r[f"{m}_{t:g}"], r[f"nlgs_{t:g}"]) for r in g]
-                    s += (f"; {m} {np.median([x if x is not None else np.inf for x in w]):.0f}"
+                    s += (f"; {m} {np.median([inf(x) for x in w]):.0f}"
                           f" ×{np.median(rat):.2g} ({sum(x is not None for x in w)}/{len(w)})")
                 parts.append(s)
             print(f"{size} {phase} {len(g)} | " + " | ".join(parts))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2:])
+    if sys.argv[1] == "--summary":          # the table again from a saved OUT.json
+        summary(json.load(open(sys.argv[2])))
+    else:
+        main(sys.argv[1], sys.argv[2:])
