@@ -3,13 +3,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from incore.experiment.box import build_run, highest_point
 from incore.experiment.params import RunParams
 from incore.experiment.prepare import PrepConfig, prepare
 from incore.experiment.sample import validate_sample
 from incore.mechanics.geometry import PAPER_DIAMETERS
 from incore.experiment.rundir import execute
-from incore.mechanics.system import FIXED
 
 
 @pytest.fixture(scope="module")
@@ -17,7 +15,7 @@ def fresh_sample():
     return prepare(seed=3)
 
 
-def test_preparation_protocol(fresh_sample):
+def test_preparation_protocol(fresh_sample, rest_speed):
     s = validate_sample(fresh_sample)
     assert len(s["grains"]) == 95
     gap = s["box"]["height"] - s["top"]
@@ -29,14 +27,7 @@ def test_preparation_protocol(fresh_sample):
     assert 0.62 < s["phi_cv"] < 0.85
     assert s["log"]["compress_time"] > 5.0       # the lid travelled from 0.6 m to ~0.22 m
     # the packing is at rest: the same box with every wall fixed does not move
-    sim = build_run(s, RunParams(fmax=0.0, slop=s["solver"]["slop"]))   # the law it was made under
-    sim.set_wall_control("right", 0, FIXED)
-    assert abs(highest_point(sim) - s["top"]) < 1e-12
-    vmax = 0.0
-    for _ in range(400):
-        sim.step()
-        vmax = max(vmax, sim.grain_speed().max())
-    assert vmax < 1e-4
+    assert rest_speed(s, 400) < 1e-4
 
 
 def test_preparation_is_reproducible_and_seeded():

@@ -8,13 +8,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from incore.experiment.box import build_run, highest_point
 from incore.experiment.params import PAPER_WALL_HEIGHT, RunParams
 from incore.experiment.prepare import (PREP_SOLVER, PrepConfig, paper_aspect_width, prepare,
                                        resolve_protocol, square_network)
 from incore.experiment.rundir import execute
 from incore.experiment.sample import validate_sample
-from incore.mechanics.system import FIXED
 from studies.analysis import cycle
 from studies.cli import main
 
@@ -78,7 +76,7 @@ def sample300(tmp_path_factory):
 
 
 @pytest.mark.slow     # ~10 s of CPU (the preparation), minutes of wall time on a loaded machine
-def test_scaled_preparation_of_300_grains(sample300):
+def test_scaled_preparation_of_300_grains(sample300, rest_speed):
     s = sample300
     assert len(s["grains"]) == 300 and s["box"]["width"] == pytest.approx(0.70)
     res = s["prep"]["resolved"]
@@ -101,14 +99,7 @@ def test_scaled_preparation_of_300_grains(sample300):
     assert abs(log["compress_fast_steps"] - log["compress_precise_from"] / 5e-4) < 1.5   # all at 5e-4 s
     assert s["box"]["height"] - s["top"] == pytest.approx(0.01, abs=1e-9)
     # at rest: every wall fixed, the packing does not move
-    sim = build_run(s, RunParams(fmax=0.0, slop=s["solver"]["slop"]))   # the law it was made under
-    sim.set_wall_control("right", 0, FIXED)
-    assert abs(highest_point(sim) - s["top"]) < 1e-12
-    vmax = 0.0
-    for _ in range(200):
-        sim.step()
-        vmax = max(vmax, sim.grain_speed().max())
-    assert vmax < 1e-4
+    assert rest_speed(s, 200) < 1e-4
 
 
 @pytest.mark.parametrize("flag, message", [("--max-compress-time", "did not jam"),
