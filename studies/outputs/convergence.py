@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from ..analysis import cycle
+from .figures import log_axes
 
 QUANTITIES = {   # column: (label, unit, scale to the unit)
     "dx_max": ("Δx_max", "µm", 1e6), "v_max": ("v_max", "mm/s", 1e3), "eta": ("η", "1/s", 1.0),
@@ -202,12 +203,7 @@ def plot_dx_nu(runs, ax, conv):
         nu = np.geomspace(ens["nu"].min(), ens["nu"].max(), 20)
         ax.plot(nu, 1e6 * ref["dx_max"].iloc[0] * (nu / ref["nu"].iloc[0]) ** -2, "k--", lw=0.8,
                 label="ν⁻²")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("ν [Hz]")
-    ax.set_ylabel("Δx_max [µm]")
-    ax.legend(fontsize=6, ncol=2)
-    return ax
+    return log_axes(ax, "ν [Hz]", "Δx_max [µm]")
 
 
 def plot_ratio_nu(runs, ax, conv):
@@ -221,12 +217,7 @@ def plot_ratio_nu(runs, ax, conv):
         ax.errorbar(q["nu"] * (1 + 0.02 * (i - 5)), q["ratio"], yerr=np.where(np.isfinite(err), err, 0),
                     fmt=_marker(i) + "-", ms=3, lw=1, capsize=2, color=f"C{i % 10}", label=v)
     ax.axhline(1.0, color="k", lw=0.8)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("ν [Hz]")
-    ax.set_ylabel(f"Δx_max / Δx_max({fin}), same packing")
-    ax.legend(fontsize=6, ncol=2)
-    return ax
+    return log_axes(ax, "ν [Hz]", f"Δx_max / Δx_max({fin}), same packing")
 
 
 def plot_creep(runs, ax, conv):
@@ -254,12 +245,7 @@ def plot_error_cost(runs, ax, conv):
     for i, (v, g) in enumerate(r.groupby("engine", sort=False)):
         ax.scatter(g["sweeps_per_sim_s"], g["error_median"], s=12, color=f"C{i % 10}",
                    marker=_marker(i), label=v)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("NLGS sweeps per simulated second")
-    ax.set_ylabel("natural-map error, median over the run")
-    ax.legend(fontsize=6, ncol=2)
-    return ax
+    return log_axes(ax, "NLGS sweeps per simulated second", "natural-map error, median over the run")
 
 
 def figure_plan(runs, conv):

@@ -23,6 +23,16 @@ STATE_COLORS = {"jammed": "0.5", "active": "C3", "passive": "C0", "transient": "
 
 
 # ----------------------------------------------------------------------------- helpers
+def log_axes(ax, xlabel, ylabel, ncol=2, fontsize=6):
+    """The finish of a log–log plot: both scales logarithmic, the labels, a small legend."""
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=fontsize, ncol=ncol)
+    return ax
+
+
 def _baseline_runs(res, base):
     return res.select(**base).sort_values("seed")
 

@@ -32,6 +32,7 @@ from incore.experiment.rundir import atomic_write
 
 from ..analysis import cycle, scaling
 from . import results
+from .figures import log_axes
 
 QUANTITIES = {   # name: (label, unit, scale to the unit, how the largest box is compared)
     "C": ("C", "", 1.0, "ratio"),
@@ -240,12 +241,7 @@ def plot_dx_nu(runs, ax):
             ax.errorbar(e.index, 1e6 * e["mean"], yerr=1e6 * np.where(np.isfinite(err), err, 0),
                         fmt="os^D"[j % 4] + ("-" if i == 0 else ":"), ms=4, lw=1, capsize=2,
                         color=f"C{j}", label=f"{v}, N = {n}")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("ν [Hz]")
-    ax.set_ylabel("Δx_max [µm]")
-    ax.legend(fontsize=6, ncol=2)
-    return ax
+    return log_axes(ax, "ν [Hz]", "Δx_max [µm]")
 
 
 def plot_collapse(runs, ax):
@@ -259,12 +255,7 @@ def plot_collapse(runs, ax):
                        facecolors="none" if i else None, label=f"{v}, N = {n}")
     x = np.geomspace(runs["X"].min(), runs["X"].max(), 10)
     ax.plot(x, 0.04 * x, "k--", lw=0.8, label="0.04 X (paper)")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("X = (m g / fmax)(g / ν²) [m]")
-    ax.set_ylabel("Δx_max [m]")
-    ax.legend(fontsize=6, ncol=2)
-    return ax
+    return log_axes(ax, "X = (m g / fmax)(g / ν²) [m]", "Δx_max [m]")
 
 
 def figure_plan(runs, size):
