@@ -5,26 +5,15 @@
 PROBLEMS.npz: n, and per problem i W{i}_data/_indices/_indptr (CSR), q{i}, mu{i}, t{i}
 (scripts/cpg_export in scripts/cpg_proto.py writes it). Both solvers start from r = 0
 (fc2d_driver ignores the r it is given); each runs exactly ITERS iterations (tolerance 0) and
-the natural-map error of its answer, normalised by ‖q‖ + 1 as incore's `error`, is computed here
-in numpy. Prints, per problem and solver, the error after each ITERS.
+the error of its answer is Siconos's fc2d_compute_error (solve_fclib.siconos_errors), normalised
+by ‖q‖ + 1 as incore's `error`. Prints, per problem and solver, the error after each ITERS.
 """
 import sys
 
 import numpy as np
 import siconos.numerics as sn
 
-
-def error(W, q, mu, r):
-    w = W @ r + q
-    rn, rt, wn, wt = r[0::2], r[1::2], w[0::2], w[1::2]
-    xn = rn - (wn + mu * np.abs(wt))
-    xt = rt - wt
-    at = np.abs(xt)
-    apex = mu * at <= -xn
-    edge = ~apex & (at > mu * xn)
-    pn = np.where(apex, 0.0, np.where(edge, (mu * at + xn) / (mu * mu + 1.0), xn))
-    pt = np.where(apex, 0.0, np.where(edge, mu * pn * np.sign(xt), xt))
-    return float(np.sqrt(((rn - pn) ** 2 + (rt - pt) ** 2).sum()) / (np.linalg.norm(q) + 1.0))
+from solve_fclib import siconos_errors    # this folder: Siconos's own fc2d_compute_error
 
 
 def main(path, iters):
@@ -46,7 +35,10 @@ def main(path, iters):
                 opt.iparam[sn.SICONOS_IPARAM_MAX_ITER] = it
                 r, u = np.zeros(n), np.zeros(n)
                 sn.fc2d_driver(prob, r, u, opt)
-                errs.append(error(W, q, mu, r))
+                e = siconos_errors(prob, q, r)
+                if e is None:
+                    sys.exit("cpg_check: fc2d_compute_error not found in libsiconos_numerics")
+                errs.append(e["error_incore_norm"])
             out.append(f"{name} " + " ".join(f"{e:.1e}" for e in errs))
         print(f"t={float(d[f't{i}']):.3f} nc={n // 2} | " + " | ".join(out), flush=True)
 
