@@ -63,9 +63,17 @@ def test_scaled_criterion_follows_height_and_grain_count():
     assert res["stop_steps"] == 40                      # counted in steps of PREP_SOLVER.dt
     assert res["switch_force"] == pytest.approx(0.05 * res["stop_force"])
     assert res["switch_overlap"] == pytest.approx(4 * res["lid_speed"] * 5e-4)
+    # the settle sweeps at least twice per network row: 76 for 38 rows, 238 for the 119 rows of
+    # 9,500 grains; no fewer than PREP_SOLVER's (the 22 rows of 300 grains keep its 50)
+    assert (res["settle_min_iter"], res["settle_max_iter"]) == (76, PREP_SOLVER.max_iter)
+    big = PrepConfig(n_grains=9500, width=4.0)
+    assert resolve_protocol(big, square_network(big, 0)[2])["settle_min_iter"] == 238
+    mid = PrepConfig(n_grains=300, width=0.7)
+    assert resolve_protocol(mid, square_network(mid, 0)[2])["settle_min_iter"] == 50
     fixed = resolve_protocol(PrepConfig(n_grains=950, width=1.25, scaled=False), height)
     assert (fixed["lid_speed"], fixed["stop_force"]) == (0.05, 5.0e4)
     assert "compress_solver" not in fixed               # the fixed protocol: PREP_SOLVER throughout
+    assert "settle_min_iter" not in fixed
 
 
 @pytest.fixture(scope="module")

@@ -104,6 +104,15 @@ PREP_SOLVER = SolverParams(min_iter=50, error_tol=0.0, slop=5.0e-7)
 FAST_COMPRESS = {"dt_factor": 2, "min_iter": 1, "max_iter": 10, "switch_force": 0.05,
                  "switch_overlap": 4.0}
 
+# The settle's sweeps follow the pile's depth. Gauss–Seidel carries the weight of the rows above
+# a contact down by about one contact per sweep, so a step of a tall pile swept too few times
+# leaves its lower contacts short of impulse and the pile keeps sagging: a narrow box 119 rows
+# deep (952 grains) was still moving at 0.02–0.1 m/s after 1.9 s with 50 sweeps, and came to rest
+# after 1.13 s with 200 (README, "Bigger boxes"). At least SETTLE_SWEEPS_PER_ROW sweeps per row of
+# the network: 24 for the paper's 12 rows and 44 for 300 grains, so below PREP_SOLVER's 50 and
+# unchanged; 76 for 950 grains (38 rows), 238 for 9,500 (119 rows).
+SETTLE_SWEEPS_PER_ROW = 2
+
 
 def resolve_protocol(cfg: PrepConfig, height: float, solver: SolverParams = PREP_SOLVER) -> dict:
     """The compression's lid speed, stop force, sustain, time limit and solver for a network
@@ -118,7 +127,10 @@ def resolve_protocol(cfg: PrepConfig, height: float, solver: SolverParams = PREP
                "max_compress_time": cfg.max_compress_time}   # v ∝ H: the same share of H
     res["stop_steps"] = cfg.stop_steps        # steps of solver.dt (a fast step counts as 2)
     if cfg.scaled and cfg.n_grains > PAPER_N_GRAINS:
-        # (absent: the whole compression ran with `solver`, as in the paper's box)
+        # (absent: the whole compression and the settle ran with `solver`, as in the paper's box)
+        rows = int(round(height / cfg.pitch))
+        res["settle_min_iter"] = max(int(solver.min_iter), SETTLE_SWEEPS_PER_ROW * rows)
+        res["settle_max_iter"] = max(int(solver.max_iter), res["settle_min_iter"])
         dt = FAST_COMPRESS["dt_factor"] * solver.dt
         res.update(compress_solver="fast", compress_dt=dt,
                    compress_min_iter=FAST_COMPRESS["min_iter"],
@@ -225,7 +237,9 @@ def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams 
     sim.q[lid, 1] += cfg.lid_gap
     sim.v[:] = 0.0
     sim.set_gravity((0.0, -cfg.g))
-    # 3. settle to rest
+    # 3. settle to rest, with sweeps that follow the depth (SETTLE_SWEEPS_PER_ROW)
+    _use_solver(sim, solver.dt, res.get("settle_min_iter", solver.min_iter),
+                res.get("settle_max_iter", solver.max_iter))
     t0 = sim.t
     rest = 0.0
     while True:
