@@ -9,6 +9,7 @@ import json
 import math
 import os
 import sys
+import time
 from pathlib import Path
 
 try:
@@ -300,13 +301,26 @@ def prepared_sample(seed: int, cfg: PrepConfig = PrepConfig(), quiet=False) -> d
     return samples.prepared_sample(seed, cfg, progress=None if quiet else _prep_progress())
 
 
+PREP_LOG_EVERY = 30.0    # s of wall time between two progress lines of a preparation in a log
+
+
 def _prep_progress():
+    """A preparation's progress (its phase, time and state; it has no known end): a status line
+    on a terminal, a line every PREP_LOG_EVERY s of wall time in a log."""
     from tqdm import tqdm
+    tty = sys.stderr.isatty()
     bar = tqdm(total=None, desc="prepare", delay=2.0, file=sys.stderr,
-               bar_format="{desc}: {postfix} [{elapsed}]", disable=not sys.stderr.isatty())
+               bar_format="{desc}: {postfix} [{elapsed}]", disable=not tty)
+    t0 = time.perf_counter()
+    last = [t0]
 
     def report(phase, t, info):
-        bar.set_postfix_str(f"{phase} t={t:.2f} s " + " ".join(f"{k}={v:.3g}" for k, v in info.items()))
+        text = f"{phase} t={t:.2f} s " + " ".join(f"{k}={v:.3g}" for k, v in info.items())
+        if tty:
+            bar.set_postfix_str(text)
+        elif time.perf_counter() - last[0] >= PREP_LOG_EVERY:
+            last[0] = time.perf_counter()
+            print(f"prepare [{last[0] - t0:.0f} s]: {text}", file=sys.stderr, flush=True)
     return report
 
 

@@ -221,3 +221,19 @@ def test_bar_starts_from_resumed_work_and_the_eta_counts_only_new_work(capsys, m
     assert bar.done == bar.initial == 1.0
     bar.partial("a", 0.75, 2.0)            # 0.5 s of work done in 10 s: 2.5 s left take 50 s
     assert "ETA 50 s" in capsys.readouterr().err
+
+
+def test_preparation_in_a_log_prints_its_phases(tmp_path, capsys, monkeypatch):
+    """`vibro prepare` off a terminal: a line of phase, time and state every PREP_LOG_EVERY s
+    (here every report), through the compression and the settle; then the one result line."""
+    from studies import cli
+    monkeypatch.setattr(cli, "PREP_LOG_EVERY", 0.0)
+    assert cli.main(["prepare", "--n-grains", "12", "--width", "0.2", "--out",
+                     str(tmp_path / "p")]) == 0
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert lines and all(line.startswith("prepare [") for line in lines)
+    phases = [line.split("]: ")[1].split()[0] for line in lines]
+    assert phases[0] == "compress" and phases[-1] == "settle"
+    assert phases == sorted(phases)                 # every compression line before the settle
+    assert "contacts=" in lines[-1] and captured.out.startswith("wrote ")
