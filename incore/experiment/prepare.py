@@ -30,6 +30,7 @@ Boxes with more grains than the paper's compress the loose packing with a cheape
 (`FAST_COMPRESS`: twice the step, at most 10 sweeps) until it starts to resist, then jam and
 settle with `PREP_SOLVER`; `prep.resolved` holds the fast compression's settings and `log` the
 time of the switch (`compress_precise_from`). The paper's box keeps `PREP_SOLVER` throughout.
+Their settle sweeps at least SETTLE_SWEEPS_PER_ROW times per network row (`settle_min_iter`).
 """
 from __future__ import annotations
 
