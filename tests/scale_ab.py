@@ -6,12 +6,17 @@ in rounds S(1 thread), C(1), S(1), C(2): medians per variant of the wall and CPU
 per contact-sweep, sweeps, contacts, natural-map error; and the median over C's pairs of steps of
 their cost ratio, 1 thread over 2 (CPU time sums the threads: only wall time can show a speed-up).
 
-    python tests/scale_ab.py 95|950|9500 ROUNDS      # 9500: the packaged box tiled 10 × 10
+    python tests/scale_ab.py 95|950|9500|SAMPLE.json ROUNDS   # 9500: the packaged box tiled 10 × 10
+
+The drive is the paper's (5 Hz, 2e4 N) as a force, or with `--stress` after the arguments its
+stress on D (drive_scaling "stress": fmax × the sample's wall height / the paper's).
 """
+import dataclasses
 import json
 import sys
 import time
 from importlib import resources
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -22,14 +27,18 @@ from incore.experiment.tile import tile_sample
 from incore.mechanics.layout import ST_ERROR, ST_ITER, ST_NC, ST_THREADED
 
 
-def measure(which: str, rounds: int) -> dict:
+def measure(which: str, rounds: int, scaling: str = "force") -> dict:
     data = resources.files("incore").joinpath("data")
-    name = "box950_seed0.json" if which == "950" else "paper_box_seed0.json"
-    s = json.loads(data.joinpath(name).read_text())
+    if which.endswith(".json"):
+        s = json.loads(Path(which).read_text())
+    else:
+        name = "box950_seed0.json" if which == "950" else "paper_box_seed0.json"
+        s = json.loads(data.joinpath(name).read_text())
     if which == "9500":
         s = tile_sample(s, 10, 10)
-    S = build_run(s, RunParams())
-    C = build_run(s, RunParams(nlgs_order="coloured"))
+    base = RunParams(drive_scaling=scaling).for_sample(s)[0]
+    S = build_run(s, base)
+    C = build_run(s, dataclasses.replace(base, nlgs_order="coloured"))
     for sim in (S, C):
         for _ in range(3):
             sim.step()
@@ -65,6 +74,7 @@ def measure(which: str, rounds: int) -> dict:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 3 or sys.argv[1] not in ("95", "950", "9500"):
+    args = [a for a in sys.argv[1:] if a != "--stress"]
+    if len(args) != 2 or not (args[0] in ("95", "950", "9500") or args[0].endswith(".json")):
         sys.exit(__doc__)
-    print(json.dumps(measure(sys.argv[1], int(sys.argv[2]))))
+    print(json.dumps(measure(args[0], int(args[1]), "stress" if "--stress" in sys.argv else "force")))

@@ -115,11 +115,11 @@ def test_scaled_preparation_of_300_grains(sample300, rest_speed):
 def test_a_deep_narrow_pile_settles_with_sweeps_that_follow_its_depth(monkeypatch, rest_speed):
     """180 grains on 3 columns × 60 rows (0.15 m): the settle sweeps 120 times a step (2 per
     row) and the pile is at rest after well under a second; with the 50 sweeps that suit the
-    paper's 12 rows it is still sagging (fastest grain ~2 cm/s) after the same 1 s."""
+    paper's 12 rows it is still sagging after the same 1 s."""
     cfg = PrepConfig(n_grains=180, width=0.15, max_settle=1.0)
     s = prepare(0, cfg)
     assert s["prep"]["resolved"]["settle_min_iter"] == 120
-    assert s["log"]["settle_time"] < 0.8
+    assert cfg.min_settle <= s["log"]["settle_time"] < 0.8
     assert rest_speed(s, 100) < 1e-4
     monkeypatch.setattr(prep_module, "SETTLE_SWEEPS_PER_ROW", 0)    # PREP_SOLVER's 50 sweeps
     with pytest.raises(PrepError, match="did not come to rest within 1 s"):

@@ -158,6 +158,24 @@ def _use_solver(sim: Simulation, dt: float, min_iter: int, max_iter: int):
     sim.par[P_MAXIT] = max_iter
 
 
+def _settle(sim: Simulation, cfg: PrepConfig, t0: float, report):
+    """Step until every grain has been slower than cfg.rest_speed for cfg.rest_time, and at least
+    cfg.min_settle after t0 (PrepError after cfg.max_settle)."""
+    rest = 0.0
+    while True:
+        sim.step()
+        rest = rest + sim.dt if sim.grain_speed().max() < cfg.rest_speed else 0.0
+        if sim.steps % 200 == 0:
+            report("settle", sim.t - t0, {"max_speed": float(sim.grain_speed().max()),
+                                          "contacts": sim.nc, "sweeps": sim.stats[ST_ITER]})
+        if sim.t - t0 >= cfg.min_settle and rest >= cfg.rest_time:
+            return
+        if sim.t - t0 > cfg.max_settle:
+            raise PrepError(f"the packing did not come to rest within {cfg.max_settle:g} s of "
+                            f"settling (fastest grain {sim.grain_speed().max():.3g} m/s, rest "
+                            f"below {cfg.rest_speed:g} m/s)")
+
+
 def square_network(cfg: PrepConfig, seed: int) -> tuple[list[Grain], np.ndarray, float]:
     """Grains of the paper's mix on a square network (random order, random orientation, one per
     site, sites filled row by row from the floor with the leftover sites of the top row picked at
@@ -242,19 +260,7 @@ def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams 
     _use_solver(sim, solver.dt, res.get("settle_min_iter", solver.min_iter),
                 res.get("settle_max_iter", solver.max_iter))
     t0 = sim.t
-    rest = 0.0
-    while True:
-        sim.step()
-        rest = rest + sim.dt if sim.grain_speed().max() < cfg.rest_speed else 0.0
-        if sim.steps % 200 == 0:
-            report("settle", sim.t - t0, {"max_speed": float(sim.grain_speed().max()),
-                                          "contacts": sim.nc, "sweeps": sim.stats[ST_ITER]})
-        if sim.t - t0 >= cfg.min_settle and rest >= cfg.rest_time:
-            break
-        if sim.t - t0 > cfg.max_settle:
-            raise PrepError(f"the packing did not come to rest within {cfg.max_settle:g} s of "
-                            f"settling (fastest grain {sim.grain_speed().max():.3g} m/s, rest "
-                            f"below {cfg.rest_speed:g} m/s)")
+    _settle(sim, cfg, t0, report)
     log["settle_time"] = sim.t - t0
     # 4. the lid exactly lid_gap above the highest grain
     top = highest_point(sim)
