@@ -9,7 +9,6 @@ import json
 import math
 import os
 import sys
-import time
 from pathlib import Path
 
 try:
@@ -26,6 +25,7 @@ from incore.experiment.rundir import (RunDirError, check_out, check_parent, exec
 
 from .bench import add_bench_options
 from .running import samples
+from .running.progress import prep_reporter
 from .views.snapshots import OutputError, SnapshotError
 
 VIEW_ERRORS = (SnapshotError, OutputError)   # bad run dir or output: one line, exit 2
@@ -300,30 +300,7 @@ def resolve_run(args) -> RunParams:
 
 def prepared_sample(seed: int, cfg: PrepConfig = PrepConfig(), quiet=False) -> dict:
     """The packing of this seed, prepared once and kept in the cache folder."""
-    return samples.prepared_sample(seed, cfg, progress=None if quiet else _prep_progress())
-
-
-PREP_LOG_EVERY = 30.0    # s of wall time between two progress lines of a preparation in a log
-
-
-def _prep_progress():
-    """A preparation's progress (its phase, time and state; it has no known end): a status line
-    on a terminal, a line every PREP_LOG_EVERY s of wall time in a log."""
-    from tqdm import tqdm
-    tty = sys.stderr.isatty()
-    bar = tqdm(total=None, desc="prepare", delay=2.0, file=sys.stderr,
-               bar_format="{desc}: {postfix} [{elapsed}]", disable=not tty)
-    t0 = time.perf_counter()
-    last = [t0]
-
-    def report(phase, t, info):
-        text = f"{phase} t={t:.2f} s " + " ".join(f"{k}={v:.3g}" for k, v in info.items())
-        if tty:
-            bar.set_postfix_str(text)
-        elif time.perf_counter() - last[0] >= PREP_LOG_EVERY:
-            last[0] = time.perf_counter()
-            print(f"prepare [{last[0] - t0:.0f} s]: {text}", file=sys.stderr, flush=True)
-    return report
+    return samples.prepared_sample(seed, cfg, progress=None if quiet else prep_reporter())
 
 
 def cmd_prepare(args):
@@ -340,7 +317,7 @@ def cmd_prepare(args):
     try:
         cfg = PrepConfig(n_grains=args.n_grains, width=width,
                          max_compress_time=args.max_compress_time, max_settle=args.max_settle)
-        sample = prepare(args.seed, cfg, progress=_prep_progress())
+        sample = prepare(args.seed, cfg, progress=prep_reporter())
     except (ValueError, PrepError) as e:
         raise UsageError(str(e)) from None
     out.mkdir(parents=True, exist_ok=True)

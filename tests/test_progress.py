@@ -224,10 +224,10 @@ def test_bar_starts_from_resumed_work_and_the_eta_counts_only_new_work(capsys, m
 
 
 def test_preparation_in_a_log_prints_its_phases(tmp_path, capsys, monkeypatch):
-    """`vibro prepare` off a terminal: a line of phase, time and state every PREP_LOG_EVERY s
+    """`vibro prepare` off a terminal: a line of phase, time and state every LINE_EVERY s
     (here every report), through the compression and the settle; then the one result line."""
     from studies import cli
-    monkeypatch.setattr(cli, "PREP_LOG_EVERY", 0.0)
+    monkeypatch.setattr(prog, "LINE_EVERY", 0.0)
     assert cli.main(["prepare", "--n-grains", "12", "--width", "0.2", "--out",
                      str(tmp_path / "p")]) == 0
     captured = capsys.readouterr()

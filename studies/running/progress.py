@@ -5,6 +5,7 @@
     poll(watch, bar), watching(watch, bar)  read the run folders of the tasks in flight (their
                                         progress.json, incore.experiment.rundir) into the bar
     run_bar(n_steps, quiet)             `vibro run`'s bar: (callback, close)
+    prep_reporter()                     `vibro prepare`'s progress callback (no known end)
 
 A study's bar moves while its runs go: every POLL_EVERY wall seconds the runner reads each
 unfinished run's progress.json and counts fraction × the run's weight; a finished (or failed)
@@ -157,3 +158,25 @@ def run_bar(n_steps: int, quiet: bool, desc: str = "run"):
             print(f"{desc}: {100 * done / total:.0f}% ({done}/{total} steps, "
                   f"{now - state['t0']:.0f} s)", file=sys.stderr, flush=True)
     return line, lambda: None
+
+
+def prep_reporter():
+    """A preparation's progress callback(phase, t, info) (it has no known end): a status line on
+    a terminal, a line of phase, time and state every LINE_EVERY s of wall time in a log."""
+    text = lambda phase, t, info: (f"{phase} t={t:.2f} s "
+                                   + " ".join(f"{k}={v:.3g}" for k, v in info.items()))
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+        bar = tqdm(total=None, desc="prepare", delay=2.0, file=sys.stderr,
+                   bar_format="{desc}: {postfix} [{elapsed}]")
+        return lambda phase, t, info: bar.set_postfix_str(text(phase, t, info))
+    t0 = _clock()
+    last = [t0]
+
+    def line(phase, t, info):
+        now = _clock()
+        if now - last[0] >= LINE_EVERY:
+            last[0] = now
+            print(f"prepare [{now - t0:.0f} s]: {text(phase, t, info)}", file=sys.stderr,
+                  flush=True)
+    return line
