@@ -158,24 +158,6 @@ def _use_solver(sim: Simulation, dt: float, min_iter: int, max_iter: int):
     sim.par[P_MAXIT] = max_iter
 
 
-def _settle(sim: Simulation, cfg: PrepConfig, t0: float, report):
-    """Step until every grain has been slower than cfg.rest_speed for cfg.rest_time, and at least
-    cfg.min_settle after t0 (PrepError after cfg.max_settle)."""
-    rest = 0.0
-    while True:
-        sim.step()
-        rest = rest + sim.dt if sim.grain_speed().max() < cfg.rest_speed else 0.0
-        if sim.steps % 200 == 0:
-            report("settle", sim.t - t0, {"max_speed": float(sim.grain_speed().max()),
-                                          "contacts": sim.nc, "sweeps": sim.stats[ST_ITER]})
-        if sim.t - t0 >= cfg.min_settle and rest >= cfg.rest_time:
-            return
-        if sim.t - t0 > cfg.max_settle:
-            raise PrepError(f"the packing did not come to rest within {cfg.max_settle:g} s of "
-                            f"settling (fastest grain {sim.grain_speed().max():.3g} m/s, rest "
-                            f"below {cfg.rest_speed:g} m/s)")
-
-
 def square_network(cfg: PrepConfig, seed: int) -> tuple[list[Grain], np.ndarray, float]:
     """Grains of the paper's mix on a square network (random order, random orientation, one per
     site, sites filled row by row from the floor with the leftover sites of the top row picked at
@@ -249,18 +231,29 @@ def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams 
     log["compress_time"] = sim.t
     log["lid_y_jammed"] = float(sim.q[lid, 1])
     log["compress_unconverged_steps"] = sim.unconverged_steps
-    if units > 1:   # jammed before the switch: the settle with `solver` all the same
-        _use_solver(sim, solver.dt, solver.min_iter, solver.max_iter)
     # 2. lid stopped, gravity on, lid raised by lid_gap and fixed
     sim.set_wall_control("lid", 1, FIXED)
     sim.q[lid, 1] += cfg.lid_gap
     sim.v[:] = 0.0
     sim.set_gravity((0.0, -cfg.g))
-    # 3. settle to rest, with sweeps that follow the depth (SETTLE_SWEEPS_PER_ROW)
+    # 3. settle to rest at the solver's step (also after a jam within the fast compression),
+    #    with sweeps that follow the depth (SETTLE_SWEEPS_PER_ROW)
     _use_solver(sim, solver.dt, res.get("settle_min_iter", solver.min_iter),
                 res.get("settle_max_iter", solver.max_iter))
     t0 = sim.t
-    _settle(sim, cfg, t0, report)
+    rest = 0.0
+    while True:
+        sim.step()
+        rest = rest + sim.dt if sim.grain_speed().max() < cfg.rest_speed else 0.0
+        if sim.steps % 200 == 0:
+            report("settle", sim.t - t0, {"max_speed": float(sim.grain_speed().max()),
+                                          "contacts": sim.nc, "sweeps": sim.stats[ST_ITER]})
+        if sim.t - t0 >= cfg.min_settle and rest >= cfg.rest_time:
+            break
+        if sim.t - t0 > cfg.max_settle:
+            raise PrepError(f"the packing did not come to rest within {cfg.max_settle:g} s of "
+                            f"settling (fastest grain {sim.grain_speed().max():.3g} m/s, rest "
+                            f"below {cfg.rest_speed:g} m/s)")
     log["settle_time"] = sim.t - t0
     # 4. the lid exactly lid_gap above the highest grain
     top = highest_point(sim)
