@@ -87,10 +87,10 @@ def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float
         from incore.mechanics.coloured import nlgs_coloured
         nthreads, strips = numba.get_num_threads(), sim.params.nlgs_strips
         sweep = lambda v: nlgs_coloured(v, sim.invm, sim.kind, qm, cint, cflt, nc, 1e-300, sweeps,
-                                        sweeps, 0.0, 1.0, strips, nthreads, stats)
+                                        sweeps, 0.0, 0.0, 1.0, strips, nthreads, stats)
     else:
         sweep = lambda v: solve.nlgs(v, sim.invm, cint, cflt, nc, 1e-300, sweeps, sweeps, 0.0,
-                                     1.0, stats)
+                                     0.0, 1.0, stats)
     times = []
     for _ in range(repeats + 1):          # the first call may compile
         v = v0.copy()

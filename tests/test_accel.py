@@ -52,7 +52,7 @@ def solve_copy(problem, fn, *args):
 def test_kernel_is_its_numpy_reference(jammed_problem, sweeps):
     """The same iterates (extrapolations, restarts) from the kernel on body velocities and from
     the reference on the assembled W, to round-off."""
-    args = (1e-300, sweeps, sweeps, 0.0, 1.0, 4)
+    args = (1e-300, sweeps, sweeps, 0.0, 0.0, 1.0, 4)
     _, cf1, v1, st1, _ = solve_copy(jammed_problem, accel.anderson_nlgs, *args)
     _, cf2, v2, st2, _ = solve_copy(jammed_problem, reference_accel.anderson_nlgs, *args)
     r1, r2 = cf1[:, [L.RN, L.RT]], cf2[:, [L.RN, L.RT]]
@@ -66,14 +66,14 @@ def test_kernel_is_its_numpy_reference(jammed_problem, sweeps):
 def test_reaches_the_requested_error_in_fewer_sweeps_inside_the_cones(jammed_problem, depth):
     etol = 1e-6
     _, cf, v, st, conv = solve_copy(jammed_problem, accel.anderson_nlgs, 1.666e-4, 1, 2000,
-                                    etol, 1.0, depth)
+                                    etol, 0.0, 1.0, depth)
     invm, cint, _, _, nc = jammed_problem
     err = solve.natural_map_error(v, cint, cf, nc)
     assert conv and err <= etol
     rn, rt, mu = cf[:, L.RN], cf[:, L.RT], cf[:, L.MU]
     assert (rn >= 0).all() and (np.abs(rt) <= mu * rn * (1 + 1e-12)).all()
     # v carries the impulses: v − M⁻¹Hᵀ r is the same free velocity for both solvers
-    _, cf0, v0, st0, conv0 = solve_copy(jammed_problem, solve.nlgs, 1.666e-4, 1, 5000, etol, 1.0)
+    _, cf0, v0, st0, conv0 = solve_copy(jammed_problem, solve.nlgs, 1.666e-4, 1, 5000, etol, 0.0, 1.0)
     assert conv0 and solve.natural_map_error(v0, cint, cf0, nc) <= etol
     assert st[L.ST_ITER] * 2 <= st0[L.ST_ITER]       # measured: 4–6× fewer
     # both answers solve the same problem: the same wall forces to the error's precision
@@ -88,7 +88,7 @@ def test_reference_backend_stops_on_the_error(jammed_problem):
     """The reference on W reaches the requested error by its own measure, and the kernel's
     error of that answer agrees."""
     _, cf, v, st, conv = solve_copy(jammed_problem, reference_accel.anderson_nlgs, 1.666e-4, 1,
-                                    500, 1e-5, 1.0, 5)
+                                    500, 1e-5, 0.0, 1.0, 5)
     invm, cint, _, _, nc = jammed_problem
     assert conv and st[L.ST_ITER] % L.ERROR_EVERY == 0
     assert solve.natural_map_error(v, cint, cf, nc) <= 1e-5

@@ -72,7 +72,7 @@ def test_backends_agree_on_a_packing_mid_solve():
     reference.free_local_velocity(v, ci, fr, n, p.dt, p.theta, p.beta, p.slop)
     np.testing.assert_allclose(fr[:n, [SHIFT, QN, QT]], cf[:n, [SHIFT, QN, QT]], rtol=1e-12, atol=1e-15)
     stats = np.zeros(sim.stats.shape)
-    solve.nlgs(v, sim.invm, ci, cf, n, p.tol, 7, 7, 0.0, 1.0, stats)
+    solve.nlgs(v, sim.invm, ci, cf, n, p.tol, 7, 7, 0.0, 0.0, 1.0, stats)
     ek = solve.natural_map_error(v, ci, cf, n)
     er = reference.natural_map_error(v, ci, cf, n)
     assert ek > 1e-8                                  # not converged after 7 sweeps: a real test

@@ -179,7 +179,8 @@ def test_local_problem_and_nlgs_agree_on_the_same_contact_list():
         mod.free_velocity(v, sim.invm, sim.fext, p.dt, -1, 0.0)
         mod.free_local_velocity(v, ci, cf, n, p.dt, p.theta, p.beta, p.slop)
         mod.warm_start(v, sim.invm, ci, cf, n, sim.wkeys, sim.wr, 0)
-        mod.nlgs(v, sim.invm, ci, cf, n, p.tol, p.min_iter, p.max_iter, p.error_tol, p.relax, stats)
+        mod.nlgs(v, sim.invm, ci, cf, n, p.tol, p.min_iter, p.max_iter, p.error_tol,
+                 p.res_tol * 9.81 * p.dt, p.relax, stats)
         out[name] = ci, cf, v, stats
     (ck, fk, vk, sk), (cr, fr, vr, sr) = out["numba"], out["reference"]
     scale = np.abs(fk[:, [WNN, WNT, WTT]]).max()

@@ -16,7 +16,8 @@ DRIVE_SCALINGS = ("force", "stress")
 # Fields added after runs were made whose default changes nothing (output only): a params.json
 # without them means the default, and a run key leaves them out at their default, so the keys
 # and folders of earlier runs stay what they were.
-LATER_FIELDS = {"fclib_every": 0.0, "nlgs_order": "sequential", "nlgs_strips": 2, "anderson": 0}
+LATER_FIELDS = {"fclib_every": 0.0, "nlgs_order": "sequential", "nlgs_strips": 2, "anderson": 0,
+                "res_tol": 0.0}
 
 
 def with_later_defaults(params: dict) -> dict:
@@ -48,6 +49,7 @@ class RunParams:
     max_iter: int = 2000
     min_iter: int = 200          # NLGS sweeps before the first convergence check
     error_tol: float = 1.0e-4    # NLGS also needs the natural-map error ≤ this; 0: Quad alone
+    res_tol: float = 0.0         # and the accuracy measure (e_rms / (9.81 m/s² · dt)) ≤ this; 0: none
     relax: float = 1.0           # NLGS over-relaxation ω in (0, 2)
     anderson: int = 0            # depth of Anderson acceleration of NLGS (0: plain NLGS)
     margin: float = 1.0e-3       # m
@@ -71,7 +73,7 @@ class RunParams:
         for name in ("nu", "duration", "wall_mass", "dt", "tol", "margin"):
             pos(name)
         for name in ("fmax", "fmin", "g", "mu_gg", "mu_hwall", "mu_vwall", "snapshot_every",
-                     "beta", "slop", "error_tol", "fclib_every"):
+                     "beta", "slop", "error_tol", "res_tol", "fclib_every"):
             val = getattr(self, name)
             if not (isinstance(val, (int, float)) and math.isfinite(val) and val >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {val!r}")
@@ -112,6 +114,7 @@ class RunParams:
     def solver(self) -> SolverParams:
         return SolverParams(dt=self.dt, theta=self.theta, tol=self.tol, max_iter=self.max_iter,
                             min_iter=self.min_iter, error_tol=self.error_tol,
+                            res_tol=self.res_tol,
                             relax=self.relax, nlgs_order=self.nlgs_order,
                             nlgs_strips=self.nlgs_strips, anderson=self.anderson,
                             margin=self.margin, beta=self.beta, slop=self.slop)

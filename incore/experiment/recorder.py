@@ -5,13 +5,14 @@ import numpy as np
 
 from ..mechanics.geometry import polygon_area_centroid
 from ..mechanics.layout import (A, B, NX, NY, PX, PY, RN, RT, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT,
-                                ST_ERROR, ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR)
+                                ST_ERROR, ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR, ST_RES, ST_RES_MAX)
 from ..mechanics.system import Drive, Simulation
 from .box import cv_at, cv_fraction
 from .params import RunParams
 
 COLUMNS = ["t", "x", "v", "f", "f_g", "phi", "phi_box", "p", "n_contacts", "n_active",
-           "iterations", "residual", "error", "converged", "max_overlap", "f_floor", "f_lid"]
+           "iterations", "residual", "error", "converged", "max_overlap", "f_floor", "f_lid",
+           "res", "res_max"]
 COLUMN_DOC = {
     "t": "s, time since the drive started",
     "x": "m, displacement of wall D's inner face since t = 0, positive outward (extension)",
@@ -28,6 +29,10 @@ COLUMN_DOC = {
              "Siconos's fc2d error: ||r - proj_K(r - (w_n + mu|w_t|, w_t))|| / (||q|| + 1), "
              "w = W r + q, r in N s and w in m/s (rho = 1); independent of the stopping rule",
     "max_overlap": "m, largest overlap at the step's predicted configuration",
+    "res": "the step's accuracy measure: RMS over the closed contacts (r_n > 0) of each contact's "
+           "natural-map residual in velocity units (rho = 1/W_nn), over 9.81 m/s^2 * dt; the same "
+           "for a packing and copies of it side by side, blind to open contacts",
+    "res_max": "m/s, the largest natural-map residual velocity of any contact at the step's answer",
     "f_floor": "N, vertical force of the grains on the floor", "f_lid": "N, upward force on the lid",
 }
 
@@ -76,7 +81,7 @@ class Recorder:
                 int(st[ST_NACT]), int(st[ST_ITER]),
                 float(max(st[ST_QDV], st[ST_QDVR], st[ST_MDVOR])), float(st[ST_ERROR]),
                 int(st[ST_CONV]), float(st[ST_OVERLAP]), float(-sim.wall_force("floor")[1]),
-                float(sim.wall_force("lid")[1])]
+                float(sim.wall_force("lid")[1]), float(st[ST_RES]), float(st[ST_RES_MAX])]
 
     def snapshot(self) -> dict:
         sim = self.sim

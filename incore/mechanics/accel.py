@@ -39,7 +39,7 @@ from numba import njit
 
 from .layout import (ERROR_EVERY, MU, RN, RT, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV, ST_QDVR,
                      UN, UT)
-from .solve import apply_impulse, local_velocity, natural_map_error, sweep
+from .solve import accurate, apply_impulse, local_velocity, sweep
 
 REG = 1.0e-10        # Tikhonov term of the normal equations, relative to their mean diagonal
 
@@ -84,7 +84,7 @@ def _least_squares(gram, rhs, k, gamma):
 
 
 @njit(cache=True)
-def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax, depth,
+def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, relax, depth,
                   stats):
     """NLGS sweeps with Anderson extrapolation of depth ≥ 1 between them (module docstring);
     arguments, convergence test, stats and return value as solve.nlgs."""
@@ -128,9 +128,9 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
             qdv = math.sqrt(s_dvdv / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
             qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
             mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
-            if error_tol > 0.0:           # the error alone decides (module docstring)
+            if error_tol > 0.0 or res_tol > 0.0:   # the error alone decides (module docstring)
                 converged = (it >= min_iter and it % ERROR_EVERY == 0
-                             and natural_map_error(v, cint, cflt, nc) <= error_tol)
+                             and accurate(v, cint, cflt, nc, error_tol, res_tol))
             else:
                 converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
         if converged or it >= max_iter:

@@ -38,7 +38,7 @@ from numba import njit, prange
 
 from .layout import (A, B, ERROR_EVERY, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
                      ST_QDVR, ST_THREADED, UN, UT)
-from .solve import local_velocity, natural_map_error, sweep_range
+from .solve import accurate, local_velocity, sweep_range
 
 PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread: at ~20 ns a contact,
                           # 1,500 take 30 µs, against a 2-thread tbb region's 2–15 µs on a quiet
@@ -134,7 +134,7 @@ def _phase(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, threads):
 
 
 @njit(cache=True)
-def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax,
+def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, relax,
                   nstrip, nthreads, stats):
     """solve.nlgs with the sweep in the coloured order (module docstring), K = nstrip strips;
     nthreads = numba.get_num_threads() of the caller (it is no numba-cacheable call inside)."""
@@ -190,9 +190,8 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
         qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
         mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
         converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
-        if converged and error_tol > 0.0:
-            converged = (it % ERROR_EVERY == 0
-                         and natural_map_error(v, cint, cflt, nc) <= error_tol)
+        if converged and (error_tol > 0.0 or res_tol > 0.0):
+            converged = it % ERROR_EVERY == 0 and accurate(v, cint, cflt, nc, error_tol, res_tol)
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0
     stats[ST_QDV] = qdv

@@ -14,7 +14,7 @@ The step (θ-method, Jean 1999; as in LMGC90):
     q = Hᵀ v_free + (s(g)/(θh), 0)                 free_local_velocity
     v = v_free + M⁻¹ H r_prev (matched ids)        warm_start
     nonlinear Gauss–Seidel on (W, q, μ)            nlgs (nlgs_coloured, anderson_nlgs: SolverParams)
-    natural-map residual of (W, q, μ; r)           natural_map_error
+    natural-map residual of (W, q, μ; r)           natural_map_error, velocity_residual
     q⁺ = q_m + θ h v⁺                               update_positions
     keep (pair, feature) → r for the next step     store_impulses
 
@@ -47,6 +47,7 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
 from numba import njit
 from numba.core.registry import CPUDispatcher as Dispatcher
 
@@ -56,9 +57,10 @@ from .coloured import nlgs_coloured
 from .detect import detect_contacts, detect_contacts_threaded, transform_vertices
 from .layout import (GAP, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX,
                      P_SLOP, P_T, P_THETA, P_TOL, ST_ERROR, ST_NC, ST_OVERLAP, ORDER_COLOURED,
-                     P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON, ST_THREADED)
+                     P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON, ST_THREADED, P_RTOL, G0, ST_RES,
+                     ST_RES_MAX, ST_COULOMB)
 from .solve import (build_local_problem, contact_reactions, free_local_velocity,
-                    natural_map_error, nlgs, store_impulses, warm_start)
+                    natural_map_error, nlgs, store_impulses, velocity_residual, warm_start)
 
 
 # ----------------------------------------------------------------------------- kinematics
@@ -110,21 +112,32 @@ def _local_problem(q, v, invm, fext, par, qm, cint, cflt, nc, wkeys, wr, wcount,
 
 
 @njit(cache=True)
+def res_tol_velocity(par):
+    """The bound P_RTOL on the accuracy measure as a residual velocity [m/s]: × G0 h."""
+    return par[P_RTOL] * G0 * par[P_H]
+
+
+@njit(cache=True)
 def _sequential_nlgs(v, invm, cint, cflt, nc, par, stats):
     """NLGS in the detection order: plain (solve.nlgs) or Anderson-accelerated (accel.py) when
     par[P_ANDERSON] > 0."""
     if par[P_ANDERSON] > 0.0:
         anderson_nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
-                      par[P_ETOL], par[P_RELAX], int(par[P_ANDERSON]), stats)
+                      par[P_ETOL], res_tol_velocity(par), par[P_RELAX], int(par[P_ANDERSON]),
+                      stats)
     else:
         nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
-             par[P_ETOL], par[P_RELAX], stats)
+             par[P_ETOL], res_tol_velocity(par), par[P_RELAX], stats)
 
 
 @njit(cache=True)
 def _finish(q, v, par, qm, cint, cflt, nc, wkeys, wr, wcount, react, stats):
     """After NLGS: the error, q⁺, the impulse memory, the reactions and the step's statistics."""
     stats[ST_ERROR] = natural_map_error(v, cint, cflt, nc)
+    s2, emax, nclosed, cex = velocity_residual(v, cint, cflt, nc, np.empty(0))
+    stats[ST_RES] = math.sqrt(s2 / nclosed) / (G0 * par[P_H]) if nclosed > 0 else 0.0
+    stats[ST_RES_MAX] = emax
+    stats[ST_COULOMB] = cex
     update_positions(qm, v, par[P_H], par[P_THETA], q)
     wcount[0] = store_impulses(cint, cflt, nc, q.shape[0], wkeys, wr)
     contact_reactions(cint, cflt, nc, react)
@@ -171,7 +184,8 @@ def step_threaded(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab
     _local_problem(q, v, invm, fext, par, qm, cint, cflt, nc, wkeys, wr, wcount, kind)
     if int(par[P_ORDER]) == ORDER_COLOURED:
         nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]),
-                      int(par[P_MAXIT]), par[P_ETOL], par[P_RELAX], int(par[P_STRIPS]),
+                      int(par[P_MAXIT]), par[P_ETOL], res_tol_velocity(par), par[P_RELAX],
+                      int(par[P_STRIPS]),
                       nthreads, stats)
     else:
         _sequential_nlgs(v, invm, cint, cflt, nc, par, stats)

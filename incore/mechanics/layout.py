@@ -48,14 +48,20 @@ FID_BASE = 128           # every feature id is < FID_BASE
 
 # step statistics returned by the step kernel, one float array; ST_ERROR is the natural-map
 # residual of the step's local problem (solve.natural_map_error), independent of the stopping rule;
-# ST_THREADED: phases of the coloured order's sweeps that ran on threads (0 in the sequential one)
-ST_NC, ST_NACT, ST_ITER, ST_CONV, ST_QDV, ST_QDVR, ST_MDVOR, ST_OVERLAP, ST_ERROR, ST_THREADED = range(10)
-NSTAT = 10
+# ST_THREADED: phases of the coloured order's sweeps that ran on threads (0 in the sequential one);
+# ST_RES: the size-free accuracy measure, e_rms / (G0 h) (solve.velocity_residual: the RMS over
+# the closed contacts of the natural-map residual in velocity units, over the velocity standard
+# gravity gives in one step); ST_RES_MAX: the largest residual velocity of any contact [m/s];
+# ST_COULOMB: the largest Coulomb excess (|r_t| − μ r_n)/r_n of a closed contact
+(ST_NC, ST_NACT, ST_ITER, ST_CONV, ST_QDV, ST_QDVR, ST_MDVOR, ST_OVERLAP, ST_ERROR, ST_THREADED,
+ ST_RES, ST_RES_MAX, ST_COULOMB) = range(13)
+NSTAT = 13
 
 # Parameter vector of a step (floats), filled by the Python wrapper (system.Simulation).
 (P_H, P_THETA, P_TOL, P_MAXIT, P_MARGIN, P_T, P_FMEAN, P_FAMP, P_OMEGA, P_DRIVEN, P_BETA, P_SLOP,
- P_MINIT, P_ETOL, P_RELAX, P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON) = range(19)
-NPAR = 19                # P_ANDERSON: depth of accel.anderson_nlgs, 0 = plain solve.nlgs
+ P_MINIT, P_ETOL, P_RELAX, P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON, P_RTOL) = range(20)
+NPAR = 20                # P_ANDERSON: depth of accel.anderson_nlgs, 0 = plain solve.nlgs
+# P_RTOL: bound on the accuracy measure ST_RES (dimensionless; 0: no bound)
 # P_THREADS: numba's thread count, set by the wrapper before each step (a runtime setting that
 # changes no bits: it only lets the coloured order use threads, see coloured.py)
 
@@ -69,6 +75,7 @@ FLIP_TOL = 1.0e-6    # m: prefer polygon A as reference unless B separates by mo
 SLIDE_TOL = 1.0e-12  # round-off allowance of the slide test, relative to the terms of u_t
 MAX_VERTICES = 8     # feature ids (ref edge · 8 + incident edge) need at most 8 vertices
 ERROR_EVERY = 5      # NLGS checks its error tolerance at every ERROR_EVERY-th sweep
+G0 = 9.81            # m/s², the unit of the accuracy measure is G0·h (the paper's gravity)
 
 
 # Warm-start keys: one int64 per (pair, feature). Plain arithmetic, so the same function serves

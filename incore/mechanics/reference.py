@@ -60,7 +60,7 @@ import numpy as np
 
 from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, MU, NX, NY, OPEN, P_BETA, P_DRIVEN,
                      P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX, P_SLOP, P_T,
-                     P_ANDERSON,
+                     P_ANDERSON, P_RTOL, G0, ST_RES, ST_RES_MAX, ST_COULOMB,
                      P_THETA, P_TOL, PX, PY, QN, QT, RN, RT, SHIFT, SLIDE, SLIDE_TOL, STATUS,
                      STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ERROR, ST_ITER, ST_MDVOR, ST_NACT,
                      ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR, ERROR_EVERY, contact_key, split_key)
@@ -246,10 +246,45 @@ def natural_map_error(v, cint, cflt, nc):
     return float(np.linalg.norm(r - proj) / (np.linalg.norm(q) + 1.0))
 
 
-def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax, stats):
+def residual_velocities(r, w, mu, wnn):
+    """e_c of solve.velocity_residual from r (nc, 2) [N·s], w = W r + q (nc, 2) [m/s], μ and
+    W_nn per contact: ‖s − proj_K(s − w̃)‖, s = W_nn r, w̃ = (w_n + μ|w_t|, w_t)."""
+    s = r * wnn[:, None]
+    x = s - np.column_stack([w[:, 0] + mu * np.abs(w[:, 1]), w[:, 1]])
+    inside = np.abs(x[:, 1]) <= mu * x[:, 0]
+    polar = mu * np.abs(x[:, 1]) <= -x[:, 0]
+    edge_n = (mu * np.abs(x[:, 1]) + x[:, 0]) / (1.0 + mu ** 2)
+    proj = np.column_stack([edge_n, mu * edge_n * np.sign(x[:, 1])])
+    proj[inside] = x[inside]
+    proj[polar & ~inside] = 0.0
+    return np.hypot(*(s - proj).T)
+
+
+def velocity_residual(v, cint, cflt, nc):
+    """(Σ e_c², max e_c, closed contacts, largest Coulomb excess), as solve.velocity_residual."""
+    if nc == 0:
+        return 0.0, 0.0, 0, 0.0
+    r = cflt[:nc, [RN, RT]]
+    mu = cflt[:nc, MU]
+    w = local_velocities(v, cint, cflt, nc)
+    w[:, 0] += cflt[:nc, SHIFT]
+    e = residual_velocities(r, w, mu, cflt[:nc, WNN])
+    closed = r[:, 0] > 0.0
+    cex = float(((np.abs(r[closed, 1]) - mu[closed] * r[closed, 0]) / r[closed, 0]).max(initial=0.0))
+    return float((e * e).sum()), float(e.max()), int(closed.sum()), max(cex, 0.0)
+
+
+def residual_rms(v, cint, cflt, nc):
+    """e_rms [m/s] of velocity_residual (0 with no contact closed)."""
+    s2, _, nclosed, _ = velocity_residual(v, cint, cflt, nc)
+    return math.sqrt(s2 / nclosed) if nclosed else 0.0
+
+
+def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, relax, stats):
     """Nonlinear Gauss–Seidel over the contacts in their order, at least min_iter and at most
     max_iter sweeps, until 'Quad' convergence (and, when error_tol > 0, natural_map_error ≤
-    error_tol at a sweep that is a multiple of ERROR_EVERY). Over the contacts active in a sweep (r_n > 0, N of them), ΔV the change of
+    error_tol, and residual_rms ≤ res_tol [m/s] when res_tol > 0, at a sweep that is a multiple
+    of ERROR_EVERY). Over the contacts active in a sweep (r_n > 0, N of them), ΔV the change of
     a contact's local velocity over the sweep and WR = W_αα r:
 
         QuadDV = √(Σ|ΔV|²/N) / (√(Σ|WR|²/N) · tol),  QuadDVR = √(Σ|ΔV|²|R|²/N) / (Σ WR·R/N · tol),
@@ -280,11 +315,14 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax, sta
 
     u = [local_velocity(c) for c in range(nc)]
 
-    def _error_now(vel_now, r_now):
+    def _accurate_now(vel_now, r_now):
         cf = cflt.copy()
         cf[:nc, RN] = [x[0] for x in r_now]
         cf[:nc, RT] = [x[1] for x in r_now]
-        return natural_map_error(np.array(vel_now), cint, cf, nc)
+        vn = np.array(vel_now)
+        if error_tol > 0.0 and natural_map_error(vn, cint, cf, nc) > error_tol:
+            return False
+        return not (res_tol > 0.0 and residual_rms(vn, cint, cf, nc) > res_tol)
 
     it, converged = 0, nc == 0
     qdv = qdvr = mdvor = 0.0
@@ -326,8 +364,8 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax, sta
         qdvr = math.sqrt(sum_dv2r2 / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
         mdvor = abs(sum_rdv) / (sum_wrr * tol) if sum_wrr > 0.0 else 0.0
         converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
-        if converged and error_tol > 0.0:
-            converged = it % ERROR_EVERY == 0 and _error_now(vel, r) <= error_tol
+        if converged and (error_tol > 0.0 or res_tol > 0.0):
+            converged = it % ERROR_EVERY == 0 and _accurate_now(vel, r)
 
     v[:] = vel
     if nc:
@@ -381,11 +419,15 @@ def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
     if par[P_ANDERSON] > 0.0:
         from .reference_accel import anderson_nlgs   # it imports this module
         anderson_nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
-                      par[P_ETOL], par[P_RELAX], int(par[P_ANDERSON]), stats)
+                      par[P_ETOL], par[P_RTOL] * G0 * h, par[P_RELAX], int(par[P_ANDERSON]),
+                      stats)
     else:
         nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
-             par[P_ETOL], par[P_RELAX], stats)
+             par[P_ETOL], par[P_RTOL] * G0 * h, par[P_RELAX], stats)
     stats[ST_ERROR] = natural_map_error(v, cint, cflt, nc)
+    s2, emax, nclosed, cex = velocity_residual(v, cint, cflt, nc)
+    stats[ST_RES] = math.sqrt(s2 / nclosed) / (G0 * h) if nclosed else 0.0
+    stats[ST_RES_MAX], stats[ST_COULOMB] = emax, cex
     update_positions(qm, v, h, theta, q)
     wcount[0] = store_impulses(cint, cflt, nc, q.shape[0], wkeys, wr)
     contact_reactions(cint, cflt, nc, react)

@@ -13,7 +13,7 @@ import numpy as np
 
 from .layout import (A, B, ERROR_EVERY, MU, QN, QT, RN, RT, SHIFT, STATUS, ST_CONV, ST_ITER, ST_MDVOR,
                      ST_NACT, ST_QDV, ST_QDVR, UN, UT)
-from .reference import _jacobians, solve_local
+from .reference import _jacobians, residual_velocities, solve_local
 
 REG = 1.0e-10
 
@@ -60,8 +60,17 @@ def _sweep(W, q, mu, r, u_prev, relax):
     return status, u_now, sums, nact
 
 
+def res_of(W, q, mu, r):
+    """e_rms [m/s] of r (as reference.residual_rms, from W r + q and W's diagonal)."""
+    w = (W @ r + q).reshape(-1, 2)
+    rr = r.reshape(-1, 2)
+    e = residual_velocities(rr, w, mu, np.diag(W)[0::2])
+    closed = int((rr[:, 0] > 0.0).sum())
+    return math.sqrt(float((e * e).sum()) / closed) if closed else 0.0
+
+
 def anderson_solve(W, q, mu, r0, depth, tol=1e-300, min_iter=1, max_iter=100, error_tol=0.0,
-                   relax=1.0):
+                   relax=1.0, res_tol=0.0):
     """Sweeps with Anderson extrapolation of the given depth (accel.py); returns (r, u, status,
     sweeps, converged, (QuadDV, QuadDVR, MeanDVoR, active)), u = W r + q of each contact as its
     last local solve left it (as the kernels' UN, UT, plus the gap term)."""
@@ -84,9 +93,10 @@ def anderson_solve(W, q, mu, r0, depth, tol=1e-300, min_iter=1, max_iter=100, er
             quad = (math.sqrt(s[0] / nact) / (qwr * tol) if qwr > 0 else 0.0,
                     math.sqrt(s[2] / nact) / (mwrr * tol) if mwrr > 0 else 0.0,
                     abs(s[4]) / (s[3] * tol) if s[3] > 0 else 0.0, nact)
-            if error_tol > 0.0:
+            if error_tol > 0.0 or res_tol > 0.0:
                 converged = (it >= min_iter and it % ERROR_EVERY == 0
-                             and error_of(W, q, mu, r) <= error_tol)
+                             and (error_tol <= 0.0 or error_of(W, q, mu, r) <= error_tol)
+                             and (res_tol <= 0.0 or res_of(W, q, mu, r) <= res_tol))
             else:
                 converged = max(quad[:3]) < 1.0 and it >= min_iter
         if converged or it >= max_iter:
@@ -129,14 +139,14 @@ def delassus_dense(invm, cint, cflt, nc):
     return H, (H * invm.ravel()) @ H.T
 
 
-def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax, depth,
-                  stats):
+def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, relax,
+                  depth, stats):
     """The reference backend's accelerated NLGS stage (arguments and effects as accel's)."""
     H, W = delassus_dense(invm, cint, cflt, nc)
     q = np.column_stack([cflt[:nc, QN], cflt[:nc, QT]]).ravel()
     r0 = np.column_stack([cflt[:nc, RN], cflt[:nc, RT]]).ravel()
     r, u, status, it, conv, quad = anderson_solve(W, q, cflt[:nc, MU], r0, depth, tol, min_iter,
-                                               max_iter, error_tol, relax)
+                                               max_iter, error_tol, relax, res_tol)
     v += (invm.ravel() * (H.T @ (r - r0))).reshape(v.shape)
     if nc:
         cflt[:nc, RN], cflt[:nc, RT] = r[0::2], r[1::2]

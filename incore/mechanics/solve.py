@@ -7,6 +7,7 @@
     contact_reactions    Σ of the impulses on each body (wall forces)
     store_impulses       (pair, feature) → r, for the next step's warm start
     natural_map_error    the residual of the solution, independent of NLGS's stopping rule
+    velocity_residual    the same residual per contact in velocity units, the size-free measure
 
 Body velocities carry Σ M⁻¹ Hᵀ r, so a contact's u is read from them in O(1) (local_velocity)
 and each impulse change is pushed back (apply_impulse).
@@ -228,12 +229,21 @@ def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax):
 
 
 @njit(cache=True)
-def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax, stats):
+def accurate(v, cint, cflt, nc, error_tol, res_tol):
+    """The accuracy part of every NLGS stopping rule: natural_map_error ≤ error_tol and
+    residual_rms ≤ res_tol [m/s], each only when its tolerance is positive."""
+    if error_tol > 0.0 and natural_map_error(v, cint, cflt, nc) > error_tol:
+        return False
+    return not (res_tol > 0.0 and residual_rms(v, cint, cflt, nc) > res_tol)
+
+
+@njit(cache=True)
+def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, relax, stats):
     """Nonlinear Gauss–Seidel over the contacts until converged or max_iter sweeps.
 
-    Converged: at least min_iter sweeps, 'Quad' below tol, and, when error_tol > 0, the
-    natural-map error (natural_map_error) at most error_tol, checked at every ERROR_EVERY-th
-    sweep once the rest holds (a check costs about half a sweep).
+    Converged: at least min_iter sweeps, 'Quad' below tol, and the accuracy check of `accurate`
+    (error_tol on natural_map_error, res_tol [m/s] on residual_rms; 0 switches either off), made
+    at every ERROR_EVERY-th sweep once the rest holds (a check costs about half a sweep).
 
     Body velocities carry Σ M⁻¹ H r, so each local solve reads its u from them (O(1) per
     contact) and pushes its impulse change back; the gap term SHIFT comes from
@@ -262,9 +272,8 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax, sta
         qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
         mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
         converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
-        if converged and error_tol > 0.0:
-            converged = (it % ERROR_EVERY == 0
-                         and natural_map_error(v, cint, cflt, nc) <= error_tol)
+        if converged and (error_tol > 0.0 or res_tol > 0.0):
+            converged = it % ERROR_EVERY == 0 and accurate(v, cint, cflt, nc, error_tol, res_tol)
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0
     stats[ST_QDV] = qdv
@@ -340,3 +349,65 @@ def natural_map_error(v, cint, cflt, nc):
         err2 += dn * dn + dt * dt
         q2 += cflt[c, QN] * cflt[c, QN] + cflt[c, QT] * cflt[c, QT]
     return math.sqrt(err2) / (math.sqrt(q2) + 1.0)
+
+
+@njit(cache=True)
+def velocity_residual(v, cint, cflt, nc, e):
+    """Per contact, the natural-map residual of Signorini–Coulomb in velocity units,
+
+        e_c = ‖s_c − proj_K(s_c − w̃_c)‖ [m/s],   s_c = W_nn r_c,   w̃ = (w_n + μ|w_t|, w_t),
+
+    i.e. Siconos's fc2d residual with the contact's own ρ_c = 1/W_nn, divided by ρ_c (proj_K is
+    positively homogeneous): zero exactly when the contact satisfies its law, about |w| for a
+    closed sticking contact, about r_n W_nn for one that carries force while it opens. Writes
+    e[c] when e has room; returns (Σ e_c², max e_c, closed contacts (r_n > 0), the largest
+    Coulomb excess (|r_t| − μ r_n)/r_n over them).
+
+    The step's measure is e_rms = √(Σ e_c² / closed): an open contact that is open adds nothing
+    and is not counted, and copies of a packing side by side have the measure of one (unlike
+    natural_map_error, whose ‖q‖ + 1 grows with the box and with every open contact's gap term)."""
+    s2 = 0.0
+    emax = 0.0
+    nclosed = 0
+    cex = 0.0
+    store = e.shape[0] >= nc
+    for c in range(nc):
+        mu = cflt[c, MU]
+        wnn = cflt[c, WNN]
+        rn = cflt[c, RN]
+        rt = cflt[c, RT]
+        sn = wnn * rn
+        st = wnn * rt
+        un, ut = local_velocity(v, cint, cflt, c)
+        wn = un + cflt[c, SHIFT]
+        xn = sn - (wn + mu * abs(ut))
+        xt = st - ut
+        at = abs(xt)
+        if mu * at <= -xn:
+            pn = 0.0
+            pt = 0.0
+        elif at > mu * xn:
+            pn = (mu * at + xn) / (mu * mu + 1.0)
+            pt = mu * pn * (1.0 if xt > 0.0 else (-1.0 if xt < 0.0 else 0.0))
+        else:
+            pn = xn
+            pt = xt
+        dn = sn - pn
+        dt = st - pt
+        ec = math.sqrt(dn * dn + dt * dt)
+        if store:
+            e[c] = ec
+        s2 += ec * ec
+        if ec > emax:
+            emax = ec
+        if rn > 0.0:
+            nclosed += 1
+            cex = max(cex, (abs(rt) - mu * rn) / rn)
+    return s2, emax, nclosed, cex
+
+
+@njit(cache=True)
+def residual_rms(v, cint, cflt, nc):
+    """e_rms of velocity_residual [m/s]: √(Σ e_c² / closed contacts), 0 with none closed."""
+    s2, emax, nclosed, cex = velocity_residual(v, cint, cflt, nc, np.empty(0))
+    return math.sqrt(s2 / nclosed) if nclosed > 0 else 0.0

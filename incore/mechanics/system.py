@@ -16,7 +16,7 @@ from . import kernels, reference
 from .detect import DETECT_PAR_MIN
 from .layout import (GRAIN, MAX_VERTICES, NCF, NLGS_ORDERS, NPAR, NSTAT, P_BETA, P_DRIVEN, P_FAMP,
                      P_FMEAN, P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON,
-                     P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX, P_SLOP, P_T, P_THETA, P_TOL,
+                     P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_RTOL, P_OMEGA, P_RELAX, P_SLOP, P_T, P_THETA, P_TOL,
                      ST_CONV, WALL)
 
 # Materials (index into the friction table).
@@ -41,6 +41,8 @@ class SolverParams:
     beta: float = 0.05          # fraction of a predicted overlap removed per step, in [0, θ)
     slop: float = 0.0           # m, overlaps below this get no correction velocity
     error_tol: float = 1.0e-4   # NLGS also needs natural-map error ≤ this (0: Quad alone)
+    res_tol: float = 0.0        # and the accuracy measure e_rms/(G0 h) ≤ this (0: no bound;
+                                # solve.velocity_residual, layout.ST_RES)
     relax: float = 1.0          # NLGS relaxation ω: r ← proj_K(r + ω (r_local − r)), in (0, 2)
     nlgs_order: str = "sequential"   # sweep order: "sequential" (detection order) or "coloured"
                                      # (strips side by side, on numba's threads: coloured.py)
@@ -69,6 +71,8 @@ class SolverParams:
             raise ValueError(f"anderson must lie in [0, {MAX_ANDERSON}], got {self.anderson}")
         if not (np.isfinite(self.error_tol) and self.error_tol >= 0):
             raise ValueError(f"error_tol must be a number >= 0, got {self.error_tol}")
+        if not (np.isfinite(self.res_tol) and self.res_tol >= 0):
+            raise ValueError(f"res_tol must be a number >= 0, got {self.res_tol}")
         if not (np.isfinite(self.margin) and self.margin > 0):
             raise ValueError(f"margin must be positive, got {self.margin}")
         if self.nlgs_order not in NLGS_ORDERS:
@@ -219,6 +223,7 @@ class Simulation:
         self.par[P_MAXIT] = params.max_iter
         self.par[P_MINIT] = params.min_iter
         self.par[P_ETOL] = params.error_tol
+        self.par[P_RTOL] = params.res_tol
         self.par[P_RELAX] = params.relax
         self.par[P_ANDERSON] = params.anderson
         self.par[P_MARGIN] = params.margin
