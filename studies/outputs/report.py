@@ -17,6 +17,7 @@ import numpy as np
 from incore.experiment.rundir import atomic_write, write_json
 
 from . import convergence, crosscheck, figures, longtime, results, size
+from .html import write_report_html
 
 
 def _clean(o):
@@ -275,5 +276,6 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
     write_json(out / "summary.json", _clean(doc))
     text = report_md(study, _clean(summ), res_all, figs, info, params_note(res), res, extra_lines)
     atomic_write(out / "report.md", lambda fh: fh.write(text))
+    write_report_html(out, text)      # report.html: the same text as one page
     return {"summary": summ, "figures": figs, "results": res, "analysis_s": info["analysis_s"],
             "wall_time_s": info.get("wall_time_s")}
