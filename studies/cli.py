@@ -182,8 +182,9 @@ def build_parser() -> Parser:
     ps = sub.add_parser("study", help="a whole study: runs, tables, figures, summary.json, report.md",
                         description="Prepare the packings and run every run of a study (a built-in "
                         "name or a study TOML file), skipping finished runs, then analyse them: "
-                        "OUT/runs/<key>/, OUT/tables/*.csv, OUT/figures/ (PNG and PDF), "
-                        "OUT/summary.json, OUT/report.md. A killed study started again resumes.")
+                        "OUT/runs/<key>/, OUT/tables/ (CSV), OUT/figures/ (PNG and PDF), "
+                        "OUT/summary.json, OUT/report.md and report.html (one page, figures "
+                        "embedded). A killed study started again resumes.")
     ps.add_argument("name", metavar="NAME", help="built-in study (paper: the paper's; crosscheck: incore "
                     "against YADE on the same packings; convergence: incore against its own "
                     "time step, NLGS tolerances and overlap treatment; size: the paper's laws in "
