@@ -200,22 +200,30 @@ def test_a_missing_figure_is_said_not_linked(tmp_path):
 
 
 def test_every_command_and_option_is_in_the_cli_reference(site):
-    from studies.cli import build_parser
+    """Each command has its section in the reference, and each of its options (and positional
+    arguments) its own entry there, not only a mention in the usage line: an option hidden from
+    --help, or a command left out of the page, fails here."""
     import argparse
-    text = (site / "reference" / "cli.html").read_text(encoding="utf-8")
-    text = re.sub(r"<[^>]+>", "", text).replace("&#8211;", "–")
+    from studies.cli import build_parser
+    page = (site / "reference" / "cli.html").read_text(encoding="utf-8")
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     assert sorted(sub.choices) == sorted(["prepare", "run", "study", "bench", "export", "animate",
                                           "show"])
-    missing = []
+    starts = {name: page.find(f'<section id="vibro-{name}">') for name in sub.choices}
+    missing = [name for name, at in starts.items() if at < 0]
+    bounds = sorted(at for at in starts.values() if at >= 0) + [len(page)]
     for name, p in sub.choices.items():
-        if not re.search(rf"\bvibro {name}\b", text):
-            missing.append(name)
+        if starts[name] < 0:
+            continue
+        part = page[starts[name]:bounds[bounds.index(starts[name]) + 1]]
+        entries = {e.strip() for k in re.findall(r"<kbd>(.*?)</kbd>", part)
+                   for e in unescape(k).split(",")}
         for action in p._actions:
-            for opt in action.option_strings:
-                if opt not in text:
-                    missing.append(f"{name} {opt}")
+            if isinstance(action, argparse._HelpAction):
+                continue
+            names = action.option_strings or [action.metavar or action.dest]
+            missing += [f"{name} {n}" for n in names if n not in entries]
     assert missing == []
 
 
