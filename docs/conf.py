@@ -35,6 +35,7 @@ templates_path = []
 html_theme = "furo"
 html_title = "vibro"
 html_static_path = ["_static"]
+html_css_files = ["vibro.css"]
 # MathJax is loaded from its CDN by default; the pages read without it (the formulas stay TeX)
 
 # autodoc: the docstrings of this project are plain text (formulas in Unicode, aligned tables),
@@ -60,7 +61,7 @@ def _docstring_as_written(app, what, name, obj, options, lines):
     text = [ln.rstrip() for ln in lines]
     while text and not text[-1]:
         text.pop()
-    lines[:] = ["::", ""] + ["    " + ln if ln else "" for ln in text] + [""]
+    lines[:] = [".. code-block:: text", ""] + ["    " + ln if ln else "" for ln in text] + [""]
 
 
 def setup(app):
