@@ -25,6 +25,7 @@ extensions = [
     "sphinx.ext.mathjax",
     "sphinxarg.ext",
     "vibro_columns",
+    "sphinx-mathjax-offline",          # MathJax 3 copied into the site: formulas render offline
 ]
 source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
 myst_enable_extensions = ["dollarmath", "amsmath", "deflist", "colon_fence"]
@@ -36,7 +37,6 @@ html_theme = "furo"
 html_title = "vibro"
 html_static_path = ["_static"]
 html_css_files = ["vibro.css"]
-# MathJax is loaded from its CDN by default; the pages read without it (the formulas stay TeX)
 
 # autodoc: the docstrings of this project are plain text (formulas in Unicode, aligned tables),
 # not reStructuredText; each one is shown as it is written, in a literal block, so that no
