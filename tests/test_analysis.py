@@ -177,6 +177,18 @@ def test_power_law_gives_back_exponent_and_interval():
     assert math.isnan(scaling.power_law([1.0], [1.0])["exponent"])
 
 
+def test_power_law_over_barely_different_x_answers_unbounded():
+    """One frequency on three packings: X = (m g/fmax)(g/ν²) differs only by the packings'
+    masses (1e-3 apart), so the free slope is huge and its prefactor past the float range; the
+    fit says so (inf) instead of raising, and the collapse's C stays a plain mean."""
+    X = 9.5e-4 * np.array([1.0, 1.0 + 1e-3, 1.0 + 2e-3])
+    dx = np.array([1.0e-5, 1.3e-5, 0.9e-5])
+    f = scaling.power_law(X, dx)
+    assert abs(f["exponent"]) > 50 and f["prefactor_ci"][1] == math.inf
+    c = scaling.collapse_constant(X, dx)
+    assert c["C"] == pytest.approx(np.exp(np.mean(np.log(dx / X))))
+
+
 def test_collapse_constant():
     rng = np.random.default_rng(2)
     m, g = 177.0, np.array([2.45, 4.9, 9.81, 9.81, 9.81, 9.81])

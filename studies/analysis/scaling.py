@@ -15,6 +15,13 @@ def _t(conf, dof):
     return float(stats.t.ppf(0.5 + conf / 2.0, max(dof, 1)))
 
 
+def _exp(v: float) -> float:
+    """e^v, inf past the float range: the interval of a prefactor fitted over x values that
+    barely differ (one frequency of a study, a spread only from packing masses) is unbounded,
+    which is an answer, not an error."""
+    return math.exp(v) if v < 709.0 else float("inf")
+
+
 def power_law(x, y, conf: float = 0.95) -> dict:
     """y = A x^b by least squares on (ln x, ln y); points with x ≤ 0, y ≤ 0 or NaN are dropped.
 
@@ -32,8 +39,8 @@ def power_law(x, y, conf: float = 0.95) -> dict:
     h = _t(conf, n - 2) * r.stderr if n > 2 else float("nan")
     hi = _t(conf, n - 2) * r.intercept_stderr if n > 2 else float("nan")
     return {"exponent": float(r.slope), "exponent_ci": (r.slope - h, r.slope + h),
-            "prefactor": float(math.exp(r.intercept)),
-            "prefactor_ci": (math.exp(r.intercept - hi), math.exp(r.intercept + hi)) if n > 2 else nan2,
+            "prefactor": _exp(float(r.intercept)),
+            "prefactor_ci": (_exp(r.intercept - hi), _exp(r.intercept + hi)) if n > 2 else nan2,
             "r2": float(r.rvalue ** 2), "n": n}
 
 
