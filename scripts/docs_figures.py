@@ -7,8 +7,8 @@ its summary.json (`paper`, `convergence`, ...; a quick study's name ends in `-qu
 
 - the figures listed for that study below, from STUDY_DIR/figures/NAME.png, to
   docs/_static/figures/NAME.png (the validation pages show them);
-- the "Paper against ours" section of STUDY_DIR/report.md, to
-  docs/validation/generated/STUDY.md (included by the validation pages);
+- for the paper's study, the "Paper against ours" section of STUDY_DIR/report.md, to
+  docs/validation/generated/paper.md (included by docs/validation/paper.md);
 - a record of where each file came from (study, folder, date of its last invocation) in
   docs/_static/figures/SOURCES.json.
 
@@ -70,7 +70,7 @@ def plan(study_dir: Path):
         if not src.is_file():
             fail(f"{study_dir}: figure {fig}.png is missing")
         copies.append((src, FIG_DIR / f"{fig}.png"))
-    table = paper_section((study_dir / "report.md").read_text())
+    table = paper_section((study_dir / "report.md").read_text()) if kind == "paper" else ""
     inv = s.get("invocations") or [{}]
     record = {"study": name, "folder": str(study_dir.resolve()), "date": inv[-1].get("date"),
               "runs": s.get("runs")}
