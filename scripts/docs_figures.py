@@ -72,7 +72,7 @@ def plan(study_dir: Path):
         copies.append((src, FIG_DIR / f"{fig}.png"))
     table = paper_section((study_dir / "report.md").read_text()) if kind == "paper" else ""
     inv = s.get("invocations") or [{}]
-    record = {"study": name, "folder": str(study_dir.resolve()), "date": inv[-1].get("date"),
+    record = {"study": name, "folder": study_dir.resolve().name, "date": inv[-1].get("date"),
               "runs": s.get("runs")}
     return kind, copies, table, record
 
