@@ -30,7 +30,7 @@ FIGURES = {   # study name -> the figures the docs show
     "paper": ["fig02_x_t", "fig05_fg_x_v", "fig07_force_networks", "fig13_drho_t",
               "fig17_nu_scaling", "fig18_fmax_scaling", "fig19_g_scaling", "fig20_collapse",
               "fig21_eta_nu"],
-    "convergence": ["conv_dx_nu", "conv_ratio_nu", "conv_creep", "conv_error_cost"],
+    "convergence": ["conv_dx_nu", "conv_creep"],
     "crosscheck": ["cross_x_t", "cross_phi_t", "cross_dx_nu"],
     "size": ["size_laws", "size_dx_nu", "size_collapse"],
     "longtime": ["lt_phi_n", "lt_eta_nu", "lt_law_params", "lt_history"],
