@@ -26,11 +26,12 @@ from incore.experiment.box import build_run
 from incore.experiment.params import RunParams
 from incore.experiment.sample import validate_sample
 from incore.experiment.tile import tile_sample
-from incore.mechanics.layout import ST_CONV, ST_ERROR, ST_ITER, ST_NC, ST_THREADED
+from incore.mechanics.layout import (ST_CONV, ST_COULOMB, ST_ERROR, ST_ITER, ST_NC, ST_RES,
+                                     ST_RES_MAX, ST_THREADED)
 
 # Solver settings `vibro bench` takes (the flags of `vibro run`)
-SOLVER_FIELDS = ("tol", "min_iter", "max_iter", "error_tol", "relax", "anderson", "nlgs_order",
-                 "nlgs_strips")
+SOLVER_FIELDS = ("tol", "min_iter", "max_iter", "error_tol", "res_tol", "relax", "anderson",
+                 "nlgs_order", "nlgs_strips")
 
 
 def solver_overrides(options: dict) -> dict:
@@ -125,6 +126,7 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
     it = np.zeros(n)
     conv = np.zeros(n)
     err = np.zeros(n)
+    res = np.zeros((n, 3))
     threaded = np.zeros(n)
     cpu0 = time.process_time()
     for k in range(n):
@@ -133,6 +135,7 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         t_ns[k] = time.perf_counter_ns() - t0
         nc[k], it[k], conv[k], err[k] = st[ST_NC], st[ST_ITER], st[ST_CONV], st[ST_ERROR]
         threaded[k] = st[ST_THREADED]
+        res[k] = st[ST_RES], st[ST_RES_MAX], st[ST_COULOMB]
     cpu_s = time.process_time() - cpu0
     updates = nc * it
     nlgs_ns = nlgs_ns_per_contact_sweep(sim)
@@ -164,10 +167,14 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         "cpu_ns_per_contact_sweep": float(cpu_s * 1e9 / max(updates.sum(), 1.0)),
         "error_median": float(np.median(err)),
         "error_max": float(err.max()),
+        "res_median": float(np.median(res[:, 0])),       # the size-free measure (column res)
+        "res_max": float(res[:, 0].max()),
+        "res_velocity_max": float(res[:, 1].max()),      # m/s, the largest residual velocity
+        "coulomb_excess_max": float(res[:, 2].max()),
         "first_step_s": float(first_inner),
         "first_process_s": float(first_total),
         "tol": run.tol, "max_iter": run.max_iter, "min_iter": run.min_iter,
-        "error_tol": run.error_tol, "relax": run.relax, "anderson": run.anderson, "beta": run.beta, "slop": run.slop,
+        "error_tol": run.error_tol, "res_tol": run.res_tol, "relax": run.relax, "anderson": run.anderson, "beta": run.beta, "slop": run.slop,
         "dt": run.dt,
     }
 

@@ -105,6 +105,9 @@ RUN_OPTIONS = [
     ("--min-iter", "min_iter", count, "NLGS sweeps before convergence is checked (200)"),
     ("--error-tol", "error_tol", finite("nonneg"), "NLGS also stops only when the step's "
      "natural-map error (column error) is at most this (0: the Quad rule alone) (1e-4)"),
+    ("--res-tol", "res_tol", finite("nonneg"), "NLGS also stops only when the step's "
+     "size-free accuracy measure (column res: the RMS residual velocity of the closed contacts "
+     "over 9.81 m/s² · dt) is at most this (0: no bound) (0)"),
     ("--relax", "relax", finite("pos"), "NLGS over-relaxation ω in (0, 2) (1)"),
     ("--nlgs-order", "nlgs_order", str, "NLGS sweep order: sequential, or coloured (strips "
      "side by side on NUMBA_NUM_THREADS threads: same bits on any number) (sequential)"),

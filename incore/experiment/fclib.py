@@ -218,7 +218,8 @@ def step_path(folder, step: int) -> Path:
 
 def write_step(folder, sim, run=None, key: str = "") -> Path:
     """RUN_DIR/fclib/step_NNNNNNN.hdf5 of the step `sim` has just made (NNNNNNN = sim.steps)."""
-    from ..mechanics.layout import ST_CONV, ST_ERROR, ST_ITER, ST_MDVOR, ST_QDV, ST_QDVR
+    from ..mechanics.layout import (ST_CONV, ST_ERROR, ST_ITER, ST_MDVOR, ST_QDV, ST_QDVR, ST_RES,
+                                    ST_RES_MAX)
     from ..mechanics.problem import local_problem
     folder = Path(folder)
     folder.mkdir(exist_ok=True)
@@ -226,7 +227,8 @@ def write_step(folder, sim, run=None, key: str = "") -> Path:
     info = {"run": key, "t": sim.t, "t_start": sim.t - sim.dt, "step": sim.steps,
             "n_contacts": sim.nc, "error": float(st[ST_ERROR]), "iterations": int(st[ST_ITER]),
             "converged": int(st[ST_CONV]),
-            "residual": float(max(st[ST_QDV], st[ST_QDVR], st[ST_MDVOR]))}
+            "residual": float(max(st[ST_QDV], st[ST_QDVR], st[ST_MDVOR])),
+            "res": float(st[ST_RES]), "res_max": float(st[ST_RES_MAX])}
     path = step_path(folder, sim.steps)
     write_problem(path, local_problem(sim), info, run, [w.name for w in sim.walls])
     return path
