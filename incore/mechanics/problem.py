@@ -131,3 +131,21 @@ def natural_map_error(W, q, mu, r, norm=None):
     pt = np.where(apex, 0.0, np.where(edge, mu * pn * np.sign(xt), xt))
     err = np.sqrt(((rn - pn) ** 2 + (rt - pt) ** 2).sum())
     return float(err / (np.linalg.norm(q) + 1.0 if norm is None else norm))
+
+
+def residual_velocities(W, q, mu, r) -> np.ndarray:
+    """e_c [m/s] of every contact (solve.velocity_residual) from the assembled problem: the
+    natural-map residual with ρ_c = 1/W_nn of the contact, over ρ_c."""
+    from .reference import residual_velocities as per_contact
+    w = (W @ r + q).reshape(-1, 2)
+    return per_contact(np.asarray(r, float).reshape(-1, 2), w, np.asarray(mu, float),
+                       np.asarray(W.diagonal(), float)[0::2])
+
+
+def res_measure(W, q, mu, r, h) -> float:
+    """The step's accuracy measure (layout.ST_RES) of an answer r: e_rms over the closed
+    contacts / (G0 h)."""
+    from .layout import G0
+    e = residual_velocities(W, q, mu, r)
+    closed = int((np.asarray(r)[0::2] > 0).sum())
+    return float(np.sqrt((e * e).sum() / closed) / (G0 * h)) if closed else 0.0

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from incore.mechanics.problem import res_measure, residual_velocities
+
 INSTALL_HINT = "apt-get install -y python3-siconos"
 MISSING = f"Siconos is not installed for Debian's python3 ({INSTALL_HINT} python3-h5py)"
 SCRIPT = Path(__file__).resolve().parents[2] / "siconos_scripts" / "solve_fclib.py"
@@ -117,6 +119,12 @@ def compare(problem: dict, entry: dict, solver: str = "nsgs") -> dict:
     np.add.at(table, (st_i, st_s), 1)
     err_i = float(problem["info"].get("error", np.nan))
     err_s = inc.get("error_incore_norm")
+    info = problem["info"]
+    h = float(info["t"]) - float(info["t_start"]) if "t_start" in info else np.nan
+    res = {who: res_measure(problem["W"], problem["q"], mu, r, h) for who, r in (("incore", r_i),
+                                                                                 ("solver", r_s))}
+    e_i = residual_velocities(problem["W"], problem["q"], mu, r_i)
+    e_s = residual_velocities(problem["W"], problem["q"], mu, r_s)
     return {
         "t": problem["info"].get("t"), "step": problem["info"].get("step"), "nc": len(mu),
         "n_active": int(active.sum()),
@@ -126,6 +134,9 @@ def compare(problem: dict, entry: dict, solver: str = "nsgs") -> dict:
         "solver": solver, "solver_status": s["status"], "solver_iterations": s["iterations"],
         "solver_time_s": s["time_s"], "solver_error": s.get("error"),
         "solver_error_incore_norm": s.get("error_incore_norm"),
+        # the size-free measure (layout.ST_RES) and the largest residual velocity [m/s] of both
+        "incore_res": res["incore"], "solver_res": res["solver"],
+        "incore_res_max": float(e_i.max(initial=0.0)), "solver_res_max": float(e_s.max(initial=0.0)),
         "max_du_active": float(du[act2].max(initial=0.0)),
         "max_du_all": float(du.max(initial=0.0)),
         "max_du_n_active": float(du[0::2][active].max(initial=0.0)),
@@ -184,7 +195,8 @@ def main(argv=None) -> int:
         c = row["nsgs"]
         print(f"t {c['t']:.4f} s  nc {c['nc']}  incore error {c['incore_error']:.2e} "
               f"(Siconos: {c['siconos_error_of_incore']:.2e})  NSGS {c['solver_iterations']} "
-              f"sweeps {c['solver_error']:.1e}  max|du| active {c['max_du_active']:.2e} m/s  "
+              f"sweeps {c['solver_error']:.1e}  res incore {c['incore_res']:.2e} NSGS "
+              f"{c['solver_res']:.2e}  max|du| active {c['max_du_active']:.2e} m/s  "
               f"statuses agree {100 * c['status_agreement']:.1f} %")
     return 0
 
