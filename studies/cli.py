@@ -9,6 +9,7 @@ import json
 import math
 import os
 import sys
+import warnings
 from pathlib import Path
 
 try:
@@ -19,9 +20,10 @@ except ModuleNotFoundError:  # Python 3.10
 from incore import __version__
 from incore.experiment.params import RunParams
 from incore.experiment.prepare import PrepConfig, PrepError, paper_aspect_width, prepare
-from incore.experiment.sample import SampleError, load_sample
-from incore.experiment.rundir import (RunDirError, check_out, check_parent, execute, params_record,
-                                     write_json)
+from incore.experiment.sample import SampleError, load_sample, validate_sample
+from incore.experiment.params import RunParamsError
+from incore.experiment.rundir import (RunDirError, RunawayError, check_out, check_parent, execute,
+                                     params_record, write_json)
 
 from .bench import add_bench_options
 from .running import samples
@@ -317,7 +319,7 @@ def cmd_prepare(args):
     try:
         cfg = PrepConfig(n_grains=args.n_grains, width=width,
                          max_compress_time=args.max_compress_time, max_settle=args.max_settle)
-        sample = prepare(args.seed, cfg, progress=prep_reporter())
+        sample = validate_sample(prepare(args.seed, cfg, progress=prep_reporter()))   # what run takes
     except (ValueError, PrepError) as e:
         raise UsageError(str(e)) from None
     out.mkdir(parents=True, exist_ok=True)
@@ -374,7 +376,7 @@ def cmd_run(args):
         return
     try:
         info = execute(sample, run, out, sample_path=args.sample, progress=progress)
-    except RunDirError as e:
+    except (RunDirError, RunParamsError) as e:
         raise UsageError(str(e)) from None
     finally:
         close_bar()
@@ -460,6 +462,7 @@ def cmd_show(args):
 
 def main(argv=None) -> int:
     parser = build_parser()
+    warnings.formatwarning = lambda msg, *a, **k: f"vibro: warning: {msg}\n"   # one line each
     try:
         args = parser.parse_args(argv)
         if args.command is None:
@@ -470,6 +473,9 @@ def main(argv=None) -> int:
     except (UsageError, *VIEW_ERRORS) as e:
         print(f"vibro: error: {e}", file=sys.stderr)
         return 2
+    except RunawayError as e:          # the run failed: its folder keeps the last checkpoint
+        print(f"vibro: error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("vibro: interrupted", file=sys.stderr)
         return 130

@@ -19,6 +19,8 @@ from incore.experiment.params import RunParams
 from incore.experiment.sample import load_sample
 from incore.experiment.rundir import execute
 
+from clitools import vibro_main, vibro_process
+
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = Path(incore.__file__).resolve().parent / "data" / "paper_box_seed0.json"
 RUN_FILES = ["params.json", "sample.json", "timeseries.csv", "snapshots.npz", "run.json", "DONE"]
@@ -26,11 +28,9 @@ MIN_COLUMNS = ["t", "x", "v", "f", "f_g", "phi", "p", "n_contacts", "iterations"
                "max_overlap"]
 
 
-def vibro(*args, cache, timeout=120):
-    """Run `python -m studies.cli ARGS` with the cache folder redirected; CompletedProcess."""
-    env = dict(os.environ, VIBRO_CACHE=str(cache))
-    return subprocess.run([sys.executable, "-m", "studies.cli", *map(str, args)], cwd=REPO,
-                          env=env, capture_output=True, text=True, timeout=timeout)
+def vibro(*args, cache):
+    """`vibro ARGS` (in this process: clitools.vibro_main) with the cache folder redirected."""
+    return vibro_main(*args, env={"VIBRO_CACHE": cache})
 
 
 def assert_usage_error(res):
@@ -379,12 +379,12 @@ def test_entry_point_and_version(tmp_path):
     if exe is None:
         pytest.skip("no vibro entry point on this interpreter")
     env = dict(os.environ, VIBRO_CACHE=str(tmp_path))
-    res = subprocess.run([str(exe), "run", "--help"], capture_output=True, text=True, env=env)
+    res = subprocess.run([str(exe), "run", "--help"], capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 0 and "--nu" in res.stdout
-    res = subprocess.run([str(exe), "--version"], capture_output=True, text=True, env=env)
+    res = subprocess.run([str(exe), "--version"], capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 0 and incore.__version__ in res.stdout
     res = subprocess.run([str(exe), "run", "--nu", "0", "--out", str(tmp_path / "o")],
-                         capture_output=True, text=True, env=env)
+                         capture_output=True, text=True, env=env, timeout=120)
     assert_usage_error(res)
     assert not (tmp_path / "o").exists()
 
@@ -406,3 +406,162 @@ def test_a_run_killed_inside_its_first_write_starts_again(tmp_path, paper_sample
         with pytest.raises(ValueError, match="holds no run"):
             execute(paper_sample, RunParams(duration=0.01), other)
         assert (other / mine).read_text() == "mine"
+
+
+# --------------------------------------------------------------------------- bad physics input
+def _sample_with(tmp_path, change):
+    s = json.loads(SAMPLE.read_text())
+    change(s)
+    path = tmp_path / "bad_sample.json"
+    path.write_text(json.dumps(s))
+    return path
+
+
+def _tiny_grain(s):
+    """Grain 3 shrunk to sides of 1e-9 m, its mass and inertia with it (the issue's case)."""
+    g = s["grains"][3]
+    g["vertices"] = [[x * 1e-9 / 0.02, y * 1e-9 / 0.02] for x, y in g["vertices"]]
+    g["mass"], g["inertia"] = g["mass"] * 1e-14, g["inertia"] * 1e-28
+
+
+DEGENERATE = {
+    "grain-of-1e-9-m": (_tiny_grain, "grain 3 is degenerate"),
+    "sliver": (lambda s: s["grains"][5].update(vertices=[[-0.02, -1e-5], [0.02, -1e-5], [0.02, 1e-5],
+                                                          [-0.02, 1e-5]]), "grain 5 is degenerate: a sliver"),
+    "mass-near-zero": (lambda s: s["grains"][7].update(mass=1e-9), "grain 7 is degenerate: of density"),
+    "inertia-impossible": (lambda s: s["grains"][9].update(inertia=s["grains"][9]["mass"]), "grain 9 is degenerate: of inertia"),
+    "grain-outside-the-box": (lambda s: s["grains"][2].update(x=-0.3), "grain 2 lies outside the box"),
+}
+
+
+@pytest.mark.parametrize("kind", list(DEGENERATE))
+def test_degenerate_sample_is_refused(tmp_path, cache, kind):
+    change, msg = DEGENERATE[kind]
+    out = tmp_path / "out"
+    res = vibro(*run_args(out, sample=_sample_with(tmp_path, change)), cache=cache)
+    assert_usage_error(res)
+    assert msg in res.stderr
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("flags, msg", [
+    (["--dt", "0.1"], "does not resolve the smallest grain"),            # ran, D 9 m outside
+    (["--dt", "2e-3"], "does not resolve the smallest grain"),           # 14.5 mm a step: > d_min / 2
+    (["--nu", "1e9"], "the step aliases the drive"),                     # 4e-6 steps a period
+    (["--nu", "2001"], "the step aliases the drive"),                    # just under 2 steps
+    (["--nu", "1.1e4", "--dt", "5e-5"], "the step aliases the drive"),
+], ids=["dt-0.1", "dt-2e-3", "nu-1e9", "nu-2001", "nu-1.1e4-dt-5e-5"])
+def test_a_step_that_cannot_resolve_the_run_is_refused(tmp_path, cache, flags, msg):
+    out = tmp_path / "out"
+    res = vibro(*run_args(out, *flags, duration=1.0), cache=cache)
+    assert_usage_error(res)
+    assert msg in res.stderr
+    assert not out.exists()
+
+
+def test_the_aliasing_limit_is_two_steps_a_period():
+    from incore.experiment.params import RunParamsError, check_resolution
+    sample = load_sample(SAMPLE)
+    assert check_resolution(RunParams(nu=1999.0, dt=2.5e-4, duration=0.01), sample)   # a warning
+    with pytest.raises(RunParamsError, match="aliases"):
+        RunParams(nu=2001.0, dt=2.5e-4).validate()
+    assert check_resolution(RunParams(), sample) == []              # the defaults: no warning
+    assert check_resolution(RunParams(nu=60.0), sample) == []       # the paper's fastest drive
+
+
+@pytest.mark.parametrize("flags, msg", [
+    (["--nu", "300"], "only 13.3 steps per drive period"),
+    (["--dt", "1e-3"], "cross 29% of the smallest grain"),
+])
+def test_a_coarse_step_runs_with_a_one_line_warning(tmp_path, flags, msg):
+    """Where a user may mean it (a coarse but sound step), the run goes on with one warning line
+    (in a real process: the line as a user sees it)."""
+    out = tmp_path / "out"
+    res = vibro_process(*run_args(out, *flags, duration=0.01), env={"VIBRO_CACHE": tmp_path / "c"})
+    assert res.returncode == 0, res.stderr
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("vibro: warning: ") and msg in lines[0], lines
+    assert (out / "DONE").exists()
+
+
+@pytest.mark.parametrize("flags, msg", [
+    (["--n-grains", "3"], "too few grains for the box: 3 grains in 0.05 m fill 1 column(s) × 3 row(s)"),
+    (["--n-grains", "4", "--width", "0.4"], "too few grains for the box"),
+])
+def test_prepare_too_few_grains_for_the_box(tmp_path, cache, flags, msg):
+    """Refused before the preparation (it used to run 40 s and end in a ZeroDivisionError)."""
+    out = tmp_path / "out"
+    res = vibro("prepare", *flags, "--out", out, cache=cache)
+    assert_usage_error(res)
+    assert msg in res.stderr and not out.exists()
+
+
+def test_prepare_refuses_a_pile_too_low_for_the_control_volume(tmp_path, cache, monkeypatch):
+    """A network that passes the count but settles below 1.5 d_max (12 grains in 4 × 3 sites,
+    top 0.064 m): one line, exit 2, no sample.json, as `vibro run --sample` would refuse it."""
+    from incore.experiment import prepare as prep_mod
+    real = prep_mod.prepare
+    monkeypatch.setattr("studies.cli.prepare", lambda seed, cfg, progress=None: real(seed, cfg))
+    out = tmp_path / "out"
+    res = vibro("prepare", "--n-grains", "12", "--width", "0.2", "--seed", "1", "--out", out, cache=cache)
+    assert_usage_error(res)
+    assert "control volume is empty" in res.stderr and not out.exists()
+
+
+# --------------------------------------------------------------------------- runaway runs
+def _corrupting(at_step, corrupt):
+    """A build_run whose Simulation has `corrupt(sim)` done to it right after step at_step."""
+    from incore.experiment import box
+
+    def build(sample, run, backend="numba"):
+        sim = box.build_run(sample, run, backend=backend)
+        step = sim.step
+
+        def stepped():
+            res = step()
+            if sim.steps == at_step:
+                corrupt(sim)
+            return res
+        sim.step = stepped
+        return sim
+    return build
+
+
+RUNAWAYS = {
+    "non-finite": (lambda sim: sim.v.__setitem__((17, 0), float("nan")), "grain 17 has a non-finite"),
+    "through-the-floor": (lambda sim: sim.q.__setitem__((23, 1), -0.5), "grain 23 at"),
+    "wall-D-away": (lambda sim: sim.q.__setitem__((sim.wall_index["right"], 0), 9.4), "wall right moved"),
+}
+
+
+@pytest.mark.parametrize("kind", list(RUNAWAYS))
+def test_a_runaway_run_stops_naming_step_and_grain_and_keeps_its_checkpoint(tmp_path, monkeypatch, kind):
+    corrupt, msg = RUNAWAYS[kind]
+    monkeypatch.setattr("incore.experiment.rundir.build_run", _corrupting(60, corrupt))
+    out = tmp_path / "r"
+    res = vibro_main(*run_args(out, duration=0.05),
+                     env={"VIBRO_CACHE": tmp_path / "c", "VIBRO_CHECKPOINT_EVERY": 0})
+    assert res.returncode == 1, res
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("vibro: error: ") and msg in lines[0], lines
+    assert "stopped at step 60 " in lines[0] and "checkpoint of step 59 kept" in lines[0]
+    names = {p.name for p in out.iterdir()}
+    assert "DONE" not in names and "timeseries.csv" not in names and "run.json" not in names
+    with np.load(out / "checkpoint.npz") as z:               # the last sound state
+        assert int(z["steps"]) == 59 and np.isfinite(z["q"]).all() and np.isfinite(z["v"]).all()
+    monkeypatch.undo()          # the folder resumes from that checkpoint once the cause is gone
+    res = vibro_main(*run_args(out, duration=0.05), env={"VIBRO_CACHE": tmp_path / "c"})
+    assert res.returncode == 0 and (out / "DONE").exists()
+    assert json.loads((out / "run.json").read_text())["resumed"]
+
+
+def test_checkpoint_interval_comes_from_the_environment(monkeypatch):
+    from incore.experiment.rundir import RunDirError, checkpoint_interval
+    monkeypatch.delenv("VIBRO_CHECKPOINT_EVERY", raising=False)
+    assert checkpoint_interval() == 30.0 and checkpoint_interval(0) == 0.0
+    monkeypatch.setenv("VIBRO_CHECKPOINT_EVERY", "0.5")
+    assert checkpoint_interval() == 0.5 and checkpoint_interval(7.0) == 7.0
+    for bad in ("soon", "-1", "nan"):
+        monkeypatch.setenv("VIBRO_CHECKPOINT_EVERY", bad)
+        with pytest.raises(RunDirError, match="VIBRO_CHECKPOINT_EVERY"):
+            checkpoint_interval()

@@ -29,6 +29,55 @@ def without_later_defaults(params: dict) -> dict:
     return {k: v for k, v in params.items() if not (k in LATER_FIELDS and v == LATER_FIELDS[k])}
 
 
+class RunParamsError(ValueError):
+    """Parameters that cannot make a run of this sample (one line: the CLI prints it, exit 2)."""
+
+
+# What the time step must resolve (check_resolution). The drive: at least ALIAS_STEPS steps a
+# period, or the sampled force is another frequency's; fewer than COARSE_STEPS draw each period
+# as a polygon (a warning: the defaults give 800 at 5 Hz, 67 at 60 Hz). A grain's size: the
+# fastest body may cross at most TUNNEL_FRACTION of the smallest grain in a step (beyond it one
+# grain can pass through another between two detections), and a warning above COARSE_FRACTION.
+# The run's speeds are bounded before it starts by a grain falling the box's height, √(2 g H),
+# plus wall D driven by fmax over the lid gap the packing can give, √(2 fmax/m_D · gap): 7.3
+# m/s for the paper's box (measured: D's impact 0.7 m/s, the grains below 0.3 m/s), so the
+# defaults move at most 1.8 mm a step against the smallest grain's 25 mm.
+ALIAS_STEPS = 2
+COARSE_STEPS = 20
+TUNNEL_FRACTION = 0.5
+COARSE_FRACTION = 0.1
+
+
+def speed_bound(run: "RunParams", sample: dict) -> float:
+    """m/s, the fastest a body is expected to move in this run of this sample (see above)."""
+    height = float(sample["box"]["height"])
+    gap = max(height - float(sample.get("top", height - 0.01)), 0.0)
+    applied = run.for_sample(sample)[0]
+    return math.sqrt(2.0 * run.g * height) + math.sqrt(2.0 * applied.fmax / applied.wall_mass * gap)
+
+
+def check_resolution(run: "RunParams", sample: dict) -> list[str]:
+    """RunParamsError when the step cannot resolve the drive or a grain's size at the run's
+    speeds; the warnings (one line each) where it resolves them coarsely."""
+    run.validate()       # also refuses a step that aliases the drive
+    steps = 1.0 / (run.nu * run.dt)
+    warnings = []
+    if steps < COARSE_STEPS:
+        warnings.append(f"dt = {run.dt:g} s gives only {steps:.3g} steps per drive period at "
+                        f"nu = {run.nu:g} Hz (at least {COARSE_STEPS} resolve it)")
+    d_min = min(2.0 * max(math.hypot(x, y) for x, y in g["vertices"]) for g in sample["grains"])
+    v = speed_bound(run, sample)
+    travel = v * run.dt
+    if travel > TUNNEL_FRACTION * d_min:
+        raise RunParamsError(f"dt = {run.dt:g} s does not resolve the smallest grain ({d_min:.3g} m) "
+                             f"at this run's speeds (up to {v:.2g} m/s: {travel:.3g} m a step; "
+                             f"dt <= {TUNNEL_FRACTION * d_min / v:.2g} s)")
+    if travel > COARSE_FRACTION * d_min:
+        warnings.append(f"dt = {run.dt:g} s lets a body at this run's speeds (up to {v:.2g} m/s) "
+                        f"cross {travel / d_min:.0%} of the smallest grain in a step")
+    return warnings
+
+
 @dataclass(frozen=True)
 class RunParams:
     """Every parameter of a driven run, SI units; the defaults are the paper's."""
@@ -75,6 +124,10 @@ class RunParams:
             val = getattr(self, name)
             if not (isinstance(val, (int, float)) and math.isfinite(val) and val >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {val!r}")
+        if self.nu * self.dt > 1.0 / ALIAS_STEPS:
+            raise RunParamsError(f"dt = {self.dt:g} s gives {1 / (self.nu * self.dt):.3g} steps per "
+                                 f"drive period at nu = {self.nu:g} Hz: the step aliases the drive "
+                                 f"(at least {ALIAS_STEPS}: dt <= {1 / (ALIAS_STEPS * self.nu):.3g} s)")
         if self.duration < self.dt:
             raise ValueError(f"duration ({self.duration} s) is shorter than one time step ({self.dt} s)")
         if self.drive_scaling not in DRIVE_SCALINGS:

@@ -52,6 +52,13 @@ from ..mechanics.layout import P_H, P_MAXIT, P_MINIT, ST_ITER, ST_OVERLAP
 PAPER_N_GRAINS = 95        # the paper's box: 95 grains on 8 columns × 12 rows of network sites
 PAPER_COLUMNS = 8
 PAPER_ROWS = 12
+# The fewest network columns and rows a box can be prepared with: φ's control volume stops one
+# d_max short of D and 1.5 d_max below the top, so one column or a pile of one or two rows
+# leaves it empty (`vibro prepare --n-grains 3` ended in a ZeroDivisionError after 40 s). Three
+# rows may still settle below the 1.5 d_max = 0.075 m it needs (12 grains in 4 × 3 sites: 0.064
+# m); the library prepares such a pile (a cheap packing for tests) and `vibro prepare` refuses
+# to write it (validate_sample).
+MIN_COLUMNS, MIN_ROWS = 2, 3
 
 
 class PrepError(RuntimeError):
@@ -170,6 +177,12 @@ def square_network(cfg: PrepConfig, seed: int) -> tuple[list[Grain], np.ndarray,
     if cols < 1:
         raise ValueError("the box is narrower than one network site")
     rows = -(-cfg.n_grains // cols)
+    if cols < MIN_COLUMNS or rows < MIN_ROWS:
+        raise ValueError(f"too few grains for the box: {cfg.n_grains} grains in {cfg.width:g} m "
+                         f"fill {cols} column(s) × {rows} row(s) of network sites, and phi's "
+                         f"control volume needs at least {MIN_COLUMNS} × {MIN_ROWS} "
+                         f"(at least {MIN_COLUMNS * MIN_ROWS} grains in a box of "
+                         f"{MIN_COLUMNS * cfg.pitch:g} m or wider)")
     sites = [(i, j) for j in range(rows) for i in range(cols)]
     last = sites[(rows - 1) * cols:]
     keep = sites[: (rows - 1) * cols] + [last[k] for k in

@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
+import warnings
 import re
 import tempfile
 import time
@@ -35,7 +37,7 @@ import numpy as np
 
 from .. import __version__
 from .box import build_run
-from .params import RunParams, with_later_defaults
+from .params import RunParams, check_resolution, with_later_defaults
 from .recorder import COLUMNS, COLUMN_DOC, Recorder
 
 ENGINE = "incore"
@@ -43,6 +45,52 @@ ENGINE = "incore"
 
 class RunDirError(ValueError):
     """The output folder cannot take this run."""
+
+
+class RunawayError(RuntimeError):
+    """The run's state went non-finite or left the box: stopped (no DONE), its last checkpoint kept."""
+
+
+# Wall-clock seconds between two checkpoints: execute's checkpoint_every, else this environment
+# variable, else 30 s. It changes when the state is saved, never the run's numbers or its key.
+CHECKPOINT_ENV = "VIBRO_CHECKPOINT_EVERY"
+CHECKPOINT_EVERY = 30.0
+
+
+def checkpoint_interval(value=None) -> float:
+    """checkpoint_every as given, else $VIBRO_CHECKPOINT_EVERY, else CHECKPOINT_EVERY (s >= 0)."""
+    if value is None:
+        text = os.environ.get(CHECKPOINT_ENV, "").strip()
+        try:
+            value = float(text) if text else CHECKPOINT_EVERY
+        except ValueError:
+            value = -1.0
+        if not (math.isfinite(value) and value >= 0):
+            raise RunDirError(f"{CHECKPOINT_ENV} must be a number of seconds >= 0, got {text!r}")
+    return float(value)
+
+
+def runaway(sim, walls, width: float) -> str | None:
+    """Why the state cannot go on (non-finite, a grain beyond a wall by more than its own
+    circumradius, or a wall moved more than the box's width), naming the grain; None if sound.
+    walls: [(name, body index, normal, initial position)]."""
+    ng = sim.n_grains
+    bad = ~(np.isfinite(sim.q).all(axis=1) & np.isfinite(sim.v).all(axis=1))
+    if bad.any():
+        i = int(np.argmax(bad))
+        what = f"grain {i}" if i < ng else f"wall {next(w[0] for w in walls if w[1] == i)}"
+        return f"{what} has a non-finite position or velocity"
+    for name, k, normal, start in walls:
+        moved = float(np.hypot(*(sim.q[k, :2] - start)))
+        if moved > width:
+            return f"wall {name} moved {moved:.3g} m, more than the box's width"
+        depth = (sim.q[:ng, :2] - sim.q[k, :2]) @ normal
+        over = -depth - sim.radius[:ng]
+        if over.max() > 0:
+            i = int(np.argmax(over))
+            return (f"grain {i} at ({sim.q[i, 0]:.4g}, {sim.q[i, 1]:.4g}) m has left the box "
+                    f"through wall {name}")
+    return None
 
 
 def atomic_path(path: Path, fill):
@@ -145,12 +193,19 @@ def _save_snapshots(path, snaps):
 
 
 def execute(sample: dict, run: RunParams, out, sample_path=None, progress=None,
-            checkpoint_every: float = 30.0, backend: str = "numba") -> dict:
+            checkpoint_every: float | None = None, backend: str = "numba") -> dict:
     """Run the driven box and write the run directory `out`. Returns run.json's content.
 
-    progress: optional callable(steps_done, steps_total) called every 50 steps."""
+    progress: optional callable(steps_done, steps_total) called every 50 steps.
+    checkpoint_every: wall s between checkpoints (checkpoint_interval: default $VIBRO_CHECKPOINT_EVERY
+    or 30). Raises RunParamsError (a step that cannot resolve the run: params.check_resolution;
+    its warnings go to `warnings`) before anything is written, and RunawayError when the state
+    goes non-finite or leaves the box (the last checkpoint kept, no DONE)."""
     out = Path(out)
     run.validate()
+    for text in check_resolution(run, sample):
+        warnings.warn(text, stacklevel=2)
+    checkpoint_every = checkpoint_interval(checkpoint_every)
     record = params_record(run, sample, sample_path)
     state = check_out(out, record)
     if state == "done":
@@ -190,9 +245,17 @@ def execute(sample: dict, run: RunParams, out, sample_path=None, progress=None,
     last_ckpt = last_prog = t_wall
     _progress(out, sim, run, 0.0)
     next_snap = (len(snaps)) * snap_dt
+    walls = [(w["name"], sim.wall_index[w["name"]], np.asarray(w["normal"], float)
+              / np.hypot(*w["normal"]), sim.q[sim.wall_index[w["name"]], :2].copy())
+             for w in sample["walls"]]
     while sim.steps < n_steps:
         t0 = sim.t
         sim.step()
+        why = runaway(sim, walls, float(sample["box"]["width"]))
+        if why:
+            kept = f"its checkpoint of step {_checkpoint_steps(ckpt)} kept" if ckpt.exists() else "no checkpoint"
+            raise RunawayError(f"run {out} stopped at step {sim.steps} (t = {sim.t:.6g} s): {why}; "
+                               f"{kept}, no DONE written")
         if run.fclib_every > 0 and fclib.due(t0, sim.t, run.fclib_every, sim.dt):
             fclib.write_step(fclib_dir, sim, run, key=out.name)
         if sim.steps % run.stride == 0 or sim.steps == n_steps:
@@ -285,6 +348,11 @@ def _write_csv(fh, rows):
     fh.write(",".join(COLUMNS) + "\n")
     for r in rows:
         fh.write(",".join(str(int(x)) if k else repr(float(x)) for x, k in zip(r, is_int)) + "\n")
+
+
+def _checkpoint_steps(path) -> int:
+    with np.load(path, allow_pickle=False) as z:
+        return int(z["steps"])
 
 
 def _checkpoint(path, sim, rows, snaps):

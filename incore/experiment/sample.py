@@ -67,6 +67,7 @@ def validate_sample(s) -> dict:
         _need(vals[3] > 0 and vals[4] > 0, f"sample: grain {i} mass and inertia must be positive")
         x, y = v[:, 0], v[:, 1]
         _need(0.5 * (x * np.roll(y, -1) - np.roll(x, -1) * y).sum() > 0, f"sample: grain {i} vertices must be counter-clockwise")
+    _check_shapes(s["grains"])
     names = [w.get("name") for w in s["walls"] if isinstance(w, dict)]
     _need(sorted(names) == ["floor", "left", "lid", "right"], "sample: walls must be floor, left, right, lid")
     for w in s["walls"]:
@@ -83,8 +84,50 @@ def validate_sample(s) -> dict:
         float(s["box"]["width"])
     except (KeyError, TypeError, ValueError):
         raise SampleError("sample: control_volume needs xmin, xmax, ymin, ymax and box a width") from None
-    _need(cv["xmin"] < cv["xmax"] and cv["ymin"] < cv["ymax"], "sample: the control volume is empty")
+    _need(cv["xmin"] < cv["xmax"] and cv["ymin"] < cv["ymax"], "sample: phi's control volume is empty "
+          "(the packing's top is below 1.5 d_max: too few grains for the box)")
+    try:
+        width, height = float(s["box"]["width"]), float(s["box"].get("height", math.inf))
+    except (TypeError, ValueError):
+        raise SampleError("sample: box width and height must be numbers") from None
+    for i, g in enumerate(s["grains"]):
+        _need(0.0 < g["x"] < width and 0.0 < g["y"] < height,
+              f"sample: grain {i} lies outside the box ({g['x']:.4g}, {g['y']:.4g}) m")
     return s
+
+
+# Bounds of a grain that the solver can take (the packaged packings: area / d² 0.30-0.66,
+# I / (m d²) 0.056-0.107, sizes within a factor 2.3, one density): a sliver, an inertia no body
+# inside its circumscribed circle can have, a grain 20 times smaller than the largest, or a
+# density ten times off the packing's median give a huge inverse mass or a contact the step
+# cannot resolve.
+MIN_AREA_OVER_D2 = 0.05
+MIN_INERTIA_OVER_MD2 = 0.01        # I ≤ m (d/2)² for any body inside its circle of diameter d
+MAX_SIZE_RATIO = 20.0
+MAX_DENSITY_RATIO = 10.0
+
+
+def _check_shapes(grains):
+    """SampleError for a degenerate grain (MIN_AREA_OVER_D2 and the bounds beside it)."""
+    d, area, dens = [], [], []
+    for g in grains:
+        v = np.asarray(g["vertices"], float)
+        x, y = v[:, 0], v[:, 1]
+        area.append(0.5 * (x * np.roll(y, -1) - np.roll(x, -1) * y).sum())
+        d.append(2.0 * float(np.hypot(x, y).max()))      # body frame: centroid at 0
+        dens.append(float(g["mass"]) / area[-1])
+    d_max, rho = max(d), float(np.median(dens))
+    for i, g in enumerate(grains):
+        why = None
+        if area[i] < MIN_AREA_OVER_D2 * d[i] ** 2:
+            why = f"a sliver (area {area[i]:.3g} m² for a size of {d[i]:.3g} m)"
+        elif d[i] < d_max / MAX_SIZE_RATIO:
+            why = f"{d[i]:.3g} m across, more than {MAX_SIZE_RATIO:g} times below the largest ({d_max:.3g} m)"
+        elif not 1.0 / MAX_DENSITY_RATIO <= dens[i] / rho <= MAX_DENSITY_RATIO:
+            why = f"of density {dens[i]:.3g} kg/m³ (mass / area), the packing's median {rho:.3g}"
+        elif not MIN_INERTIA_OVER_MD2 <= g["inertia"] / (g["mass"] * d[i] ** 2) <= 0.25 * (1 + 1e-9):
+            why = f"of inertia {g['inertia']:.3g} kg·m², impossible for its mass and size"
+        _need(why is None, f"sample: grain {i} is degenerate: {why}")
 
 
 def load_sample(path) -> dict:
