@@ -1,5 +1,16 @@
-"""Shared fixtures: the packaged paper box and one driven run of it (made once per session)."""
+"""Shared fixtures: the packaged paper box and one driven run of it (made once per session);
+the outside tools a test needs, and CI's rule that none of them may be skipped.
+
+`@pytest.mark.needs("yade")` (or "siconos", "vtk", "distributed"): the test is skipped with
+the install command as the reason when the tool is missing. With VIBRO_REQUIRE=yade,siconos,...
+(what .ci/run sets; "all" names every tool) a missing required tool fails the test instead, and
+so does any other skip (pytest.skip, importorskip, a skipif): a CI whose install failed cannot
+go green by skipping. Tools not named stay skippable.
+"""
+import importlib.util
 import json
+import os
+import re
 from importlib import resources
 
 import pytest
@@ -40,3 +51,69 @@ def rest_speed():
             vmax = max(vmax, sim.grain_speed().max())
         return vmax
     return speed
+
+
+# --------------------------------------------------------------------------- outside tools
+def _yade():
+    from studies.running.yade_engine import INSTALL_HINT, yade_available
+    return yade_available(), INSTALL_HINT
+
+
+def _siconos():
+    from studies.running.siconos_engine import MISSING, siconos_available
+    return siconos_available(), MISSING
+
+
+def _module(name, hint):
+    return lambda: (importlib.util.find_spec(name) is not None, hint)
+
+
+TOOLS = {"yade": _yade, "siconos": _siconos,
+         "vtk": _module("vtk", "the vtk wheel is not installed (pip install -e '.[test]')"),
+         "distributed": _module("distributed", "dask.distributed is not installed (pip install -e '.[test]')")}
+_TAG = re.compile(r"\[needs (\w+)\]$")
+
+
+def required() -> set:
+    names = {t.strip() for t in os.environ.get("VIBRO_REQUIRE", "").split(",") if t.strip()}
+    return set(TOOLS) if "all" in names else names
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "needs(tool): the test needs an outside tool "
+                            f"({', '.join(TOOLS)}); skipped without it unless VIBRO_REQUIRE names it")
+    unknown = required() - set(TOOLS)
+    if unknown:
+        raise pytest.UsageError(f"VIBRO_REQUIRE names unknown tools {sorted(unknown)} "
+                                f"(known: {', '.join(TOOLS)}, all)")
+
+
+_available: dict = {}
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    for mark in item.iter_markers("needs"):
+        for tool in mark.args:
+            if tool not in _available:
+                _available[tool] = TOOLS[tool]()
+            ok, hint = _available[tool]
+            if not ok:
+                pytest.skip(f"{hint} [needs {tool}]")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Under VIBRO_REQUIRE every skip fails, but those of a tool it does not name."""
+    rep = (yield).get_result()
+    req = required()
+    if not req or not rep.skipped or hasattr(rep, "wasxfail"):
+        return
+    reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
+    tag = _TAG.search(reason)
+    if tag and tag.group(1) not in req:
+        return
+    rep.outcome = "failed"
+    req_text = f"VIBRO_REQUIRE={os.environ.get('VIBRO_REQUIRE')}"
+    rep.longrepr = (f"{req_text} requires {tag.group(1)}, which is missing: {reason}" if tag else
+                    f"a skip under {req_text}, where no skip may hide a test: {reason}")

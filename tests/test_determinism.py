@@ -5,18 +5,22 @@ reassociation, no FMA contraction, so the CPU's vector width cannot change a sum
 Python side takes cos/sin from libm and avoids BLAS for the numbers that enter the dynamics or
 the recorded columns. The hash below was made on x86-64 (AVX-512 machine) with
 
-    Python 3.11.7, numpy 2.4.6, numba 0.68.1 / llvmlite 0.50.0, glibc 2.36
+    Python 3.11.7, numpy 2.4.6, numba 0.68.1 / llvmlite 0.50.0, scipy 1.17.1, glibc 2.36
 
-and holds wherever the same libm results and the same compiled arithmetic are had; a change of
-the solver's defaults or of the recorded columns changes it on purpose (then update it here,
-with the reason in the commit). A mismatch on another machine with these versions is a bug.
+(the versions of constraints.txt, which the README's install command and .ci/run use) and holds
+wherever the same libm results and the same compiled arithmetic are had; a change of the
+solver's defaults or of the recorded columns changes it on purpose (then update it here, with
+the reason in the commit). Other versions of those packages may change the last bits: the test
+says so, naming them, before it compares. A mismatch on another machine with these versions is
+a bug.
 """
 import hashlib
 import json
 import os
 import subprocess
 import sys
-from importlib import resources
+from importlib import metadata, resources
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -25,6 +29,8 @@ import pytest
 from incore.experiment.params import RunParams
 from incore.experiment.rundir import execute
 
+CONSTRAINTS = Path(__file__).resolve().parents[1] / "constraints.txt"
+HASH_VERSIONS = {"numpy": "2.4.6", "numba": "0.68.1", "llvmlite": "0.50.0", "scipy": "1.17.1"}
 PINNED_SHA256 = "d41fcadfb43ccc21d043f2e3eb9233b6fe156949ed981baf37ae0e1fe01f3614"
 RUN = dict(duration=0.2)           # 800 steps of the packaged box at the paper's defaults
 
@@ -47,7 +53,32 @@ def test_same_run_twice_same_bits(short_run, tmp_path):
     assert sha256(tmp_path / "again" / "timeseries.csv") == sha256(out / "timeseries.csv")
 
 
+def constraints() -> dict:
+    """{package: version} of constraints.txt's `name==version` lines."""
+    pins = {}
+    for line in CONSTRAINTS.read_text().splitlines():
+        line = line.split("#")[0].strip()
+        if line:
+            name, _, version = line.partition("==")
+            pins[name.strip().lower()] = version.strip()
+    return pins
+
+
+def other_versions() -> dict:
+    """{package: (the hash's version, the installed one)} where they differ."""
+    got = {name: metadata.version(name) for name in HASH_VERSIONS}
+    return {n: (v, got[n]) for n, v in HASH_VERSIONS.items() if got[n] != v}
+
+
+def test_constraints_pin_the_versions_of_the_hash():
+    assert constraints() == HASH_VERSIONS
+
+
 def test_timeseries_hash_is_pinned(short_run):
+    wrong = other_versions()
+    assert not wrong, ("the pinned hash was made with " + ", ".join(f"{n} {v}" for n, v in HASH_VERSIONS.items())
+                       + "; installed here: " + ", ".join(f"{n} {w[1]}" for n, w in wrong.items())
+                       + f" (other bits may follow): pip install -e '.[test]' -c {CONSTRAINTS.name}")
     _, out = short_run
     got = sha256(out / "timeseries.csv")
     versions = f"numpy {np.__version__}, numba {numba.__version__}"

@@ -39,7 +39,7 @@ from studies.running.study import run_key
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = Path(incore.__file__).resolve().parent / "data" / "paper_box_seed0.json"
-needs_siconos = pytest.mark.skipif(not siconos_available(), reason=INSTALL_HINT)
+needs_siconos = pytest.mark.needs("siconos")     # conftest: skipped without it, failed in CI
 TIGHT = dict(error_tol=1e-9, max_iter=200000)     # the jammed step stalls near 1e-8
 CASES = {5.0: {"impact": 40, "unjamming": 1000, "jammed": 1200},     # step numbers, h = 2.5e-4 s
          50.0: {"first_50hz": 1, "t0.02_50hz": 80}}
@@ -286,7 +286,7 @@ def export_cases(out: Path) -> dict:
 @pytest.fixture(scope="module")
 def siconos_results(tmp_path_factory):
     if not siconos_available():
-        pytest.skip(INSTALL_HINT)
+        pytest.skip(f"{INSTALL_HINT} [needs siconos]")
     out = tmp_path_factory.mktemp("fclib_cases")
     files = export_cases(out)
     rows = {}

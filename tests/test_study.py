@@ -224,8 +224,9 @@ def test_killed_study_resumes_to_the_same_results(small_reference):
 
 
 @pytest.mark.slow
+@pytest.mark.needs("distributed")
 def test_study_on_a_dask_local_cluster(small_reference):
-    distributed = pytest.importorskip("distributed")
+    import distributed
     d = small_reference
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:

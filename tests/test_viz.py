@@ -340,10 +340,10 @@ def test_vtk_binary_is_a_third_of_ascii(run, tmp_path):
     assert sizes[False] <= sizes[True] / 3, sizes
 
 
+@pytest.mark.needs("vtk")
 def test_vtk_files_read_by_vtk(run, frames, tmp_path):
-    """ParaView's own reader, when the 140 MB vtk wheel is installed (not a test dependency:
-    the format is checked above by hand and by meshio)."""
-    vtk = pytest.importorskip("vtk")
+    """ParaView's own reader (the vtk wheel, 140 MB, a test dependency: CI fails without it)."""
+    import vtk
     from vtk.util.numpy_support import vtk_to_numpy
     vtkexport.export_vtk(run, tmp_path / "vtk", every=10)
     for i in (0, 10, 30):

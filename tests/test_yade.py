@@ -29,7 +29,7 @@ from studies.running.yade_engine import (INSTALL_HINT, execute_yade, friction_te
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = Path(incore.__file__).resolve().parent / "data" / "paper_box_seed0.json"
 BOX950 = SAMPLE.with_name("box950_seed0.json")
-needs_yade = pytest.mark.skipif(not yade_available(), reason=INSTALL_HINT)
+needs_yade = pytest.mark.needs("yade")     # conftest: skipped without YADE, failed in CI
 FREQS = (5.0, 10.0, 20.0)     # the runs; Δx_max of the engines is compared at 5 and 10 Hz
 COMPARED = (5.0, 10.0)
 DURATION = 1.0
@@ -220,7 +220,7 @@ PROGRESS: dict = {}     # ν -> the (done, total) calls of the YADE run's progre
 def xruns(tmp_path_factory):
     """{(engine, ν): (run dir, timeseries)} for incore and YADE at 5, 10 and 20 Hz, 1 s each."""
     if not yade_available():
-        pytest.skip(INSTALL_HINT)
+        pytest.skip(f"{INSTALL_HINT} [needs yade]")
     sample = json.loads(SAMPLE.read_text())
     root = tmp_path_factory.mktemp("xcheck")
     out = {}
