@@ -98,10 +98,17 @@ def dx_max_per_period(d, nu, skip=1):
 
 
 def test_dx_max_scales_as_inverse_square_frequency(paper_sample, paper_run, tmp_path):
+    """The paper's Δx_max ∝ ν⁻² on this packing: the least-squares exponent over 5, 10 and 20 Hz
+    (1.2 s each, the first 0.2 s left out) is −1.81 (the paper −2; our 7-packing study −1.82
+    [−1.89, −1.75]). Bounds ±0.3 around −1.9: a regression to −1.3 or to −2.7 (what the old
+    bounds on Δx5/Δx10 alone, 2.5 to 6.5, accepted) fails. Between 5 and 10 Hz alone this packing
+    gives 2.51, an exponent of −1.33 (5-Hz transients; the YADE cross-check says the same)."""
     _, d5 = paper_run
-    execute(paper_sample, RunParams(nu=10.0, duration=1.2), tmp_path / "nu10")
-    d10 = pd.read_csv(tmp_path / "nu10" / "timeseries.csv")
-    dx5 = dx_max_per_period(d5, 5.0).mean()
-    dx10 = dx_max_per_period(d10, 10.0, skip=2).mean()
-    assert dx5 > 0 and dx10 > 0
-    assert 2.5 < dx5 / dx10 < 6.5
+    runs = {5.0: d5}
+    for nu in (10.0, 20.0):
+        execute(paper_sample, RunParams(nu=nu, duration=1.2), tmp_path / f"nu{nu:g}")
+        runs[nu] = pd.read_csv(tmp_path / f"nu{nu:g}" / "timeseries.csv")
+    dx = [dx_max_per_period(d, nu, skip=max(1, int(round(0.2 * nu)))).mean() for nu, d in runs.items()]
+    assert dx[0] > dx[1] > dx[2] > 0
+    slope = np.polyfit(np.log(list(runs)), np.log(dx), 1)[0]
+    assert -2.2 < slope < -1.6, (dx, slope)

@@ -176,17 +176,26 @@ def test_quick_convergence_study_writes_its_outputs(quick):
     assert (out / "tables" / "convergence_ratios.csv").exists()
     c = s["convergence"]
     assert c["default"] == "default" and c["finest"] == "dt_half" and c["nus"] == [5.0, 60.0]
+    # the numbers of the summary, recomputed from runs.csv: per packing (one seed in --quick)
+    # a variant's Δx_max over dt_half's at the same ν
+    dx = runs.set_index(["engine", "nu", "seed"])["dx_max"]
+    over = lambda v, nu: np.mean([dx[v, nu, sd] / dx["dt_half", nu, sd] for sd in st.seeds])
     for e in c["per_nu"]:
         n = e["numerical_part"]
-        assert n["reference"] == "dt_half" and n["n"] == 1 and n["value"] >= 0
-        assert n["value"] == pytest.approx(abs(n["signed"]))
+        assert n["reference"] == "dt_half" and n["n"] == len(st.seeds) == 1
+        signed = over("default", e["nu"]) - 1.0          # (default − dt_half) / dt_half
+        assert signed != 0.0 and n["signed"] == pytest.approx(signed, rel=1e-12)
+        assert n["value"] == pytest.approx(abs(signed), rel=1e-12)
         assert e["dx_max"]["value"] > 0 and e["error_median"]["value"] > 0
         assert e["error_max"]["value"] >= e["error_median"]["value"]
         assert set(e["cost"]) == set(st.all_engines())
         assert e["cost"]["default"]["sweeps"] == pytest.approx(1.0)
         assert e["cost"]["dt_half"]["sweeps"] > 1.5        # twice the steps
-    d60 = next(x for x in c["variants"]["dt_half"] if x["nu"] == 60.0)
-    assert d60["dx_max_over_finest"]["value"] == pytest.approx(1.0)
+    for v in ("default", "etol_1e5", "old_default"):      # not dt_half: itself over itself is 1
+        for x in c["variants"][v]:
+            assert x["dx_max_over_finest"]["value"] == pytest.approx(over(v, x["nu"]), rel=1e-12), (v, x["nu"])
+    d60 = next(x for x in c["variants"]["default"] if x["nu"] == 60.0)
+    assert d60["dx_max_over_finest"]["value"] == pytest.approx(1.0 + c["per_nu"][1]["numerical_part"]["signed"])
     assert set(c["targets"]["creep"]) == set(st.all_engines())
     for name in ("conv_dx_nu", "conv_ratio_nu", "conv_creep", "conv_error_cost"):
         assert (out / "figures" / f"{name}.png").stat().st_size > 5000, s["figures"].get(name)
