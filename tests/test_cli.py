@@ -344,6 +344,9 @@ def test_interrupted_run_resumes_without_loss(tmp_path, monkeypatch):
     assert (d / "timeseries.csv").read_bytes() == (ref / "timeseries.csv").read_bytes()
     assert (d / "params.json").read_bytes() == (ref / "params.json").read_bytes()
     assert (d / "DONE").is_file() and not (d / "checkpoint.npz").exists()
+    # the same bytes (array values alike were not enough: the contacts' integer columns came
+    # back float64 from the checkpoint)
+    assert (d / "snapshots.npz").read_bytes() == (ref / "snapshots.npz").read_bytes()
     with np.load(d / "snapshots.npz") as a, np.load(ref / "snapshots.npz") as b:
         assert sorted(a.files) == sorted(b.files)
         for k in a.files:
@@ -565,3 +568,40 @@ def test_checkpoint_interval_comes_from_the_environment(monkeypatch):
         monkeypatch.setenv("VIBRO_CHECKPOINT_EVERY", bad)
         with pytest.raises(RunDirError, match="VIBRO_CHECKPOINT_EVERY"):
             checkpoint_interval()
+
+
+# --------------------------------------------------------------------------- a real kill
+@pytest.mark.slow
+def test_a_run_killed_after_its_checkpoint_resumes_to_the_same_bytes(tmp_path):
+    """`vibro run` in a real process with a checkpoint every 0.2 s of wall time, SIGKILLed once
+    a checkpoint is on disk and before DONE; run again, it continues from that checkpoint and
+    its files are byte for byte those of an uninterrupted run."""
+    import signal
+    import time
+    run = RunParams(duration=0.5)                       # 2000 steps: seconds of work
+    ref = tmp_path / "ref"
+    execute(load_sample(SAMPLE), run, ref, sample_path=SAMPLE)
+    out = tmp_path / "killed"
+    args = [sys.executable, "-m", "studies.cli", *map(str, run_args(out, duration=0.5))]
+    env = dict(os.environ, VIBRO_CACHE=str(tmp_path / "c"), VIBRO_CHECKPOINT_EVERY="0.2")
+    proc = subprocess.Popen(args, cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.time() + 300
+        while not (out / "checkpoint.npz").exists() and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.01)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL, proc.returncode      # killed, not finished
+    assert not (out / "DONE").exists()
+    with np.load(out / "checkpoint.npz") as z:
+        at = int(z["steps"])
+    assert 0 < at < run.n_steps
+    res = vibro_process(*run_args(out, duration=0.5), env={"VIBRO_CACHE": tmp_path / "c"})
+    assert res.returncode == 0, res.stderr
+    info = json.loads((out / "run.json").read_text())
+    assert info["resumed"] and info["steps"] == run.n_steps
+    for name in ("timeseries.csv", "snapshots.npz", "params.json", "sample.json"):
+        assert (out / name).read_bytes() == (ref / name).read_bytes(), name
+    assert not (out / "checkpoint.npz").exists()

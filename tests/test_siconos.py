@@ -344,7 +344,12 @@ def test_siconos_on_small_piles(tmp_path, n):
 def test_siconos_error_of_incores_answer_is_incores_error(siconos_results, case, acc):
     e = siconos_results[case, acc]["entry"]
     assert e["fc2d_compute_error"] == "ctypes"
-    assert e["incore"]["error_incore_norm"] == pytest.approx(e["info"]["error"], rel=1e-6)
+    # the same function. Measured absolute differences: at most 2e-17 at the defaults (errors
+    # 1e-7 to 5e-5), 1e-13 on the tight answers (errors 1e-9, where the round-off of u after
+    # thousands of sweeps counts); pytest.approx(rel=1e-6) allowed its default abs of 1e-12, a
+    # relative 1e-3 on errors of 1e-9
+    bound = 1e-16 if acc == "default" else 5e-13
+    assert abs(e["incore"]["error_incore_norm"] - e["info"]["error"]) <= bound
     # u is read from the body velocities, which carry Σ M⁻¹ Hᵀ Δr summed over every sweep: after
     # the tight solves' thousands of sweeps their round-off drift reaches ~3e-11 m/s (impact
     # velocities ~1 m/s); a few hundred sweeps stay below 1e-12
@@ -367,11 +372,45 @@ def test_siconos_and_incore_velocities_agree(siconos_results, case):
           f"{tight['sum_rn_walls_siconos']}; statuses incore {tight['status_counts_incore']} "
           f"Siconos {tight['status_counts_siconos']}")
     if case == "jammed":
-        # Siconos's NSGS is far from converged on the jammed (hyperstatic) step within the
-        # sweeps CI can afford (1.2e-5 at 5000; 2.4e-10 needs 200 000, two minutes of CPU:
-        # README): here incore's answer is the more accurate one by Siconos's own measure.
+        # Siconos's NSGS is far from converged on the jammed (hyperstatic) step at 5000 sweeps
+        # (1.2e-5): here incore's answer is the more accurate one by Siconos's own measure. The
+        # converged comparison is test_jammed_step_against_a_converged_siconos.
         assert tight["incore_error"] < tight["solver_error_incore_norm"]
         return
-    assert tight["max_du_active"] <= 1e-4
-    assert default["max_du_active"] > tight["max_du_active"]
-    assert tight["status_agreement"] >= 0.95
+    # the velocities agree as closely as the two answers' errors allow: max |Δu| over the active
+    # contacts is 18 to 55 times the sum of the errors (impact 4.5e-7 m/s for 1.4e-8,
+    # unjamming 4.4e-8 for 1.2e-9, 50 Hz first step 3.7e-5 for 6.7e-7 where NSGS stops short at
+    # 5000 sweeps, t = 0.02 s 1.3e-7 for 7.5e-9); 200 times leaves 3.6 to 11 times that
+    errors = tight["solver_error_incore_norm"] + tight["incore_error"]
+    assert tight["max_du_active"] <= DU_PER_ERROR * errors, (case, tight["max_du_active"], errors)
+    assert default["max_du_active"] > 10 * tight["max_du_active"]
+    assert tight["status_agreement"] >= 0.98
+
+
+DU_PER_ERROR = 200.0    # m/s of |Δu| per unit of natural-map error (normalised by ‖q‖ + 1)
+
+
+@pytest.fixture(scope="module")
+def jammed_reference(siconos_results):
+    """Siconos's NSGS on the jammed step's tight problem, run to convergence: 2.4e-10 after
+    200 000 sweeps (121 s of CPU on a free machine; README, "The Siconos check")."""
+    v = siconos_results["jammed", "tight"]
+    res = solve_fclib([v["entry"]["file"]], tol=1e-10, max_iter=250000, solvers=("nsgs",),
+                      timeout=1500)
+    return v["problem"], res["problems"][0]
+
+
+@needs_siconos
+@pytest.mark.siconos
+@pytest.mark.slow
+def test_jammed_step_against_a_converged_siconos(jammed_reference):
+    """What is unique in a hyperstatic packing's answer agrees with a converged Siconos: the
+    normal velocities (measured 1.4e-7 m/s), the total impulse on each wall (0.2 %) and the
+    contact statuses (98.6 %); the impulses of single contacts need not (W is singular)."""
+    problem, entry = jammed_reference
+    c = compare(problem, entry, "nsgs")
+    assert c["solver_error_incore_norm"] <= 1e-9, c["solver_error_incore_norm"]
+    assert c["max_du_n_active"] <= 1e-6, c["max_du_n_active"]
+    for wall, rn in c["sum_rn_walls_siconos"].items():
+        assert c["sum_rn_walls_incore"][wall] == pytest.approx(rn, rel=0.01, abs=1e-9), wall
+    assert c["status_agreement"] >= 0.98, c["status_table"]

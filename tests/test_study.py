@@ -13,6 +13,8 @@ import pytest
 
 from studies.running import study as study_mod
 
+from clitools import vibro_main, vibro_process
+
 ROOT = Path(__file__).resolve().parents[1]
 FIGS = [2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21]
 
@@ -32,8 +34,8 @@ values = [5.0, 10.0]
 
 
 def vibro(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "studies.cli", *map(str, args)],
-                          capture_output=True, text=True, cwd=kw.pop("cwd", ROOT), **kw)
+    """`vibro ARGS` in a new process, with a timeout (clitools.TIMEOUT s unless given)."""
+    return vibro_process(*args, **kw)
 
 
 # ----------------------------------------------------------------------------- definitions
@@ -97,8 +99,9 @@ def test_quick_table_must_name_sweeps():
     (["paper", "--jobs", "0"], "must be >= 1"),
     (["paper", "--jobs", "x"], "not an integer"),
 ])
-def test_study_cli_refuses_bad_input_in_one_line(tmp_path, args, msg):
-    res = vibro("study", *args, "--out", tmp_path / "o", cwd=tmp_path)
+def test_study_cli_refuses_bad_input_in_one_line(tmp_path, monkeypatch, args, msg):
+    monkeypatch.chdir(tmp_path)
+    res = vibro_main("study", *args, "--out", tmp_path / "o")
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("vibro: error:") and msg in lines[0]
@@ -108,14 +111,14 @@ def test_study_cli_refuses_bad_input_in_one_line(tmp_path, args, msg):
 def test_study_cli_refuses_a_foreign_folder(tmp_path):
     (tmp_path / "o").mkdir()
     (tmp_path / "o" / "notes.txt").write_text("mine")
-    res = vibro("study", "paper", "--quick", "--out", tmp_path / "o")
+    res = vibro_main("study", "paper", "--quick", "--out", tmp_path / "o")
     assert res.returncode == 2 and "holds no study" in res.stderr
     assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["notes.txt"]
 
 
 def test_bad_toml_is_one_line(tmp_path):
     (tmp_path / "s.toml").write_text("name = [")
-    res = vibro("study", tmp_path / "s.toml", "--out", tmp_path / "o")
+    res = vibro_main("study", tmp_path / "s.toml", "--out", tmp_path / "o")
     assert res.returncode == 2 and "not valid TOML" in res.stderr and len(res.stderr.splitlines()) == 1
 
 
@@ -124,7 +127,7 @@ def test_bad_toml_is_one_line(tmp_path):
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("quick") / "paper"
     t0 = time.perf_counter()
-    res = vibro("study", "paper", "--quick", "--jobs", "2", "--out", out)
+    res = vibro("study", "paper", "--quick", "--jobs", "2", "--out", out, timeout=1800)
     assert res.returncode == 0, res.stderr[-3000:]
     return out, json.loads((out / "summary.json").read_text()), time.perf_counter() - t0
 
@@ -211,7 +214,7 @@ def test_killed_study_resumes_to_the_same_results(small_reference):
     while time.time() < deadline and not list(out.glob("runs/*/DONE")):
         time.sleep(0.02)
     os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
+    proc.wait(timeout=60)
     done = len(list(out.glob("runs/*/DONE")))
     assert 1 <= done < 6, done          # killed part way
     assert not (out / "summary.json").exists()
@@ -223,9 +226,30 @@ def test_killed_study_resumes_to_the_same_results(small_reference):
     pd.testing.assert_frame_equal(cols(out / "tables" / "runs.csv"), cols(d / "ref" / "tables" / "runs.csv"))
 
 
+def _run_bytes(out):
+    """Every run's timeseries.csv, snapshots.npz and params.json, by key."""
+    return {(d.name, f): (d / f).read_bytes() for d in sorted((out / "runs").iterdir())
+            for f in ("timeseries.csv", "snapshots.npz", "params.json")}
+
+
+@pytest.mark.slow
+def test_the_process_pool_gives_the_bytes_of_jobs_1(small_reference):
+    """--jobs 1 runs in this process; --jobs 2 in a pool of spawned processes (other imports,
+    another numba cache load): the same bytes of every run and the same tables."""
+    d = small_reference
+    res = vibro("study", d / "small.toml", "--jobs", "2", "--out", d / "pool", "--quiet")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "6 runs made" in res.stdout
+    assert _run_bytes(d / "pool") == _run_bytes(d / "ref")
+    cols = lambda p: pd.read_csv(p).drop(columns=["wall_time_s"])
+    pd.testing.assert_frame_equal(cols(d / "pool" / "tables" / "runs.csv"), cols(d / "ref" / "tables" / "runs.csv"))
+
+
 @pytest.mark.slow
 @pytest.mark.needs("distributed")
 def test_study_on_a_dask_local_cluster(small_reference):
+    """The same study on a dask.distributed LocalCluster of two worker processes: the bytes of
+    --jobs 1 (and so of the process pool, above)."""
     import distributed
     d = small_reference
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
@@ -234,15 +258,15 @@ def test_study_on_a_dask_local_cluster(small_reference):
                     "--out", d / "dask", "--quiet")
         assert res.returncode == 0, res.stderr[-3000:]
         assert "6 runs made" in res.stdout
-    assert _timeseries(d / "dask") == _timeseries(d / "ref")
+    assert _run_bytes(d / "dask") == _run_bytes(d / "ref")
     s = json.loads((d / "dask" / "summary.json").read_text())
     assert s["runs"] == 6
 
 
 def test_unreachable_scheduler_is_one_line(tmp_path):
     (tmp_path / "s.toml").write_text(SMALL)
-    res = vibro("study", tmp_path / "s.toml", "--scheduler", "tcp://127.0.0.1:9", "--out",
-                tmp_path / "o", timeout=120)
+    res = vibro_main("study", tmp_path / "s.toml", "--scheduler", "tcp://127.0.0.1:9", "--out",
+                     tmp_path / "o")
     assert res.returncode == 2, res.stderr
     assert len(res.stderr.strip().splitlines()) == 1 and "scheduler" in res.stderr
 

@@ -317,10 +317,12 @@ def test_both_engines_jam_in_every_period(xruns):
 
 @pytest.mark.crosscheck
 @needs_yade
-def test_dx_max_of_the_engines_within_a_factor_two(xruns):
+def test_dx_max_of_the_engines_agree_within_a_quarter(xruns):
+    """YADE's Δx_max over incore's on the same packing: measured 0.99 to 1.08 at 5 and 10 Hz;
+    a quarter either way is three times that (a factor of two accepted anything)."""
     for nu in COMPARED:
         a, b = (dx_max(xruns[e, nu][1], nu).mean() for e in ("incore", "yade"))
-        assert 0.5 < b / a < 2.0, (nu, a, b)
+        assert 0.8 < b / a < 1.25, (nu, a, b)
 
 
 @pytest.mark.crosscheck

@@ -228,7 +228,10 @@ def execute(sample: dict, run: RunParams, out, sample_path=None, progress=None,
             snaps = json.loads(str(z["snaps"]))
             for s in snaps:
                 s["q"], s["v"] = np.asarray(s["q"]), np.asarray(s["v"])
-                s["contacts"] = {k: np.asarray(v) for k, v in s["contacts"].items()}
+                # the integer columns stay integers (an empty list would come back float64,
+                # and so would their concatenation in snapshots.npz)
+                s["contacts"] = {k: np.asarray(v, dtype=np.int64 if k in INT_CONTACT_KEYS else float)
+                                 for k, v in s["contacts"].items()}
         resumed = True
     else:
         out.mkdir(parents=True, exist_ok=True)
@@ -340,6 +343,7 @@ def _snap(rec, sim):
 
 
 INT_COLUMNS = {"n_contacts", "n_active", "iterations", "converged"}
+INT_CONTACT_KEYS = {"a", "b", "fid", "status"}     # Simulation.contacts()'s integer arrays
 
 
 def _write_csv(fh, rows):
