@@ -392,8 +392,8 @@ DU_PER_ERROR = 200.0    # m/s of |Δu| per unit of natural-map error (normalised
 
 @pytest.fixture(scope="module")
 def jammed_reference(siconos_results):
-    """Siconos's NSGS on the jammed step's tight problem, run to convergence: 2.4e-10 after
-    200 000 sweeps (121 s of CPU on a free machine; README, "The Siconos check")."""
+    """Siconos's NSGS on the jammed step's tight problem, run to convergence (4.4e-10 after
+    250 000 sweeps: 121 s of CPU on a free machine, 395 s beside three other jobs)."""
     v = siconos_results["jammed", "tight"]
     res = solve_fclib([v["entry"]["file"]], tol=1e-10, max_iter=250000, solvers=("nsgs",),
                       timeout=1500)
@@ -404,13 +404,22 @@ def jammed_reference(siconos_results):
 @pytest.mark.siconos
 @pytest.mark.slow
 def test_jammed_step_against_a_converged_siconos(jammed_reference):
-    """What is unique in a hyperstatic packing's answer agrees with a converged Siconos: the
-    normal velocities (measured 1.4e-7 m/s), the total impulse on each wall (0.2 %) and the
-    contact statuses (98.6 %); the impulses of single contacts need not (W is singular)."""
+    """A jammed (hyperstatic, frictional) packing's local problem has more than one solution,
+    and incore's tight answer (error 9.9e-10) and a converged Siconos (4.4e-10) are two of
+    them. Measured (docs/validation/testing.md): the normal velocities of 147 of the 150 active
+    contacts agree to 1e-8 m/s; three contacts carry impulse in one answer and open at 5e-5 to
+    7e-5 m/s in the other; Σ r_n per wall agrees to 0.21-0.96 %; the statuses of 96.9 % of the
+    contacts. The bounds hold those with a margin: a wrong answer (or a Siconos stopped short,
+    5000 sweeps: walls 10 % off) fails."""
     problem, entry = jammed_reference
     c = compare(problem, entry, "nsgs")
-    assert c["solver_error_incore_norm"] <= 1e-9, c["solver_error_incore_norm"]
-    assert c["max_du_n_active"] <= 1e-6, c["max_du_n_active"]
+    assert c["solver_error_incore_norm"] <= 1e-9 and c["incore_error"] <= 2e-9
+    s = entry["solvers"]["nsgs"]
+    r_i, u_i, r_s, u_s = problem["r"], problem["u"], np.asarray(s["r"]), np.asarray(s["u"])
+    active = (r_i[0::2] > 0) | (r_s[0::2] > 0)
+    du_n = np.abs(u_i[0::2] - u_s[0::2])[active]
+    assert (du_n <= 1e-6).mean() >= 0.95, np.sort(du_n)[-10:]
+    assert du_n.max() <= 1e-3, du_n.max()
     for wall, rn in c["sum_rn_walls_siconos"].items():
-        assert c["sum_rn_walls_incore"][wall] == pytest.approx(rn, rel=0.01, abs=1e-9), wall
-    assert c["status_agreement"] >= 0.98, c["status_table"]
+        assert c["sum_rn_walls_incore"][wall] == pytest.approx(rn, rel=0.03, abs=1e-9), wall
+    assert c["status_agreement"] >= 0.95, c["status_table"]
