@@ -5,7 +5,8 @@ the outside tools a test needs, and CI's rule that none of them may be skipped.
 the install command as the reason when the tool is missing. With VIBRO_REQUIRE=yade,siconos,...
 (what .ci/run sets; "all" names every tool) a missing required tool fails the test instead, and
 so does any other skip (pytest.skip, importorskip, a skipif): a CI whose install failed cannot
-go green by skipping. Tools not named stay skippable.
+go green by skipping. Tools not named stay skippable. A test that needs YADE or Siconos belongs
+to the full tier (marked slow here).
 """
 import importlib.util
 import json
@@ -86,6 +87,15 @@ def pytest_configure(config):
     if unknown:
         raise pytest.UsageError(f"VIBRO_REQUIRE names unknown tools {sorted(unknown)} "
                                 f"(known: {', '.join(TOOLS)}, all)")
+
+
+FULL_TIER_TOOLS = {"yade", "siconos"}     # a test that needs one is in the full tier (slow)
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if any(FULL_TIER_TOOLS & set(m.args) for m in item.iter_markers("needs")):
+            item.add_marker(pytest.mark.slow)
 
 
 _available: dict = {}
