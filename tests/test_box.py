@@ -97,6 +97,7 @@ def dx_max_per_period(d, nu, skip=1):
     return np.array(out)
 
 
+@pytest.mark.slow
 def test_dx_max_scales_as_inverse_square_frequency(paper_sample, paper_run, tmp_path):
     """The paper's Δx_max ∝ ν⁻² on this packing: the least-squares exponent over 5, 10 and 20 Hz
     (1.2 s each, the first 0.2 s left out) is −1.81 (the paper −2; our 7-packing study −1.82

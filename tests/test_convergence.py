@@ -164,6 +164,7 @@ def quick(tmp_path_factory):
     return out, json.loads((out / "summary.json").read_text()), time.perf_counter() - t0
 
 
+@pytest.mark.slow
 def test_quick_convergence_study_writes_its_outputs(quick):
     out, s, wall = quick
     st = study_mod.load("convergence", quick=True)

@@ -35,6 +35,7 @@ def state_hash(sim):
                           + r.tobytes()).hexdigest()
 
 
+@pytest.mark.slow
 def test_one_strip_is_the_sequential_order_bit_for_bit(paper_sample):
     """With K = 1 every contact is in one group, in detection order: coloured.py's copy of the
     update must then compute exactly what solve.nlgs computes."""
@@ -92,6 +93,7 @@ print(hashlib.sha256(sim.q.tobytes() + sim.v.tobytes() + r.tobytes()).hexdigest(
 """
 
 
+@pytest.mark.slow
 def test_same_bits_on_one_and_two_threads():
     """855 grains (the paper box tiled 3 × 3: ~2,500 contacts, enough for the strips to run on
     threads), 15 steps, in fresh processes with NUMBA_NUM_THREADS = 1 and 2."""

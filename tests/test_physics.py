@@ -12,7 +12,7 @@ from incore.mechanics.layout import SLIDE, STICK
 from incore.mechanics.system import (FIXED, MAT_HWALL, Friction, Grain, Simulation, SolverParams, Wall)
 
 G = 9.81
-BACKENDS = ["numba", "reference"]
+BACKENDS = ["numba", pytest.param("reference", marks=pytest.mark.slow)]   # numpy: 15-35 s a case
 
 
 def block_on_incline(alpha, mu, backend, side=0.04):

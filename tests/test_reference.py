@@ -332,6 +332,7 @@ def test_three_grains_in_one_grid_cell_same_trajectory():
     assert (met[:, A] < 3).any() and (met[:, A] >= 3).any()   # grain pairs and walls were met
 
 
+@pytest.mark.slow
 def test_settled_pile_same_state_to_the_solver_tolerance():
     """A settled pile of 12 grains spans several grid cells, so the two backends sweep the
     contacts in different orders. Gauss–Seidel then converges to solutions that differ by the

@@ -119,10 +119,18 @@ def _pool(jobs, scheduler):
     if jobs <= 1:
         return None, lambda: None
     # workers share the cores: one numba thread each (threads change no bits, only the speed;
-    # a worker with 2,000+ grains would otherwise open parallel regions on busy cores)
-    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
-    ex = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+    # a worker with 2,000+ grains would otherwise open parallel regions on busy cores), set in
+    # each worker, not in this process's environment (a NUMBA_NUM_THREADS left there can make a
+    # later compile in this process fail: "Cannot set NUMBA_NUM_THREADS ... once the threads
+    # have been launched")
+    ex = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_one_numba_thread)
     return ex, ex.shutdown
+
+
+def _one_numba_thread():
+    import numba
+    numba.set_num_threads(1)
 
 
 WAIT = 0.2    # wall s between two looks at the futures
