@@ -237,6 +237,7 @@ def xruns(tmp_path_factory):
     return out
 
 
+@pytest.mark.crosscheck       # it uses the shared runs: -m "not crosscheck" does not build them
 @needs_yade
 def test_yade_run_directory_follows_the_contract(xruns):
     d, ts = xruns["yade", 5.0]
