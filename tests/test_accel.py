@@ -1,11 +1,11 @@
 """Anderson-accelerated NLGS (incore/mechanics/accel.py): the kernel against its numpy reference,
 the requested error reached in fewer sweeps than plain NLGS, impulses in the Coulomb cone, and
 the analytic and at-rest cases of test_physics under the accelerated solver."""
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+
+from clitools import vibro_main
 
 from incore.experiment.box import build_run
 from incore.experiment.params import RunParams
@@ -144,9 +144,7 @@ def test_settled_pile_stays_at_rest(paper_sample):
 
 
 def test_bad_depth_is_refused_in_one_line(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "studies.cli", "run", "--anderson", "21",
-                          "--duration", "0.01", "--out", str(tmp_path / "r")],
-                         capture_output=True, text=True, timeout=120)
+    res = vibro_main("run", "--anderson", "21", "--duration", "0.01", "--out", tmp_path / "r")
     assert res.returncode == 2
     assert res.stderr.strip().count("\n") == 0 and "anderson" in res.stderr
     assert not (tmp_path / "r").exists()

@@ -156,7 +156,7 @@ def quick(tmp_path_factory):
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-m", "studies.cli", "study", "longtime", "--quick",
                           "--jobs", "2", "--out", str(out), "--quiet"], capture_output=True,
-                         text=True, cwd=ROOT)
+                         text=True, cwd=ROOT, timeout=2400)
     assert res.returncode == 0, res.stderr[-3000:]
     return out, json.loads((out / "summary.json").read_text()), time.perf_counter() - t0
 

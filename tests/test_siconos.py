@@ -37,6 +37,8 @@ from incore.mechanics.system import MAT_HWALL, Grain, Simulation, Wall
 from studies.running.siconos_engine import (INSTALL_HINT, compare, siconos_available, solve_fclib)
 from studies.running.study import run_key
 
+from clitools import vibro_main
+
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = Path(incore.__file__).resolve().parent / "data" / "paper_box_seed0.json"
 needs_siconos = pytest.mark.needs("siconos")     # conftest: skipped without it, failed in CI
@@ -228,9 +230,8 @@ def test_the_new_field_changes_no_key_and_no_finished_folder(tmp_path):
 
 
 def test_cli_fclib_flag(tmp_path):
-    def vibro(*args):
-        return subprocess.run([sys.executable, "-m", "studies.cli", *args], capture_output=True,
-                              text=True, cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    def vibro(*args):          # in this process (clitools.vibro_main)
+        return vibro_main(*args)
     help_ = vibro("run", "--help")
     assert "--fclib-every" in help_.stdout and "FCLIB" in help_.stdout
     bad = vibro("run", "--engine", "yade", "--fclib-every", "0.01", "--out", str(tmp_path / "y"))
@@ -251,7 +252,7 @@ def test_check_run_on_a_run_directory(tmp_path):
     execute(load_sample(SAMPLE), RunParams(duration=0.0005, fclib_every=0.01), out)
     proc = subprocess.run([sys.executable, "-m", "studies.running.siconos_engine", str(out),
                            "--max-iter", "200"], capture_output=True, text=True, cwd=REPO,
-                          env=dict(os.environ, PYTHONPATH=str(REPO)))
+                          env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert len(proc.stdout.strip().splitlines()) == 1 and "NSGS" in proc.stdout
     rows = json.loads((out / "fclib" / "siconos.json").read_text())["comparisons"]
@@ -260,7 +261,7 @@ def test_check_run_on_a_run_directory(tmp_path):
     empty.mkdir()
     proc = subprocess.run([sys.executable, "-m", "studies.running.siconos_engine", str(empty)],
                           capture_output=True, text=True, cwd=REPO,
-                          env=dict(os.environ, PYTHONPATH=str(REPO)))
+                          env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=600)
     assert proc.returncode == 2 and "--fclib-every" in proc.stderr
 
 
