@@ -318,12 +318,14 @@ def test_both_engines_jam_in_every_period(xruns):
 
 @pytest.mark.crosscheck
 @needs_yade
-def test_dx_max_of_the_engines_agree_within_a_quarter(xruns):
-    """YADE's Δx_max over incore's on the same packing: measured 0.99 to 1.08 at 5 and 10 Hz;
-    a quarter either way is three times that (a factor of two accepted anything)."""
+def test_dx_max_of_the_engines_agree_within_a_third(xruns):
+    """YADE's Δx_max over incore's on the same packing: 1.24 at 5 Hz with today's defaults
+    (0.99 to 1.08 under the older ones, README); a third either way. Ten times softer YADE
+    contacts (kn 3e8 N/m) give 1.34 and 1.44 at 5 and 10 Hz and fail; the factor of two this
+    replaced accepted them."""
     for nu in COMPARED:
         a, b = (dx_max(xruns[e, nu][1], nu).mean() for e in ("incore", "yade"))
-        assert 0.8 < b / a < 1.25, (nu, a, b)
+        assert 0.75 < b / a < 1.33, (nu, a, b)
 
 
 @pytest.mark.crosscheck
