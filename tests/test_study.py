@@ -227,9 +227,16 @@ def test_killed_study_resumes_to_the_same_results(small_reference):
 
 
 def _run_bytes(out):
-    """Every run's timeseries.csv, snapshots.npz and params.json, by key."""
-    return {(d.name, f): (d / f).read_bytes() for d in sorted((out / "runs").iterdir())
-            for f in ("timeseries.csv", "snapshots.npz", "params.json")}
+    """Every run's timeseries.csv and snapshots.npz bytes and its params.json but the path of
+    its sample (inside this study's folder), by key."""
+    got = {}
+    for d in sorted((out / "runs").iterdir()):
+        for f in ("timeseries.csv", "snapshots.npz"):
+            got[d.name, f] = (d / f).read_bytes()
+        rec = json.loads((d / "params.json").read_text())
+        assert rec.pop("sample_source").startswith(str(out / "samples"))
+        got[d.name, "params.json"] = rec
+    return got
 
 
 @pytest.mark.slow
