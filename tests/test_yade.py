@@ -319,7 +319,7 @@ def test_both_engines_jam_in_every_period(xruns):
 @pytest.mark.crosscheck
 @needs_yade
 def test_dx_max_of_the_engines_agree_within_a_third(xruns):
-    """YADE's Δx_max over incore's on the same packing: 1.24 at 5 Hz with today's defaults
+    """YADE's Δx_max over incore's on the same packing: 1.24 at 5 Hz, 0.88 at 10 Hz with today's defaults
     (0.99 to 1.08 under the older ones, README); a third either way. Ten times softer YADE
     contacts (kn 3e8 N/m) give 1.34 and 1.44 at 5 and 10 Hz and fail; the factor of two this
     replaced accepted them."""
