@@ -37,9 +37,11 @@ from incore.mechanics.system import MAT_HWALL, Grain, Simulation, Wall
 from studies.running.siconos_engine import (INSTALL_HINT, compare, siconos_available, solve_fclib)
 from studies.running.study import run_key
 
+from clitools import vibro_main
+
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = Path(incore.__file__).resolve().parent / "data" / "paper_box_seed0.json"
-needs_siconos = pytest.mark.skipif(not siconos_available(), reason=INSTALL_HINT)
+needs_siconos = pytest.mark.needs("siconos")     # conftest: skipped without it, failed in CI
 TIGHT = dict(error_tol=1e-9, max_iter=200000)     # the jammed step stalls near 1e-8
 CASES = {5.0: {"impact": 40, "unjamming": 1000, "jammed": 1200},     # step numbers, h = 2.5e-4 s
          50.0: {"first_50hz": 1, "t0.02_50hz": 80}}
@@ -228,9 +230,8 @@ def test_the_new_field_changes_no_key_and_no_finished_folder(tmp_path):
 
 
 def test_cli_fclib_flag(tmp_path):
-    def vibro(*args):
-        return subprocess.run([sys.executable, "-m", "studies.cli", *args], capture_output=True,
-                              text=True, cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    def vibro(*args):          # in this process (clitools.vibro_main)
+        return vibro_main(*args)
     help_ = vibro("run", "--help")
     assert "--fclib-every" in help_.stdout and "FCLIB" in help_.stdout
     bad = vibro("run", "--engine", "yade", "--fclib-every", "0.01", "--out", str(tmp_path / "y"))
@@ -251,7 +252,7 @@ def test_check_run_on_a_run_directory(tmp_path):
     execute(load_sample(SAMPLE), RunParams(duration=0.0005, fclib_every=0.01), out)
     proc = subprocess.run([sys.executable, "-m", "studies.running.siconos_engine", str(out),
                            "--max-iter", "200"], capture_output=True, text=True, cwd=REPO,
-                          env=dict(os.environ, PYTHONPATH=str(REPO)))
+                          env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert len(proc.stdout.strip().splitlines()) == 1 and "NSGS" in proc.stdout
     rows = json.loads((out / "fclib" / "siconos.json").read_text())["comparisons"]
@@ -260,7 +261,7 @@ def test_check_run_on_a_run_directory(tmp_path):
     empty.mkdir()
     proc = subprocess.run([sys.executable, "-m", "studies.running.siconos_engine", str(empty)],
                           capture_output=True, text=True, cwd=REPO,
-                          env=dict(os.environ, PYTHONPATH=str(REPO)))
+                          env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=600)
     assert proc.returncode == 2 and "--fclib-every" in proc.stderr
 
 
@@ -286,7 +287,7 @@ def export_cases(out: Path) -> dict:
 @pytest.fixture(scope="module")
 def siconos_results(tmp_path_factory):
     if not siconos_available():
-        pytest.skip(INSTALL_HINT)
+        pytest.skip(f"{INSTALL_HINT} [needs siconos]")
     out = tmp_path_factory.mktemp("fclib_cases")
     files = export_cases(out)
     rows = {}
@@ -344,7 +345,12 @@ def test_siconos_on_small_piles(tmp_path, n):
 def test_siconos_error_of_incores_answer_is_incores_error(siconos_results, case, acc):
     e = siconos_results[case, acc]["entry"]
     assert e["fc2d_compute_error"] == "ctypes"
-    assert e["incore"]["error_incore_norm"] == pytest.approx(e["info"]["error"], rel=1e-6)
+    # the same function. Measured absolute differences: at most 2e-17 at the defaults (errors
+    # 1e-7 to 5e-5), 1e-13 on the tight answers (errors 1e-9, where the round-off of u after
+    # thousands of sweeps counts); pytest.approx(rel=1e-6) allowed its default abs of 1e-12, a
+    # relative 1e-3 on errors of 1e-9
+    bound = 1e-16 if acc == "default" else 5e-13
+    assert abs(e["incore"]["error_incore_norm"] - e["info"]["error"]) <= bound
     # u is read from the body velocities, which carry Σ M⁻¹ Hᵀ Δr summed over every sweep: after
     # the tight solves' thousands of sweeps their round-off drift reaches ~3e-11 m/s (impact
     # velocities ~1 m/s); a few hundred sweeps stay below 1e-12
@@ -367,11 +373,54 @@ def test_siconos_and_incore_velocities_agree(siconos_results, case):
           f"{tight['sum_rn_walls_siconos']}; statuses incore {tight['status_counts_incore']} "
           f"Siconos {tight['status_counts_siconos']}")
     if case == "jammed":
-        # Siconos's NSGS is far from converged on the jammed (hyperstatic) step within the
-        # sweeps CI can afford (1.2e-5 at 5000; 2.4e-10 needs 200 000, two minutes of CPU:
-        # README): here incore's answer is the more accurate one by Siconos's own measure.
+        # Siconos's NSGS is far from converged on the jammed (hyperstatic) step at 5000 sweeps
+        # (1.2e-5): here incore's answer is the more accurate one by Siconos's own measure. The
+        # converged comparison is test_jammed_step_against_a_converged_siconos.
         assert tight["incore_error"] < tight["solver_error_incore_norm"]
         return
-    assert tight["max_du_active"] <= 1e-4
-    assert default["max_du_active"] > tight["max_du_active"]
-    assert tight["status_agreement"] >= 0.95
+    # the velocities agree as closely as the two answers' errors allow: max |Δu| over the active
+    # contacts is 18 to 55 times the sum of the errors (impact 4.5e-7 m/s for 1.4e-8,
+    # unjamming 4.4e-8 for 1.2e-9, 50 Hz first step 3.7e-5 for 6.7e-7 where NSGS stops short at
+    # 5000 sweeps, t = 0.02 s 1.3e-7 for 7.5e-9); 200 times leaves 3.6 to 11 times that
+    errors = tight["solver_error_incore_norm"] + tight["incore_error"]
+    assert tight["max_du_active"] <= DU_PER_ERROR * errors, (case, tight["max_du_active"], errors)
+    assert default["max_du_active"] > 10 * tight["max_du_active"]
+    assert tight["status_agreement"] >= 0.98
+
+
+DU_PER_ERROR = 200.0    # m/s of |Δu| per unit of natural-map error (normalised by ‖q‖ + 1)
+
+
+@pytest.fixture(scope="module")
+def jammed_reference(siconos_results):
+    """Siconos's NSGS on the jammed step's tight problem, run to convergence (4.4e-10 after
+    250 000 sweeps: 121 s of CPU on a free machine, 395 s beside three other jobs)."""
+    v = siconos_results["jammed", "tight"]
+    res = solve_fclib([v["entry"]["file"]], tol=1e-10, max_iter=250000, solvers=("nsgs",),
+                      timeout=1500)
+    return v["problem"], res["problems"][0]
+
+
+@needs_siconos
+@pytest.mark.siconos
+@pytest.mark.slow
+def test_jammed_step_against_a_converged_siconos(jammed_reference):
+    """A jammed (hyperstatic, frictional) packing's local problem has more than one solution,
+    and incore's tight answer (error 9.9e-10) and a converged Siconos (4.4e-10) are two of
+    them. Measured (docs/validation/testing.md): the normal velocities of 147 of the 150 active
+    contacts agree to 1e-8 m/s; three contacts carry impulse in one answer and open at 5e-5 to
+    7e-5 m/s in the other; Σ r_n per wall agrees to 0.21-0.96 %; the statuses of 96.9 % of the
+    contacts. The bounds hold those with a margin: a wrong answer (or a Siconos stopped short,
+    5000 sweeps: walls 10 % off) fails."""
+    problem, entry = jammed_reference
+    c = compare(problem, entry, "nsgs")
+    assert c["solver_error_incore_norm"] <= 1e-9 and c["incore_error"] <= 2e-9
+    s = entry["solvers"]["nsgs"]
+    r_i, u_i, r_s, u_s = problem["r"], problem["u"], np.asarray(s["r"]), np.asarray(s["u"])
+    active = (r_i[0::2] > 0) | (r_s[0::2] > 0)
+    du_n = np.abs(u_i[0::2] - u_s[0::2])[active]
+    assert (du_n <= 1e-6).mean() >= 0.95, np.sort(du_n)[-10:]
+    assert du_n.max() <= 1e-3, du_n.max()
+    for wall, rn in c["sum_rn_walls_siconos"].items():
+        assert c["sum_rn_walls_incore"][wall] == pytest.approx(rn, rel=0.03, abs=1e-9), wall
+    assert c["status_agreement"] >= 0.95, c["status_table"]

@@ -29,7 +29,7 @@ from studies.running.yade_engine import (INSTALL_HINT, execute_yade, friction_te
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = Path(incore.__file__).resolve().parent / "data" / "paper_box_seed0.json"
 BOX950 = SAMPLE.with_name("box950_seed0.json")
-needs_yade = pytest.mark.skipif(not yade_available(), reason=INSTALL_HINT)
+needs_yade = pytest.mark.needs("yade")     # conftest: skipped without YADE, failed in CI
 FREQS = (5.0, 10.0, 20.0)     # the runs; Δx_max of the engines is compared at 5 and 10 Hz
 COMPARED = (5.0, 10.0)
 DURATION = 1.0
@@ -220,7 +220,7 @@ PROGRESS: dict = {}     # ν -> the (done, total) calls of the YADE run's progre
 def xruns(tmp_path_factory):
     """{(engine, ν): (run dir, timeseries)} for incore and YADE at 5, 10 and 20 Hz, 1 s each."""
     if not yade_available():
-        pytest.skip(INSTALL_HINT)
+        pytest.skip(f"{INSTALL_HINT} [needs yade]")
     sample = json.loads(SAMPLE.read_text())
     root = tmp_path_factory.mktemp("xcheck")
     out = {}
@@ -237,6 +237,7 @@ def xruns(tmp_path_factory):
     return out
 
 
+@pytest.mark.crosscheck       # it uses the shared runs: -m "not crosscheck" does not build them
 @needs_yade
 def test_yade_run_directory_follows_the_contract(xruns):
     d, ts = xruns["yade", 5.0]
@@ -317,10 +318,14 @@ def test_both_engines_jam_in_every_period(xruns):
 
 @pytest.mark.crosscheck
 @needs_yade
-def test_dx_max_of_the_engines_within_a_factor_two(xruns):
+def test_dx_max_of_the_engines_agree_within_a_third(xruns):
+    """YADE's Δx_max over incore's on the same packing: 1.24 at 5 Hz, 0.88 at 10 Hz with today's defaults
+    (0.99 to 1.08 under the older ones, README); a third either way. Ten times softer YADE
+    contacts (kn 3e8 N/m) give 1.34 and 1.44 at 5 and 10 Hz and fail; the factor of two this
+    replaced accepted them."""
     for nu in COMPARED:
         a, b = (dx_max(xruns[e, nu][1], nu).mean() for e in ("incore", "yade"))
-        assert 0.5 < b / a < 2.0, (nu, a, b)
+        assert 0.75 < b / a < 1.33, (nu, a, b)
 
 
 @pytest.mark.crosscheck
