@@ -5,7 +5,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from studies.analysis import cycle, model, scaling
+from studies.analysis import cycle, scaling
 
 NU = 5.0
 T = 1.0 / NU
@@ -77,7 +77,9 @@ def test_period_table_gives_back_the_waveform(fall):
         # re-jamming is detected where |v| falls below the threshold: a little early
         assert 0 <= tr.t_c - p["t_c"] < 0.1 * fall + 2 * DT
         assert p["f3"] == pytest.approx(1000 + 1e6 * tr.t_b, rel=1e-3)
-        assert p["f1"] == pytest.approx(1000 + 1e6 * p["t_a"], rel=1e-3)
+        assert p["f_a"] == pytest.approx(1000 + 1e6 * p["t_a"], rel=1e-3)
+        # f_g grows all along: its smallest value after (a) is at (a) itself
+        assert p["f1"] == pytest.approx(p["f_a"]) and p["t_1"] == pytest.approx(p["t_a"])
         assert p["dphi_active"] == pytest.approx(1e-3, rel=0.02)
         # v_max of the passive state: (D + comp) π / (2 fall)
         assert p["v_max"] == pytest.approx((1.2e-3) * math.pi / (2 * fall), rel=1e-3)
@@ -208,54 +210,6 @@ def test_eta_form1_is_continuous_at_nu_c():
     a, c = 1e-3, 6.0
     assert scaling.eta_form1(c - 1e-9, a, c) == pytest.approx(scaling.eta_form1(c + 1e-9, a, c))
     assert scaling.eta_form2(1e-3, a, c) == pytest.approx(a * 1e-3 * (1 + math.exp(-1)), rel=1e-3)
-
-
-# ----------------------------------------------------------------------------- model
-def test_active_branch_meets_f1_and_f3():
-    for k in (-3000.0, 1e-9, 500.0, 5e4):
-        assert model.fg_active(0.002, 0.002, 300.0, 900.0, k, 1e-3) == pytest.approx(300.0)
-        assert model.fg_active(0.003, 0.002, 300.0, 900.0, k, 1e-3) == pytest.approx(900.0)
-    a, b = model.active_coefficients(300.0, 900.0, 2000.0, 1e-3)
-    assert a + b == pytest.approx(300.0)
-    assert a + b * math.exp(2.0) == pytest.approx(900.0)
-
-
-def test_fits_give_back_k_and_k_prime():
-    x = np.linspace(0, 1e-3, 60)
-    fg = model.fg_active(x, 0.0, 300.0, 900.0, 2500.0, 1e-3)
-    assert model.fit_k(x, fg, 0.0, 300.0, 900.0, 1e-3) == pytest.approx(2500.0, rel=1e-3)
-    xp = np.linspace(1e-3, 0, 60)
-    fgp = model.fg_passive(xp, 1e-3, 900.0, 7000.0)
-    assert model.fit_kp(xp, fgp, 1e-3, 900.0) == pytest.approx(7000.0, rel=1e-9)
-
-
-def test_model_active_phase_known_solution():
-    """Flat active branch (f1 = f3 = F0) and f(t) = F0 − A + B(t − t_a): m v' = A − B s, so
-    the wall stops at s_b = 2A/B with x_b − x_j = (A s_b²/2 − B s_b³/6)/m."""
-    m, F0, A, B = 15.0, 500.0, 300.0, 3.0e4
-    force = lambda t: F0 - A + B * (np.asarray(t) - 0.1)
-    sol = model.simulate(m, force, 0.0, 0.1, 0.2, F0, F0, 10.0, 1e-2, 1.0)
-    act = sol[sol["state"] == "active"]
-    sb = 2 * A / B
-    assert act["t"].iloc[-1] == pytest.approx(0.1 + sb, rel=1e-5)
-    assert act["x"].iloc[-1] == pytest.approx((A * sb ** 2 / 2 - B * sb ** 3 / 6) / m, rel=1e-5)
-
-
-def test_model_passive_phase_is_an_oscillator():
-    """Passive branch f3[1 + k'(x_b − x)] under a constant F > f3: y = x − x_b obeys
-    m y'' = (f3 − F) − f3 k' y, so y = y*(1 − cos ωt) with ω² = f3 k'/m, y* = (f3 − F)/(f3 k');
-    the wall jams (v = 0 again) at ωt = π, y = 2 y*."""
-    m, f3, kp, F = 15.0, 1000.0, 5000.0, 4000.0
-    sol = model.simulate(m, lambda t: F + 0 * np.asarray(t), 0.0, 0.0, 0.2, 0.0, f3, 0.0, 1.0,
-                         kp, start="passive")
-    w = math.sqrt(f3 * kp / m)
-    ystar = (f3 - F) / (f3 * kp)
-    pas = sol[sol["state"] == "passive"]
-    tt = pas["t"].to_numpy()
-    assert np.allclose(pas["x"], ystar * (1 - np.cos(w * tt)), atol=1e-9 + 1e-6 * abs(ystar))
-    assert tt[-1] == pytest.approx(math.pi / w, rel=1e-5)
-    jam = sol[sol["state"] == "jammed"]
-    assert np.allclose(jam["x"], 2 * ystar, rtol=1e-5)
 
 
 def test_a_wall_that_sinks_before_it_unjams_keeps_its_extension():

@@ -50,9 +50,14 @@ PERIOD_COLUMNS = {
     "compaction": "m, x_j − x'_j, net contraction over the period (> 0: compaction)",
     "v_max": "m/s, largest contraction speed max(−v) in the passive state (b→c)",
     "v_max_active": "m/s, largest extension speed max(v) in the active state (a→b)",
-    "f1": "N, f_g at unjamming (a)",
-    "f2": "N, f_g at jamming (c)",
-    "f3": "N, f_g at the active→passive transition (b)",
+    "t_1": "s, end of the unjamming transient: the smallest f_g between (a) and (b), where the "
+           "active branch starts",
+    "x_1": "m, x at t_1",
+    "f1": "N, f_g at the end of the unjamming transient (t_1): the active branch's start, the "
+          "paper's f1 (≈ 0 for fmin = 0)",
+    "f2": "N, f_g at jamming (c): where the passive branch meets the jammed state, the paper's f2",
+    "f3": "N, f_g at the active→passive transition (b), the paper's f3",
+    "f_a": "N, f_g at unjamming (a) (= f(t_a): the jammed wall's balance)",
     "phi_a": "solid fraction at (a)", "phi_b": "solid fraction at (b)", "phi_c": "at (c)",
     "dphi_active": "phi_b − phi_a, change of solid fraction during extension",
     "dphi_passive": "phi_c − phi_b, change during contraction",
@@ -91,6 +96,13 @@ def _smooth_at(t, y, i, half):
     return float(seg.mean()) if len(seg) else float("nan")
 
 
+def _smooth_argmin(t, y, lo, hi, half):
+    """Offset from lo of the smallest _smooth_at(t, y, i, half) for i in [lo, hi] (ties: the
+    first); 0 when every value is NaN."""
+    vals = np.array([_smooth_at(t, y, i, half) for i in range(lo, hi + 1)])
+    return int(np.nanargmin(vals)) if np.isfinite(vals).any() else 0
+
+
 def period_table(ts: pd.DataFrame, nu: float, t_skip: float = T_SKIP,
                  jam_floor: float = JAM_FLOOR, jam_frac: float = JAM_FRAC) -> pd.DataFrame:
     """Per-period results of one run (columns: PERIOD_COLUMNS).
@@ -103,7 +115,19 @@ def period_table(ts: pd.DataFrame, nu: float, t_skip: float = T_SKIP,
       window's end (half-way to the next force minimum), as a tall pile's wall may still be coming back when
       the next period starts (its |v| ≤ this window's v_jam). A window whose fastest extension stays
       below v_jam has no (a), (b), (c); one without a jammed sample before the extension or
-      after the contraction has t_a or t_c = NaN and the quantities that need it NaN."""
+      after the contraction has t_a or t_c = NaN and the quantities that need it NaN.
+
+    The paper's three forces (its fig 9: "the values of f_g at the unjamming transient, the
+    jamming transient and the point of transition from active to passive states"), each read
+    through a ±T/100 running mean of f_g (an impulse mean per step that jumps at collisions):
+      f1  the smallest f_g between (a) and (b), at t_1. After (a) the wall moves while f_g keeps
+          falling with f: that is the unjamming transient; the active branch (f_g growing with
+          x) starts where it ends, at f_g's minimum. f1 > fmin by the packing's own weight on
+          the wall (the paper: f1 ≈ 0 when fmin = 0, and depends on fmin and mg).
+      f2  f_g at (c), where the passive branch (f_g growing as x decreases) ends on the jammed
+          state's vertical line; f2 < fmax because the wall jams before f reaches fmax.
+      f3  f_g at (b), the largest extension, where the active branch hands over to the passive.
+    f_a, f_g at (a), is f(t_a) (the jammed wall's balance): an earlier reading of f1."""
     t = ts["t"].to_numpy(float)
     x = ts["x"].to_numpy(float)
     v = ts["v"].to_numpy(float)
@@ -165,7 +189,9 @@ def period_table(ts: pd.DataFrame, nu: float, t_skip: float = T_SKIP,
         r.update(t_b=tw[ib], x_b=xw[ib], f3=_smooth_at(t, fg, g + ib, half), phi_b=phi[g + ib],
                  lag_fmin=tw[ib] - (w.period + 0.25) * T)
         if ia is not None:
-            r.update(t_a=tw[ia], x_j=xw[ia], f1=_smooth_at(t, fg, g + ia, half), phi_a=phi[g + ia],
+            i1 = ia + _smooth_argmin(t, fg, g + ia, g + ib, half)
+            r.update(t_1=tw[i1], x_1=xw[i1], f1=_smooth_at(t, fg, g + i1, half))
+            r.update(t_a=tw[ia], x_j=xw[ia], f_a=_smooth_at(t, fg, g + ia, half), phi_a=phi[g + ia],
                      dx_max=xw[ib] - xw[ia], dt_r=tw[ib] - tw[ia],
                      v_max_active=float(vw[ia: ib + 1].max()),
                      dphi_active=phi[g + ib] - phi[g + ia])
@@ -206,7 +232,7 @@ def label_states(ts: pd.DataFrame, periods: pd.DataFrame) -> pd.Series:
 def run_summary(periods: pd.DataFrame) -> dict:
     """Means over the non-transient periods of one run (NaNs skipped), plus counts."""
     p = periods[~periods["transient"].astype(bool)]
-    cols = ["dx_max", "dt_r", "lag_fmin", "compaction", "v_max", "v_max_active", "f1", "f2", "f3",
+    cols = ["dx_max", "dt_r", "lag_fmin", "compaction", "v_max", "v_max_active", "f1", "f2", "f3", "f_a",
             "dphi_active", "dphi_passive", "jammed_fraction", "elastic"]
     res = {c: float(p[c].mean()) if p[c].notna().any() else float("nan") for c in cols}
     res["n_periods"] = int(len(p))
@@ -283,6 +309,32 @@ def mean_interval(values, conf: float = 0.95) -> dict:
         return {"mean": m, "lo": float("nan"), "hi": float("nan"), "n": 1}
     h = float(stats.t.ppf(0.5 + conf / 2, n - 1) * a.std(ddof=1) / math.sqrt(n))
     return {"mean": m, "lo": m - h, "hi": m + h, "n": n}
+
+
+def median_interval(values, groups, conf: float = 0.95, n_boot: int = 2000, seed: int = 0) -> dict:
+    """Median of values that come in correlated groups (periods of one packing), with a cluster
+    bootstrap interval: the groups are resampled with replacement, the median taken over all
+    the values of the resample; the interval is the (1 ± conf)/2 quantiles of those medians.
+    NaN values are dropped. {'value', 'lo', 'hi', 'n' values, 'groups'}."""
+    a = np.asarray(values, float)
+    g = np.asarray(groups)
+    ok = np.isfinite(a)
+    a, g = a[ok], g[ok]
+    names = list(dict.fromkeys(g.tolist()))
+    nan = float("nan")
+    if not len(a):
+        return {"value": nan, "lo": nan, "hi": nan, "n": 0, "groups": 0}
+    out = {"value": float(np.median(a)), "lo": nan, "hi": nan, "n": int(len(a)),
+           "groups": len(names)}
+    if len(names) < 2:
+        return out
+    parts = [a[g == k] for k in names]
+    rng = np.random.default_rng(seed)
+    meds = np.array([np.median(np.concatenate([parts[i] for i in
+                                               rng.integers(0, len(parts), len(parts))]))
+                     for _ in range(n_boot)])
+    out["lo"], out["hi"] = (float(np.quantile(meds, q)) for q in ((1 - conf) / 2, (1 + conf) / 2))
+    return out
 
 
 # ----------------------------------------------------------------------------- inertia, compaction

@@ -15,7 +15,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..analysis import cycle, model, scaling  # noqa: E402
+from ..analysis import cycle, scaling  # noqa: E402
+from . import wallmodel  # noqa: E402
 from .results import in_sweep  # noqa: E402
 
 STATE_COLORS = {"jammed": "0.5", "active": "C3", "passive": "C0", "transient": "0.8",
@@ -51,17 +52,6 @@ def _steady_period(res, key, which=1):
     if per.empty:
         return None
     return per.iloc[min(which, len(per) - 1)]
-
-
-def _model_of(res, row, p):
-    """The model's trajectory for period row `p`, whose k and k' the periods table already
-    holds (results.analyse_run fitted them with model.fit_period)."""
-    fmax, fmin = row.get("fmax_applied", row["fmax"]), row.get("fmin_applied", row["fmin"])
-    force = lambda t: cycle.drive_force(t, row["nu"], fmax, fmin)
-    fit = {"k": float(p["k"]), "k_prime": float(p["k_prime"])}
-    sol = model.simulate(row["wall_mass"], force, p["x_j"], p["t_a"], p["t_end"], p["f1"],
-                         p["f3"], fit["k"], p["dx_max"], fit["k_prime"])
-    return fit, sol
 
 
 def _window(ts, p):
@@ -216,33 +206,6 @@ def plot_inertia(res, ax, base, n_periods=5):
     ax.set_yscale("log")
     ax.set_ylim(1e-5, None)
     ax.legend(fontsize=8)
-    return ax
-
-
-# ----------------------------------------------------------------------------- figs 9–12 (model)
-def plot_model(res, ax, base, kind):
-    """Figs 9–12: data over one period (full line) and the model (dashed).
-    kind: 'fg_x' (9), 'x_t' (10), 'fg_v' (11), 'v_x' (12)."""
-    row = _first(res, base)
-    per = res.periods[(res.periods["key"] == row["key"]) & ~res.periods["transient"].astype(bool)]
-    per = per.dropna(subset=["t_a", "t_b", "t_c", "k", "k_prime"])
-    if per.empty:
-        raise LookupError("no period with a fitted model")
-    p = per.iloc[min(1, len(per) - 1)]
-    fit, sol = _model_of(res, row, p)
-    ts = res.ts(row["key"])
-    w = _window(ts, p)
-    w = w[w["t"] >= p["t_a"]]
-    get = {"fg_x": (lambda d: 1e3 * d["x"], lambda d: 1e-3 * d["f_g"], "x [mm]", "f_g [kN]"),
-           "x_t": (lambda d: d["t"], lambda d: 1e3 * d["x"], "t [s]", "x [mm]"),
-           "fg_v": (lambda d: 1e3 * d["v"], lambda d: 1e-3 * d["f_g"], "v [mm/s]", "f_g [kN]"),
-           "v_x": (lambda d: 1e3 * d["x"], lambda d: 1e3 * d["v"], "x [mm]", "v [mm/s]")}[kind]
-    ax.plot(get[0](w), get[1](w), "C0", lw=1, label="simulation")
-    ax.plot(get[0](sol), get[1](sol), "k--", lw=1.2,
-            label=f"model: k = {fit['k']:.3g} /m, k' = {fit['k_prime']:.3g} /m")
-    ax.set_xlabel(get[2])
-    ax.set_ylabel(get[3])
-    ax.legend(fontsize=7)
     return ax
 
 
@@ -439,10 +402,7 @@ def figure_plan(res, summ, cfg, extra=None):
         ("fig07_force_networks", lambda fig: plot_force_networks(res, fig.subplots(1, 2), base),
          (11, 5)),
         ("fig08_inertia", one(plot_inertia, base), (6, 4)),
-        ("fig09_model_fg_x", one(plot_model, base, "fg_x"), (6, 4)),
-        ("fig10_model_x_t", one(plot_model, base, "x_t"), (6, 4)),
-        ("fig11_model_fg_v", one(plot_model, base, "fg_v"), (6, 4)),
-        ("fig12_model_phase", one(plot_model, base, "v_x"), (6, 4)),
+    ] + wallmodel.figure_plan(res, summ, cfg) + [
         ("fig13_drho_t", one(plot_drho, base), (6, 4)),
         ("fig14_xj_t", one(plot_xj, base, xj_f), (6, 4)),
         ("fig15_drho_x", one(plot_drho_x, base), (6, 4)),

@@ -62,8 +62,8 @@ def analyse_run(run: dict, key: str, sweeps=(), label: str | None = None) -> tup
     given = dict(p, **drive["given"], drive_scaling="stress") if drive.get("scaling") == "stress" else p
     nu = float(p["nu"])
     per = cycle.period_table(ts, nu)
-    force = lambda t: cycle.drive_force(t, nu, p["fmax"], p["fmin"])
-    fits = pd.DataFrame([model.fit_period(ts, row, p["wall_mass"], force)
+    fits = pd.DataFrame([model.fit_period(ts, row, p["wall_mass"], nu, p["fmax"], p["fmin"])
+                         if not row["transient"] else {"period": int(row["period"]), **model.NAN_FIT}
                          for _, row in per.iterrows()])
     per = per.merge(fits, on="period", how="left")
     per.insert(0, "key", key)
@@ -89,16 +89,19 @@ def analyse_run(run: dict, key: str, sweeps=(), label: str | None = None) -> tup
         row["I_max"] = float(np.nanmax(I[late]))
         row["I_max_instant"] = float(np.nanmax(Ii[late]))
     steady = per[~per["transient"].astype(bool)]
-    row["k"] = float(steady["k"].median()) if steady["k"].notna().any() else float("nan")
-    row["k_prime"] = float(steady["k_prime"].median()) if steady["k_prime"].notna().any() else float("nan")
-    row["rms_x_model"] = float(steady["rms_x"].median()) if steady["rms_x"].notna().any() else float("nan")
+    med = lambda c: float(steady[c].median()) if steady[c].notna().any() else float("nan")
+    row["k"], row["k_prime"], row["k_u"] = med("k"), med("k_prime"), med("k_u")
+    for c in MODEL_MEASURES:      # the model's fit, median over the run's periods
+        row["model_" + c] = med(c)
+    row["model_rms_over_dx"] = row["model_rms_x"]
+    row["f2_over_fmax"] = row["f2"] / float(p["fmax"])
+    row["f3_over_mg"] = row["f3"] / (float(rec["total_mass"]) * float(p["g"]))
+    row["f1_over_mg"] = row["f1"] / (float(rec["total_mass"]) * float(p["g"]))
     row.update(cycle.solver_quality(ts, per))
     st = cycle.label_states(ts, per)
     act = (st == "active").to_numpy()
     d = ts["f_g"].to_numpy()[act] - ts["f"].to_numpy()[act]
     row["fg_minus_f_active"] = float(np.sqrt(np.nanmean(d ** 2))) if act.any() else float("nan")
-    rel = steady["rms_x"] / steady["dx_max"]
-    row["model_rms_over_dx"] = float(rel.median()) if rel.notna().any() else float("nan")
     row["X"] = float(scaling.collapse_variable(row["total_mass"], row["g"], row["fmax_applied"], nu))
     row["wall_time_s"] = float(run["info"].get("wall_time_s", float("nan")))
     row["unconverged_steps"] = int(run["info"].get("unconverged_steps", 0))
@@ -138,8 +141,14 @@ def for_engine(res: Results, engine: str) -> Results:
                    {k: d for k, d in res.run_dirs.items() if k in keys}, res._ts, res.labels)
 
 
+# the model's measures of fit per period (model.fit_period), all relative (see its module)
+MODEL_MEASURES = ("rms_x", "rms_x_active", "rms_x_passive", "rms_x_paper", "rms_x_passive_paper",
+                  "rms_v", "rms_v_paper", "rms_fg", "rms_fg_paper", "rms_fg_x", "rms_x_active_lo",
+                  "rms_x_passive_analytic")
+
 POINT_COLUMNS = ["dx_max", "v_max", "v_max_active", "dt_r", "compaction", "eta", "rho0", "phi0",
-                 "dphi_initial", "I_max", "f1", "f2", "f3", "k", "k_prime", "jammed_fraction"]
+                 "dphi_initial", "I_max", "f1", "f2", "f3", "k", "k_prime", "jammed_fraction",
+                 "f2_over_fmax", "f3_over_mg", "f1_over_mg"]
 
 
 def collect(specs, runs_dir) -> Results:
@@ -249,12 +258,11 @@ def summary(res: Results, study_analysis: dict) -> dict:
     b = res.select(**base)
     for name, col in (("eta_5hz", "eta"), ("I_max", "I_max"), ("I_max_instant", "I_max_instant"),
                       ("phi_initial", "phi0"), ("rho0", "rho0"), ("dphi_initial", "dphi_initial"),
-                      ("k", "k"), ("k_prime", "k_prime"), ("f1", "f1"), ("f2", "f2"), ("f3", "f3"),
+                      ("f1", "f1"), ("f2", "f2"), ("f3", "f3"),
                       ("dx_max_5hz", "dx_max"), ("v_max_5hz", "v_max"), ("dt_r_5hz", "dt_r"),
                       ("compaction_per_period_5hz", "compaction"),
                       ("jammed_fraction_5hz", "jammed_fraction"),
                       ("dphi_active_5hz", "dphi_active"), ("dphi_passive_5hz", "dphi_passive"),
-                      ("model_rms_over_dx", "model_rms_over_dx"),
                       ("fg_minus_f_active", "fg_minus_f_active")):
         out[name] = _iv(cycle.mean_interval(b[col]), n=int(b[col].notna().sum()))
     out["I_max_per_run"] = out.pop("I_max")
@@ -262,19 +270,6 @@ def summary(res: Results, study_analysis: dict) -> dict:
         out["I_max_per_run"]["max_over_runs"] = float(b["I_max"].max())
         out["I_max"] = {"value": ensemble_inertia_max(res, b), "interval": [None, None],
                         "n": int(len(b)), "of": "ensemble-mean x(t), v(t), p(t) of the baseline"}
-    # k, k' over periods at the baseline: spread between periods (the paper: nearly constant)
-    bp = res.periods[res.periods["key"].isin(b["key"]) & ~res.periods["transient"].astype(bool)] \
-        if len(res.periods) else res.periods
-    if len(bp):   # the paper: k, k' nearly constant over the periods of one packing
-        for c in ("k", "k_prime"):
-            g = bp.groupby("key")[c]
-            cv = (g.std() / g.mean().abs()).dropna()
-            out[c]["cv_over_periods"] = float(cv.mean()) if len(cv) else float("nan")
-            means = g.mean().dropna()
-            out[c]["cv_between_packings"] = (float(means.std() / abs(means.mean()))
-                                             if len(means) > 1 else float("nan"))
-            out[c]["periods_undetermined"] = int(bp[c].isna().sum())
-            out[c]["periods"] = int(len(bp))
     out["parameters"] = {"baseline": base, "nu_fit_range": [lo_nu, hi_nu],
                          "n_runs": int(len(runs)), "missing_runs": res.missing}
     return out
