@@ -412,13 +412,8 @@ def cmd_study(args):
           f"{len(info['failed'])} failed; {fin['wall_time_s']:.1f} s; "
           f"Δx_max ∝ ν^{s['dx_max_exponent_nu']['value']:.2f}, C = {s['C']['value']:.3g}; "
           f"report: {out / 'report.md'}")
-    conv = s.get("convergence")
-    if conv and conv.get("finest"):
-        parts = ", ".join(f"{e['nu']:g} Hz {100 * e['numerical_part']['signed']:+.0f} %"
-                          for e in conv["per_nu"] if e["numerical_part"]["n"])
-        print(f"numerical part of the default's Δx_max (against {conv['finest']}): {parts}")
-    for v, a in (s.get("size") or {}).get("answers", {}).items():
-        print(f"{v}: C(N = {a['C']['n_hi']}) / C(N = {a['C']['n_lo']}) = {a['C']['value']:.3g}")
+    for line in fin.get("headline", []):
+        print(line)
     return 1 if info["failed"] else 0
 
 

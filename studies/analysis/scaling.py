@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pandas as pd
 from scipy import optimize, stats
 
 
@@ -131,3 +132,64 @@ def fit_eta(nu, eta, sigma=None, conf: float = 0.95) -> dict:
         out[name]["rms"] = float(np.sqrt(np.mean((eta - model) ** 2)))
         out[name]["n"] = int(len(nu))
     return out
+
+
+# ----------------------------------------------------------------------------- per packing
+def per_packing(runs: pd.DataFrame, by=("engine", "seed"), fit_range=(0.0, np.inf),
+                baseline_nu: float = 5.0, baseline_columns=()) -> pd.DataFrame:
+    """The laws measured on each packing (a group of the runs table by `by`, e.g. a variant's
+    seed): C of Δx_max = C X over the packing's frequencies in the fit range
+    (collapse_constant), the exponents of Δx_max and v_max in ν (power_law), the number of
+    frequencies, and the mean of each baseline column over its runs at baseline_nu."""
+    lo, hi = fit_range
+    rows = []
+    for keys, grp in runs.groupby(list(by), sort=True):
+        keys = keys if isinstance(keys, tuple) else (keys,)
+        fit = grp[(grp["nu"] >= lo - 1e-9) & (grp["nu"] <= hi + 1e-9)]
+        row = dict(zip(by, keys))
+        row.update(n_nu=int(len(fit)), C=collapse_constant(fit["X"], fit["dx_max"])["C"],
+                   dx_exponent_nu=power_law(fit["nu"], fit["dx_max"])["exponent"],
+                   v_exponent_nu=power_law(fit["nu"], fit["v_max"])["exponent"])
+        b = grp[np.isclose(grp["nu"], baseline_nu)]
+        for q in baseline_columns:
+            row[q] = float(b[q].mean()) if len(b) and q in b else float("nan")
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def interval(values, geometric=False, conf: float = 0.95) -> dict:
+    """{value, lo, hi, n}: mean and Student-t interval (geometric: of the logs, back)."""
+    a = np.asarray(values, float)
+    a = a[np.isfinite(a) & ((a > 0) if geometric else True)]
+    n = len(a)
+    nan = float("nan")
+    if n == 0:
+        return {"value": nan, "lo": nan, "hi": nan, "n": 0}
+    b = np.log(a) if geometric else a
+    m = float(b.mean())
+    h = _t(conf, n - 1) * float(b.std(ddof=1)) / math.sqrt(n) if n > 1 else nan
+    f = math.exp if geometric else float
+    g = lambda x: f(x) if math.isfinite(x) else nan
+    return {"value": g(m), "lo": g(m - h), "hi": g(m + h), "n": n}
+
+
+def welch(a, b, log=False, conf: float = 0.95):
+    """Mean(a) − mean(b) (log: of the logs) with its Welch interval: (d, lo, hi); NaN interval
+    unless both have two values or more."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if log:
+        a, b = np.log(a[np.isfinite(a) & (a > 0)]), np.log(b[np.isfinite(b) & (b > 0)])
+    else:
+        a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+    if not len(a) or not len(b):
+        return float("nan"), float("nan"), float("nan")
+    d = float(a.mean() - b.mean())
+    if len(a) < 2 or len(b) < 2:
+        return d, float("nan"), float("nan")
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    se = math.sqrt(va + vb)
+    if se == 0:
+        return d, d, d
+    dof = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
+    h = float(stats.t.ppf(0.5 + conf / 2, dof)) * se
+    return d, d - h, d + h

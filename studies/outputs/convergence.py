@@ -22,6 +22,7 @@ import pandas as pd
 
 from ..analysis import cycle
 from .figures import log_axes
+from .section import Kind, Section, clean
 
 QUANTITIES = {   # column: (label, unit, scale to the unit)
     "dx_max": ("Δx_max", "µm", 1e6), "v_max": ("v_max", "mm/s", 1e3), "eta": ("η", "1/s", 1.0),
@@ -361,8 +362,7 @@ def _verdict(entry, target) -> str:
 def report_lines(conv) -> list:
     """The report's `Numerical convergence` section (conv: summarize's dict, NaN as None)."""
     d, fin = conv["default"], conv["finest"]
-    L = ["## Numerical convergence", "",
-         f"Every variant is incore on the same packings; `{d}` has the defaults and the reference "
+    L = [f"Every variant is incore on the same packings; `{d}` has the defaults and the reference "
          f"(\"finest\") is `{fin}` ({_params(conv['params'].get(fin, {})) if fin else '–'}). "
          "Differences and ratios are per packing (same seed, same ν), mean [95 % interval].", "",
          "Which part of Δx_max is numerical:", ""]
@@ -401,3 +401,22 @@ def report_lines(conv) -> list:
           "Tables: `tables/convergence.csv` (per variant and ν), `tables/convergence_ratios.csv` "
           "(Δx_max over the reference's).", ""]
     return L
+
+
+def section(res_all, res, study, summ) -> Section:
+    """The convergence kind's outputs: summary.json's `convergence`, tables/convergence*.csv,
+    the figures, the report's section."""
+    conv = summarize(res_all.runs, study.analysis["convergence"], study.variants)
+    return Section("convergence", "Numerical convergence", conv, report_lines(clean(conv)),
+                   figure_plan(res_all.runs, conv), tables(res_all.runs, conv))
+
+
+def headline(conv) -> list:
+    if not conv or not conv.get("finest"):
+        return []
+    parts = ", ".join(f"{e['nu']:g} Hz {100 * e['numerical_part']['signed']:+.0f} %"
+                      for e in conv["per_nu"] if e["numerical_part"]["n"])
+    return [f"numerical part of the default's Δx_max (against {conv['finest']}): {parts}"]
+
+
+KIND = Kind("convergence", "Numerical convergence", section, headline=headline)

@@ -6,7 +6,9 @@ import numpy as np
 import pandas as pd
 
 from ..analysis import cycle, scaling
+from . import results
 from .results import in_sweep
+from .section import Kind, Section, clean
 
 
 def ratios(res, ref: str, other: str, column: str = "dx_max") -> pd.DataFrame:
@@ -144,7 +146,7 @@ def _f(x, spec=".2f"):
 
 def report_lines(comp) -> list:
     ref = comp["reference"]
-    L = ["## Engines compared", "", "| engine | Δx_max exponent in ν | periods with a jammed phase | runs with x_j going down | runs with φ going up | wall time [s] | wall s per simulated s |",
+    L = ["| engine | Δx_max exponent in ν | periods with a jammed phase | runs with x_j going down | runs with φ going up | wall time [s] | wall s per simulated s |",
          "|---|---|---|---|---|---|---|"]
     for e in comp["engines"]:
         ex = comp[f"dx_max_exponent_nu_{e}"]
@@ -186,3 +188,20 @@ def report_lines(comp) -> list:
     L += ["", "![x(t)](figures/cross_x_t.png)", "![phi(t)](figures/cross_phi_t.png)",
           "![dx_max(nu)](figures/cross_dx_nu.png)", ""]
     return L
+
+
+def section(res_all, res, study, summ) -> Section:
+    """Several engines on the same packings: summary.json's `comparison` and `by_engine` (the
+    generic summary of every other engine), the figures, the report's section."""
+    engines = study.all_engines()
+    fr = study.analysis.get("nu_fit_range", [0.0, float("inf")])
+    comp = compare(res_all, engines, fr, study.variants)
+    parts = {e: results.for_engine(res_all, e) for e in engines[1:]}
+    by = {e: (results.summary(r, study.analysis) if not r.runs.empty else {"missing_runs": r.missing})
+          for e, r in parts.items()}
+    return Section("comparison", "Engines compared", comp, report_lines(clean(comp)),
+                   figure_plan(res_all, engines, study.analysis), extra={"by_engine": by})
+
+
+KIND = Kind("comparison", "Engines compared", section,
+            applies=lambda study: len(study.all_engines()) > 1)

@@ -24,11 +24,10 @@ import math
 import numpy as np
 import pandas as pd
 
-from incore.experiment.rundir import atomic_write
-
 from ..analysis import compaction_laws as cl
 from ..views.snapshots import SnapshotError, load_frames
 from .figures import force_anisotropy
+from .section import Kind, Section, clean
 
 
 def _short(nu, cfg):
@@ -114,15 +113,18 @@ def summarize(runs: pd.DataFrame, fits: dict, cfg: dict, periods=None) -> dict:
     return out
 
 
-def outputs(res, cfg: dict, out):
-    """Tables under OUT/tables; returns the summary entry and the figure plan (the report
-    lines: report_lines of the JSON-cleaned entry)."""
-    runs, periods, anis, fits = histories(res, cfg)
-    for name, df in (("longtime_runs", runs), ("longtime_periods", periods),
-                     ("longtime_anisotropy", anis)):
-        atomic_write(out / "tables" / f"{name}.csv", lambda fh, df=df: df.to_csv(fh, index=False))
-    summ = summarize(runs, fits, cfg, periods)
-    return summ, figure_plan(periods, anis, summ)
+def section(res_all, res, study, summ) -> Section:
+    """The long-time kind's outputs: summary.json's `longtime`, tables/longtime_*.csv, the
+    figures, the report's section (on the reference engine's runs)."""
+    runs, periods, anis, fits = histories(res, study.analysis["longtime"])
+    lt = summarize(runs, fits, study.analysis["longtime"], periods)
+    return Section("longtime", "Long-time compaction", lt, report_lines(clean(lt)),
+                   figure_plan(periods, anis, lt),
+                   {"longtime_runs": runs, "longtime_periods": periods,
+                    "longtime_anisotropy": anis})
+
+
+KIND = Kind("longtime", "Long-time compaction", section)
 
 
 # ----------------------------------------------------------------------------- figures
@@ -256,8 +258,7 @@ def _iv(e, spec=".3g"):
 
 def report_lines(s: dict) -> list:
     """The report's section on long-time compaction (s: the cleaned `longtime` entry)."""
-    L = ["## Long-time compaction", "",
-         f"Intervals: {s['intervals']}. η_short is the slope over the first "
+    L = [f"Intervals: {s['intervals']}. η_short is the slope over the first "
          + ", ".join(f"{v:.2g} s at {k} Hz" for k, v in s["short_window_s"].items())
          + " (the paper's runs); η_long over the whole run.", "",
          "| ν [Hz] | η_short [1/s] | η_long [1/s] | log: B | log: τ | kww: τ | kww: β "

@@ -16,22 +16,11 @@ import numpy as np
 
 from incore.experiment.rundir import atomic_write, write_json
 
-from . import convergence, crosscheck, figures, longtime, results, size
+from . import figures, kinds, results, wallmodel
+from .section import clean
 
 
-def _clean(o):
-    """JSON-safe: NaN/inf → None, numpy scalars → Python."""
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    if isinstance(o, (np.floating, float)):
-        return float(o) if math.isfinite(o) else None
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.bool_):
-        return bool(o)
-    return o
+_clean = clean
 
 
 def _fmt(v, digits=3):
@@ -79,7 +68,9 @@ ROWS = [   # (summary key, quantity, paper value, what it is measured on)
     ("f2_exponent_fmax", "exponent of f2 in fmax", "1", "fmax sweep"),
     ("f3_exponent_fmax", "exponent of f3 in fmax", "0", "fmax sweep"),
     ("f3_exponent_g", "exponent of f3 in g", "1", "g sweep"),
-    ("model_rms_over_dx", "model: rms of x(t) / Δx_max", "“fits correctly”", "baseline, median over periods"),
+    ("model_rms_over_dx", "model: rms(x_model − x) / Δx_max, t_1 → t_c", "“fits correctly”",
+     "baseline, median over periods and packings"),
+    ("model_rms_v", "model: rms(v_model − v) / v span (figs 11, 12)", "“fairly good”", "baseline"),
     ("fg_minus_f_active", "rms of f_g − f in the active state [N]", "–", "baseline (vs f1, f3)"),
     ("k", "k (active branch) [1/m]", "nearly constant over periods", "baseline, median over periods"),
     ("k_prime", "k' (passive branch) [1/m]", "nearly constant over periods", "baseline"),
@@ -93,10 +84,9 @@ def write_tables(res, out: Path):
         atomic_write(tdir / f"{name}.csv", lambda fh, df=df: df.to_csv(fh, index=False))
 
 
-def report_md(study, summ, res, figs, run_info, params_note, ref=None, extra_lines=()) -> str:
-    """res: every run of the study; ref: those of its first engine (the paper's numbers)."""
-    ref = res if ref is None else ref
-    L = [f"# Study `{study.name}`", "", study.description, "",
+def preamble(study, res, run_info) -> list:
+    """The report's opening lines: what ran, how long it took, what failed."""
+    L = [study.description, "",
          f"{len(res.runs)} runs analysed ({len(res.missing)} missing), "
          f"engine{'s' if len(study.all_engines()) > 1 else ''} {', '.join(study.all_engines())}, "
          f"seeds {', '.join(map(str, study.seeds))}; every run at least {study.min_periods:g} "
@@ -114,9 +104,13 @@ def report_md(study, summ, res, figs, run_info, params_note, ref=None, extra_lin
               + f"; {sum(h['wall_time_s'] for h in hist):.0f} s in all.", ""]
     if run_info.get("failed"):
         L += ["Failed: " + ", ".join(f"`{f['key']}` ({f['error']})" for f in run_info["failed"]), ""]
-    L += ["## Paper against ours", "",
-          "Intervals are 95 % (Student t over seeds, or over the fit's standard error).", "",
-          "| quantity | paper | ours (value [95 % interval]) | measured on |", "|---|---|---|---|"]
+    return L
+
+
+def paper_table(summ) -> list:
+    """The 'Paper against ours' table (summ: the cleaned generic summary)."""
+    L = ["Intervals are 95 % (Student t over seeds, or over the fit's standard error).", "",
+         "| quantity | paper | ours (value [95 % interval]) | measured on |", "|---|---|---|---|"]
     for key, q, paper, on in ROWS:
         e = summ.get(key)
         if e is None:
@@ -125,22 +119,41 @@ def report_md(study, summ, res, figs, run_info, params_note, ref=None, extra_lin
         if key == "C" and e.get("slope") is not None:
             extra = f"; free slope {e['slope']:.2f}"
         if key in ("k", "k_prime") and e.get("cv_over_periods") is not None:
-            extra = (f"; spread over the periods of a packing {100 * e['cv_over_periods']:.0f} %, "
-                     f"between packings {100 * (e.get('cv_between_packings') or float('nan')):.0f} %; "
-                     f"undetermined in {e.get('periods_undetermined')} of {e.get('periods')} periods")
+            extra = (f"; spread over the periods of a packing {100 * e['cv_over_periods']:.0f} %")
         if key.endswith("_nu") and "nu_range_hz" in e:
             extra = f"; ν {e['nu_range_hz'][0]:g}–{e['nu_range_hz'][1]:g} Hz, {e['n']} runs"
         L.append(f"| {q} | {paper} | {_ours(e)}{extra} | {on} |")
-    L += [""] + list(extra_lines)
-    L += ["", "## Reading the numbers", ""] + notes(summ, ref) + ["", "## Parameters used", "",
-                                                               params_note, "", "## Figures", ""]
+    return L + [""]
+
+
+def figure_lines(figs) -> list:
+    L = []
     for name, paths in figs.items():
-        if isinstance(paths, str):
-            L.append(f"- {name}: {paths}")
-        else:
-            L.append(f"![{name}](figures/{name}.png)")
-    L += ["", "Tables: `tables/runs.csv` (one row per run), `tables/periods.csv` (per period), "
-          "`tables/points.csv` (per parameter point). Numbers: `summary.json`.", ""]
+        L.append(f"- {name}: {paths}" if isinstance(paths, str) else f"![{name}](figures/{name}.png)")
+    return L + ["", "Tables: `tables/runs.csv` (one row per run), `tables/periods.csv` (per period), "
+                "`tables/points.csv` (per parameter point). Numbers: `summary.json`.", ""]
+
+
+def sections(study, summ, res, figs, run_info, params_note, ref=None, kind_sections=()) -> list:
+    """The report, in order, as [(title or None, Markdown lines)]: the one place that lists
+    its sections (report_md renders them; another writer can too). summ: the cleaned summary;
+    res: every run of the study; ref: the reference runs (the paper's numbers)."""
+    ref = res if ref is None else ref
+    return ([(None, preamble(study, res, run_info)),
+             ("Paper against ours", paper_table(summ)),
+             ("The model of the wall (figs 9–12)", wallmodel.model_lines(summ.get("model", {}))),
+             ("The three forces f1, f2, f3", wallmodel.forces_lines(summ.get("forces", {})))]
+            + [(sec.title, sec.lines) for sec in kind_sections]
+            + [("Reading the numbers", notes(summ, ref) + [""]),
+               ("Parameters used", [params_note, ""]),
+               ("Figures", figure_lines(figs))])
+
+
+def report_md(study, summ, res, figs, run_info, params_note, ref=None, kind_sections=()) -> str:
+    """report.md: the study's name, then every section of `sections`."""
+    L = [f"# Study `{study.name}`", ""]
+    for title, lines in sections(study, summ, res, figs, run_info, params_note, ref, kind_sections):
+        L += ([f"## {title}", ""] if title else []) + list(lines)
     return "\n".join(L)
 
 
@@ -177,12 +190,13 @@ def notes(s, res) -> list:
     f1, f3 = v("f1"), v("f3")
     if r_ is not None and d is not None and f1 is not None and f3 is not None:
         wm = float(res.runs["wall_mass"].median())
-        fit = "follows" if r_ < 0.3 else "misses"
-        out.append(f"- The phenomenological model {fit} x(t): rms error {r_:.3g} × Δx_max. In the "
-                   f"active state f_g − f is {d:.3g} N rms for a {wm:g} kg wall, against f1 = "
-                   f"{f1:.3g} N and f3 = {f3:.3g} N: the wall's acceleration is a small difference of "
-                   "large forces, and a fixed f_g(x) between f1 and f3 moves the wall too far when it "
-                   "misses that difference.")
+        fit = "follows" if r_ <= wallmodel.TARGET else "misses"
+        out.append(f"- The phenomenological model, one branch at a time from the simulated state "
+                   f"at its start, {fit} x(t): median rms error {r_:.3g} × Δx_max. In the active "
+                   f"state f_g − f is {d:.3g} N rms for a {wm:g} kg wall, against f1 = {f1:.3g} N "
+                   f"and f3 = {f3:.3g} N: the wall's acceleration is a small difference of large "
+                   "forces, so a branch integrated past its own end (or from (a), through the "
+                   "unjamming transient) drifts.")
     return out
 
 
@@ -208,7 +222,9 @@ def params_note(res) -> str:
 
 
 def finish(study, out, run_info=None, extra_figures=None) -> dict:
-    """Analyse the finished runs under OUT and write tables, figures, summary.json, report.md."""
+    """Analyse the finished runs under OUT and write tables, figures, summary.json, report.md.
+    The generic summary is made of the reference runs (the study kind's choice, default its
+    first engine's); the kind (outputs/kinds.py) adds its section."""
     out = Path(out)
     t0 = time.perf_counter()
     specs = study.runs()
@@ -217,40 +233,27 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
     if res_all.runs.empty:
         raise RuntimeError("no finished run to analyse")
     write_tables(res_all, out)
-    # the paper's numbers and figures come from the first engine; the others are compared
-    res = results.for_engine(res_all, engines[0]) if len(engines) > 1 else res_all
-    if study.analysis.get("size"):   # boxes of several sizes: the paper's numbers on its own box
-        res = size.reference(res_all, study.analysis["size"])
+    kind = kinds.of(study)
+    if kind is not None and kind.reference is not None:
+        res = kind.reference(res_all, study)
+    else:
+        res = results.for_engine(res_all, engines[0]) if len(engines) > 1 else res_all
     if res.runs.empty:
         raise RuntimeError(f"no finished run of the reference engine {engines[0]} to analyse")
     summ = results.summary(res, study.analysis)
-    comp = None
-    extra_lines = []
-    conv_cfg = study.analysis.get("convergence")
-    if conv_cfg:    # variants of one engine against its own numerics (issue #11)
-        conv = convergence.summarize(res_all.runs, conv_cfg, study.variants)
-        summ["convergence"] = conv
-        for name, df in convergence.tables(res_all.runs, conv).items():
+    base = study.analysis.get("baseline", {"nu": 5.0, "fmax": 2.0e4, "g": 9.81})
+    summ["model"] = wallmodel.summarize_model(res, base)
+    summ.update(wallmodel.paper_rows(summ["model"]))
+    summ["forces"] = wallmodel.summarize_forces(res, base,
+                                                tuple(study.analysis.get("nu_fit_range", [0.0, float("inf")])))
+    secs = [kind.section(res_all, res, study, summ)] if kind is not None else []
+    extra_figures = list(extra_figures or [])
+    for sec in secs:
+        summ[sec.key] = sec.summary
+        summ.update(sec.extra)
+        for name, df in sec.tables.items():
             atomic_write(out / "tables" / f"{name}.csv", lambda fh, df=df: df.to_csv(fh, index=False))
-        extra_figures = list(extra_figures or []) + convergence.figure_plan(res_all.runs, conv)
-        extra_lines = convergence.report_lines(_clean(conv))
-    elif study.analysis.get("size"):   # the laws against the box size (issue #13)
-        summ["size"], extra_figures, extra_lines = size.outputs(res_all, study, out, extra_figures)
-    elif study.analysis.get("longtime") is not None:   # long-time compaction laws (issue #13)
-        summ["longtime"], lt_figs = longtime.outputs(res, study.analysis["longtime"], out)
-        extra_lines = longtime.report_lines(_clean(summ["longtime"]))
-        extra_figures = list(extra_figures or []) + lt_figs
-    elif len(engines) > 1:
-        fr = study.analysis.get("nu_fit_range", [0.0, float("inf")])
-        comp = crosscheck.compare(res_all, engines, fr, study.variants)
-        summ["comparison"] = comp
-        parts = {e: results.for_engine(res_all, e) for e in engines[1:]}
-        summ["by_engine"] = {e: (results.summary(r, study.analysis) if not r.runs.empty
-                                 else {"missing_runs": r.missing})
-                             for e, r in parts.items()}
-        extra_figures = list(extra_figures or []) + crosscheck.figure_plan(res_all, engines,
-                                                                           study.analysis)
-        extra_lines = crosscheck.report_lines(_clean(comp))
+        extra_figures += sec.figures
     figs = figures.write_figures(res, summ, study.analysis, out / "figures", extra_figures)
     info = dict(run_info or {})
     info["analysis_s"] = time.perf_counter() - t0
@@ -272,8 +275,9 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
            "wall_time_s": info.get("wall_time_s"), "analysis_s": info["analysis_s"],
            "invocations": info.get("invocations", []),
            "figures": figs}
-    write_json(out / "summary.json", _clean(doc))
-    text = report_md(study, _clean(summ), res_all, figs, info, params_note(res), res, extra_lines)
+    write_json(out / "summary.json", clean(doc))
+    text = report_md(study, clean(summ), res_all, figs, info, params_note(res), res, secs)
     atomic_write(out / "report.md", lambda fh: fh.write(text))
+    headline = kind.headline(clean(summ.get(kind.name))) if kind is not None and kind.headline else []
     return {"summary": summ, "figures": figs, "results": res, "analysis_s": info["analysis_s"],
-            "wall_time_s": info.get("wall_time_s")}
+            "wall_time_s": info.get("wall_time_s"), "headline": headline}

@@ -28,11 +28,10 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from incore.experiment.rundir import atomic_write
-
 from ..analysis import cycle, scaling
 from . import results
 from .figures import log_axes
+from .section import Kind, Section, clean
 
 QUANTITIES = {   # name: (label, unit, scale to the unit, how the largest box is compared)
     "C": ("C", "", 1.0, "ratio"),
@@ -50,31 +49,13 @@ PAPER_LAW = {"C": "a constant (≈ 0.04)", "dx_exponent_nu": "−2", "v_exponent
 def per_packing(runs: pd.DataFrame, fit_range=(0.0, np.inf), baseline_nu: float = 5.0) -> pd.DataFrame:
     """One row per (variant, n_grains, seed): the quantities of the module's doc measured on
     that packing, with the drive applied at the baseline frequency."""
-    lo, hi = fit_range
-    rows = []
-    for (v, n, seed), grp in runs.groupby(["engine", "n_grains", "seed"], sort=True):
-        fit = grp[(grp["nu"] >= lo - 1e-9) & (grp["nu"] <= hi + 1e-9)]
-        c = scaling.collapse_constant(fit["X"], fit["dx_max"])
-        row = {"variant": v, "n_grains": int(n), "seed": int(seed), "n_nu": int(len(fit)),
-               "C": c["C"],
-               "dx_exponent_nu": scaling.power_law(fit["nu"], fit["dx_max"])["exponent"],
-               "v_exponent_nu": scaling.power_law(fit["nu"], fit["v_max"])["exponent"]}
-        b = grp[np.isclose(grp["nu"], baseline_nu)]
-        for q in ("dt_r", "v_max", "eta", "rho0", "dx_max", "fmax_applied", "wall_mass",
-                  "drive_factor", "total_mass", "box_width"):
-            row[q] = float(b[q].mean()) if len(b) and q in b else float("nan")
-        rows.append(row)
-    return pd.DataFrame(rows)
+    return scaling.per_packing(runs, ("engine", "n_grains", "seed"), fit_range, baseline_nu,
+                               BASELINE_COLUMNS).rename(columns={"engine": "variant"})
 
 
-def _interval(values, geometric=False) -> dict:
-    """{value, lo, hi, n}: mean and 95 % Student-t interval (geometric: of the logs, back)."""
-    a = np.asarray(values, float)
-    a = a[np.isfinite(a) & ((a > 0) if geometric else True)]
-    mi = cycle.mean_interval(np.log(a) if geometric else a)
-    f = math.exp if geometric else float
-    g = lambda x: f(x) if math.isfinite(x) else float("nan")
-    return {"value": g(mi["mean"]), "lo": g(mi["lo"]), "hi": g(mi["hi"]), "n": mi["n"]}
+BASELINE_COLUMNS = ("dt_r", "v_max", "eta", "rho0", "dx_max", "fmax_applied", "wall_mass",
+                    "drive_factor", "total_mass", "box_width")
+_interval = scaling.interval
 
 
 def by_n(pp: pd.DataFrame) -> list:
@@ -94,26 +75,7 @@ def by_n(pp: pd.DataFrame) -> list:
     return out
 
 
-def _welch(a, b, log=False):
-    """Mean(a) − mean(b) (log: of the logs) with its 95 % Welch interval; NaN interval unless
-    both have two values or more."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    if log:
-        a, b = np.log(a[np.isfinite(a) & (a > 0)]), np.log(b[np.isfinite(b) & (b > 0)])
-    else:
-        a, b = a[np.isfinite(a)], b[np.isfinite(b)]
-    if not len(a) or not len(b):
-        return float("nan"), float("nan"), float("nan")
-    d = float(a.mean() - b.mean())
-    if len(a) < 2 or len(b) < 2:
-        return d, float("nan"), float("nan")
-    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
-    se = math.sqrt(va + vb)
-    if se == 0:
-        return d, d, d
-    dof = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
-    h = float(stats.t.ppf(0.975, dof)) * se
-    return d, d - h, d + h
+_welch = scaling.welch
 
 
 def compare(pp: pd.DataFrame, variant: str, q: str, n_hi: int, n_lo: int) -> dict:
@@ -307,8 +269,7 @@ def answer_words(q, a, baseline_nu) -> str:
 def report_lines(size) -> list:
     """The report's `Size effect` section (size: summarize's dict, NaN as None)."""
     bnu = size["baseline_nu"]
-    L = ["## Size effect", "",
-         f"Boxes of {', '.join(map(str, size['sizes']))} grains with the paper's aspect ratio; "
+    L = [f"Boxes of {', '.join(map(str, size['sizes']))} grains with the paper's aspect ratio; "
          "variants: " + ", ".join(f"`{v}`" for v in size["variants"]) + " (in `size.toml`, "
          "`force`: the paper's fmax and wall mass in every box; `stress`: both scaled with the "
          "wall's height, the same stress on D). Every quantity is measured per packing, then mean [95 % interval] over "
@@ -342,14 +303,21 @@ def report_lines(size) -> list:
     return L
 
 
-def outputs(res_all, study, out, extra_figures=None):
-    """report.finish's size branch: (summary.json's `size`, the figures to add, the report's
-    lines); writes tables/size*.csv."""
-    from .report import _clean
+def section(res_all, res, study, summ) -> Section:
+    """The size kind's outputs: summary.json's `size`, tables/size*.csv, the figures, the
+    report's section."""
     cfg = study.analysis.get("size", {})
     fr = tuple(study.analysis.get("nu_fit_range", [0.0, float("inf")]))
     size = summarize(res_all.runs, cfg, fr)
-    for name, df in tables(res_all.runs, size, fr).items():
-        atomic_write(out / "tables" / f"{name}.csv", lambda fh, df=df: df.to_csv(fh, index=False))
-    figs = list(extra_figures or []) + figure_plan(res_all.runs, size)
-    return size, figs, report_lines(_clean(size))
+    return Section("size", "Size effect", size, report_lines(clean(size)),
+                   figure_plan(res_all.runs, size), tables(res_all.runs, size, fr))
+
+
+def headline(size) -> list:
+    return [f"{v}: C(N = {a['C']['n_hi']}) / C(N = {a['C']['n_lo']}) = {a['C']['value']:.3g}"
+            for v, a in (size or {}).get("answers", {}).items()]
+
+
+KIND = Kind("size", "Size effect", section,
+            reference=lambda res_all, study: reference(res_all, study.analysis["size"]),
+            headline=headline)
