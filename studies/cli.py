@@ -188,7 +188,9 @@ def build_parser() -> Parser:
                     "against YADE on the same packings; convergence: incore against its own "
                     "time step, NLGS tolerances and overlap treatment; size: the paper's laws in "
                     "boxes of 95, 380 and 950 grains, same fmax or same stress; longtime: φ over 250 "
-                    "periods, its logarithmic and stretched-exponential fits, ν_c from long runs) or a study .toml file")
+                    "periods, its logarithmic and stretched-exponential fits, ν_c from long runs; "
+                    "choices: C, the ν exponent, f2/fmax and f3/(m g) against the box width, grain "
+                    "density, wall mass, lid gap and wall friction, one at a time) or a study .toml file")
     ps.add_argument("--quick", action="store_true", help="the study's [quick] variant: fewer seeds and points")
     ps.add_argument("--jobs", type=positive_count, default=None,
                     help="worker processes of the local pool (default: the number of cores)")

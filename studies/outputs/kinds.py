@@ -1,13 +1,13 @@
 """The study kinds, listed once: each a module of outputs/ with its own summary, tables,
 figures and report section (section.Kind). A study is of the first kind whose `is_for` accepts
-it (the [analysis] table names it: `size = {...}`, `longtime`, `convergence`; or,
+it (the [analysis] table names it: `size = {...}`, `longtime`, `convergence`, `choices`; or,
 last, several engines on the same packings); a study of none of them (`paper`) has the generic
 outputs only."""
 from __future__ import annotations
 
-from . import convergence, crosscheck, longtime, size
+from . import choices, convergence, crosscheck, longtime, size
 
-KINDS = (convergence.KIND, size.KIND, longtime.KIND, crosscheck.KIND)
+KINDS = (convergence.KIND, size.KIND, longtime.KIND, choices.KIND, crosscheck.KIND)
 
 
 def of(study):

@@ -1,8 +1,9 @@
 """Run a study: prepare its packings, then its runs, in a local process pool or on a Dask cluster.
 
     OUT/study.json            the expanded study (what was asked)
-    OUT/samples/<seed,g[,n]>.json the prepared packings every engine starts from (n: the
-                              number of grains when it is not the paper's 95)
+    OUT/samples/<seed,g[,n][,prep]>.json  the prepared packings every engine starts from (n: the
+                              number of grains when it is not the paper's 95; prep: a variant's
+                              preparation settings, e.g. -width0.3)
     OUT/runs/<key>/           one run directory per run (DONE last)
 
 A run whose folder holds DONE is skipped, and an unfinished one resumes (from its checkpoint
@@ -53,23 +54,28 @@ def estimated_cost(s: RunSpec) -> float:
     return c * (0.25 / dtf if dtf else 1.0)
 
 
-def sample_name(seed: int, g: float, n_grains: int = PAPER_N_GRAINS) -> str:
+def sample_name(seed: int, g: float, n_grains: int = PAPER_N_GRAINS, prep=()) -> str:
+    """seed<S>-g<g>[-n<N>][-<field><value>...].json; prep: a variant's PrepConfig values
+    (a dict or sorted pairs), in the name only when given."""
     size = "" if n_grains == PAPER_N_GRAINS else f"-n{n_grains}"
-    return f"seed{seed}-g{g:g}{size}.json"
+    extra = "".join(f"-{k}{float(v):g}" for k, v in sorted(dict(prep).items()))
+    return f"seed{seed}-g{g:g}{size}{extra}.json"
 
 
 def spec_sample(s: RunSpec) -> str:
     """The file name of a run's packing under OUT/samples."""
-    return sample_name(s.seed, s.params["g"], s.n_grains)
+    return sample_name(s.seed, s.params["g"], s.n_grains, s.prep)
 
 
-def prepare_task(seed: int, g: float, path: str, n_grains: int = PAPER_N_GRAINS) -> dict:
-    """Prepare (or take from the cache) the packing of (seed, g, n_grains) and write it to
-    `path`."""
+def prepare_task(seed: int, g: float, path: str, n_grains: int = PAPER_N_GRAINS,
+                 prep=()) -> dict:
+    """Prepare (or take from the cache) the packing of (seed, g, n_grains, prep) and write it
+    to `path`."""
     t0 = time.perf_counter()
     try:
         if not Path(path).exists():
-            sample = samples_mod.prepared_sample(seed, samples_mod.study_config(g, n_grains))
+            sample = samples_mod.prepared_sample(seed, samples_mod.study_config(g, n_grains,
+                                                                                dict(prep)))
             write_json(Path(path), sample)
         return {"key": Path(path).stem, "ok": True, "wall_time_s": time.perf_counter() - t0}
     except Exception as e:  # reported with its key; the study goes on
@@ -186,11 +192,12 @@ def run_study(study: Study, out, jobs: int = 1, scheduler: str | None = None,
             print(f"vibro: {r['key']} failed: {r['error']}", file=sys.stderr, flush=True)
 
     todo = [s for s in specs if not (out / "runs" / s.key / "DONE").exists()]
-    need = sorted({(s.seed, s.params["g"], s.n_grains) for s in todo},
-                  key=lambda p: (-p[2], p[0], p[1]))          # the biggest packings first
-    preps = [(prepare_task, (seed, g, str(out / "samples" / sample_name(seed, g, n)), n),
-              samples_mod.estimated_prep_cost(n), sample_name(seed, g, n)[:-5], None)
-             for seed, g, n in need if not (out / "samples" / sample_name(seed, g, n)).exists()]
+    need = sorted({(s.seed, s.params["g"], s.n_grains, tuple(sorted(s.prep.items())))
+                   for s in todo}, key=lambda p: (-p[2], p[0], p[1], p[3]))   # the biggest first
+    preps = [(prepare_task, (seed, g, str(out / "samples" / sample_name(seed, g, n, pr)), n, pr),
+              samples_mod.estimated_prep_cost(n), sample_name(seed, g, n, pr)[:-5], None)
+             for seed, g, n, pr in need
+             if not (out / "samples" / sample_name(seed, g, n, pr)).exists()]
     if preps:
         bar = Progress(math.fsum(t[2] for t in preps), f"prepare {len(preps)} packings",
                        "est. s of work", quiet)
@@ -219,4 +226,4 @@ def run_study(study: Study, out, jobs: int = 1, scheduler: str | None = None,
 def spec_record(s: RunSpec) -> dict:
     return {"key": s.key, "engine": s.engine, "seed": s.seed, "params": s.params,
             "sweeps": tuple(s.sweeps), "label": s.label, "options": dict(s.options),
-            "n_grains": int(s.n_grains)}
+            "n_grains": int(s.n_grains), "prep": dict(s.prep)}

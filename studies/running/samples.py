@@ -1,7 +1,8 @@
 """Prepared packings, made once per (seed, preparation settings) and kept in a cache folder.
 
-A study's packing is set by (seed, g, n_grains): `study_config` gives its preparation, the
-paper's protocol in a box of the paper's aspect ratio (PrepConfig(g=g) for 95 grains).
+A study's packing is set by (seed, g, n_grains, a variant's prep): `study_config` gives its
+preparation, the paper's protocol in a box of the paper's aspect ratio (PrepConfig(g=g) for 95
+grains) with the variant's PrepConfig values, if any.
 
 The cache is $VIBRO_CACHE/samples (default ~/.cache/vibro/samples); entries are written
 atomically, and a damaged one is prepared again.
@@ -25,10 +26,12 @@ def cache_dir() -> Path:
     return Path(os.environ.get("VIBRO_CACHE", Path.home() / ".cache" / "vibro"))
 
 
-def study_config(g: float, n_grains: int = PAPER_N_GRAINS) -> PrepConfig:
+def study_config(g: float, n_grains: int = PAPER_N_GRAINS, prep: dict | None = None) -> PrepConfig:
     """How a study prepares its packings of `n_grains` under gravity g: the paper's protocol
-    (scaled with the box) and aspect ratio; for 95 grains exactly PrepConfig(g=g)."""
-    return PrepConfig(n_grains=int(n_grains), width=paper_aspect_width(n_grains), g=g)
+    (scaled with the box) and aspect ratio; for 95 grains exactly PrepConfig(g=g). `prep`: a
+    variant's PrepConfig values (width, density, lid_gap, ...), which replace those."""
+    return PrepConfig(**{"n_grains": int(n_grains), "width": paper_aspect_width(n_grains), "g": g,
+                         **(prep or {})})
 
 
 # Rough CPU seconds of a preparation on this machine (95 grains ~8 s, 300 ~30 s, 950 ~2 min):

@@ -3,7 +3,9 @@
 A study file has `name`, `engine` (or `engines`, a list: every point then runs on each engine,
 from the same prepared packings; an entry may name a `[variants.NAME]` table, an engine with
 settings of its own: YADE `options` such as its time step, or for incore `params`, RunParams
-values that replace the base's and the sweep's, e.g. half the time step), `seeds`, `min_periods`, `min_duration`, a `[base]` table of
+values that replace the base's and the sweep's, e.g. half the time step; and for either engine
+`prep`, PrepConfig values its packings are prepared with, e.g. another box width: a variant with
+`prep` runs on packings of its own), `seeds`, `min_periods`, `min_duration`, a `[base]` table of
 RunParams fields, `[[sweep]]` tables (name, parameter, values), an optional `[analysis]` table
 and an optional `[quick]` table that replaces `seeds`, `engines`, `min_periods`, `min_duration` and the
 values of named sweeps. An optional `n_grains` list (default [95], the paper's box; also in
@@ -12,7 +14,8 @@ with the paper's aspect ratio. Every (sweep point, size, seed) is one run; the d
 max(min_duration, min_periods / ν) unless the base or a sweep sets `duration`. A run's key is
 readable and unique: ``nu5-fmax20000-g9.81-s0-<8 hex of the resolved parameters>``, with
 ``-n380`` before the seed for packings of another size than 95 grains (so the keys of the
-paper's box are what they were before sizes existed).
+paper's box are what they were before sizes existed); a variant's `prep` enters the hash only
+when it has one (the keys of the other studies are what they were before).
 """
 from __future__ import annotations
 
@@ -34,7 +37,9 @@ from incore.experiment.params import RunParams, without_later_defaults
 from incore.experiment.prepare import PAPER_N_GRAINS
 
 ENGINES = ("incore", "yade")
-BUILTIN = ("paper", "crosscheck", "convergence", "size", "longtime")
+BUILTIN = ("paper", "crosscheck", "convergence", "size", "longtime", "choices")
+# PrepConfig fields a variant's `prep` may set (n_grains and g come from the study and the run)
+PREP_FIELDS = ("width", "density", "lid_gap", "pitch", "lid_speed", "stop_force")
 
 
 class StudyError(ValueError):
@@ -51,6 +56,7 @@ class RunSpec:
     label: str = ""               # the engine's name in the study (a variant's name), default engine
     options: dict = field(default_factory=dict)   # engine settings of a variant (e.g. yade dt_factor)
     n_grains: int = PAPER_N_GRAINS                # grains of its packing (paper's aspect ratio)
+    prep: dict = field(default_factory=dict)      # PrepConfig values of its packing (a variant's)
 
     def run_params(self) -> RunParams:
         return RunParams(**self.params)
@@ -95,13 +101,14 @@ class Study:
                     except (TypeError, ValueError) as e:
                         raise StudyError(f"study {self.name}: sweep {sname} value {val}: {e}") from None
                     params = dataclasses.asdict(rp)
-                    key = run_key(label, params, options, n)
+                    prep = dict(var.get("prep", {}))
+                    key = run_key(label, params, options, n, prep)
                     if key in specs:
                         old = specs[key]
                         specs[key] = dataclasses.replace(old, sweeps=old.sweeps + (sname,))
                     else:
                         specs[key] = RunSpec(key, engine, int(seed), params, (sname,), label,
-                                             options, int(n))
+                                             options, int(n), prep)
         return list(specs.values())
 
     def record(self) -> dict:
@@ -115,12 +122,14 @@ class Study:
 
 
 def run_key(engine: str, params: dict, options: dict | None = None,
-            n_grains: int = PAPER_N_GRAINS) -> str:
+            n_grains: int = PAPER_N_GRAINS, prep: dict | None = None) -> str:
     """Readable key of a run; `engine` is the study's name for it (an engine or a variant);
-    the size of the packing enters the key (and its hash) only when it is not the paper's."""
+    the size of the packing enters the key (and its hash) only when it is not the paper's, and
+    the preparation's settings only when a variant sets some."""
     other = n_grains != PAPER_N_GRAINS
     blob = ([engine, without_later_defaults(params)] + ([options] if options else [])
-            + ([{"n_grains": int(n_grains)}] if other else []))
+            + ([{"n_grains": int(n_grains)}] if other else [])
+            + ([{"prep": dict(sorted(prep.items()))}] if prep else []))
     h = hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:8]
     pre = "" if engine == "incore" else f"{engine}-"
     size = f"-n{n_grains}" if other else ""
@@ -152,6 +161,13 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
         _need(vname not in ENGINES, f"{where}: a variant cannot be named like an engine ({vname!r})")
         opts = var.get("options", {})
         _need(isinstance(opts, dict), f"{where}: variant {vname!r}: options must be a table")
+        prep = var.get("prep", {})
+        _need(isinstance(prep, dict), f"{where}: variant {vname!r}: prep must be a table")
+        for k, v in prep.items():
+            _need(k in PREP_FIELDS, f"{where}: variant {vname!r}: prep has an unknown or fixed "
+                  f"field {k!r} (one of {', '.join(PREP_FIELDS)})")
+            _need(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                  and v > 0, f"{where}: variant {vname!r}: prep {k} must be a positive number")
         over = var.get("params", {})
         _need(isinstance(over, dict), f"{where}: variant {vname!r}: params must be a table")
         _need(not over or var["engine"] == "incore",
@@ -236,7 +252,9 @@ def parse(data: dict, quick: bool = False, source: str = "") -> Study:
                description=str(data.get("description", "")), source=source,
                engines=tuple(engines) if len(engines) > 1 else (), n_grains=tuple(sizes),
                variants={k: {"engine": v["engine"], "options": dict(v.get("options", {})),
-                             **({"params": dict(v["params"])} if v.get("params") else {})}
+                             **({"params": dict(v["params"])} if v.get("params") else {}),
+                             **({"prep": {p: float(x) for p, x in v["prep"].items()}}
+                                if v.get("prep") else {})}
                          for k, v in variants.items()})
     st.runs()   # validates every run's parameters
     return st
