@@ -76,6 +76,7 @@ def test_period_table_gives_back_the_waveform(fall):
         assert p["dt_r"] == pytest.approx(tr.t_b - tr.t_a, abs=0.003)
         # re-jamming is detected where |v| falls below the threshold: a little early
         assert 0 <= tr.t_c - p["t_c"] < 0.1 * fall + 2 * DT
+        assert p["phase_c"] == pytest.approx((p["t_c"] - (tr.period + 0.25) * T) / T)
         assert p["f3"] == pytest.approx(1000 + 1e6 * tr.t_b, rel=1e-3)
         assert p["f_a"] == pytest.approx(1000 + 1e6 * p["t_a"], rel=1e-3)
         # f_g grows all along: its smallest value after (a) is at (a) itself

@@ -47,6 +47,8 @@ PERIOD_COLUMNS = {
     "dx_max": "m, Δx_max = x_b − x_j, largest extension from the jamming position",
     "dt_r": "s, δt_r = t_b − t_a, delay from unjamming to the largest extension",
     "lag_fmin": "s, t_b − (k + 1/4)T, delay of (b) after the force minimum",
+    "phase_c": "periods, (t_c − (k + 1/4)T)/T: where in the drive's rise the wall re-jams "
+               "(f2 ∝ fmax needs it fixed)",
     "compaction": "m, x_j − x'_j, net contraction over the period (> 0: compaction)",
     "v_max": "m/s, largest contraction speed max(−v) in the passive state (b→c)",
     "v_max_active": "m/s, largest extension speed max(v) in the active state (a→b)",
@@ -197,6 +199,7 @@ def period_table(ts: pd.DataFrame, nu: float, t_skip: float = T_SKIP,
                      dphi_active=phi[g + ib] - phi[g + ia])
         if ic is not None:
             r.update(t_c=t[g + ic], x_j_next=x[g + ic], f2=_smooth_at(t, fg, g + ic, half),
+                     phase_c=(t[g + ic] - (w.period + 0.25) * T) / T,
                      phi_c=phi[g + ic], v_max=float(-v[g + ib: g + ic + 1].min()),
                      dphi_passive=phi[g + ic] - phi[g + ib])
         if ia is not None and ic is not None:
@@ -232,7 +235,7 @@ def label_states(ts: pd.DataFrame, periods: pd.DataFrame) -> pd.Series:
 def run_summary(periods: pd.DataFrame) -> dict:
     """Means over the non-transient periods of one run (NaNs skipped), plus counts."""
     p = periods[~periods["transient"].astype(bool)]
-    cols = ["dx_max", "dt_r", "lag_fmin", "compaction", "v_max", "v_max_active", "f1", "f2", "f3", "f_a",
+    cols = ["dx_max", "dt_r", "lag_fmin", "phase_c", "compaction", "v_max", "v_max_active", "f1", "f2", "f3", "f_a",
             "dphi_active", "dphi_passive", "jammed_fraction", "elastic"]
     res = {c: float(p[c].mean()) if p[c].notna().any() else float("nan") for c in cols}
     res["n_periods"] = int(len(p))

@@ -100,6 +100,18 @@ def summarize_forces(res, base, nu_range=(0.0, math.inf)) -> dict:
     sweeps["nu"] = nu[(nu["nu"] >= nu_range[0] - 1e-9) & (nu["nu"] <= nu_range[1] + 1e-9)]
     out["exponents"] = {f: {var: _exp(sw, var, f) for var, sw in sweeps.items() if len(sw)}
                         for f in ("f1", "f2", "f3")}
+    # per point of the fmax and g sweeps: f2/fmax, f3/(m g) and where in the drive's rise the
+    # wall re-jams (f2 ∝ fmax needs a fixed phase)
+    out["by_point"] = {}
+    for var in ("fmax", "g"):
+        out["by_point"][var] = []
+        for val, grp in sweeps[var].groupby(var, sort=True):
+            e = {var: float(val)}
+            for c in ("f2_over_fmax", "phase_c", "f3_over_mg"):
+                if c in grp:
+                    mi = cycle.mean_interval(grp[c])
+                    e[c] = {"value": mi["mean"], "interval": [mi["lo"], mi["hi"]], "n": mi["n"]}
+            out["by_point"][var].append(e)
     out["paper"] = {"f2": {"fmax": 1.0}, "f3": {"fmax": 0.0, "g": 1.0}, "f1": "≈ 0 for fmin = 0"}
     return out
 
@@ -171,6 +183,16 @@ def forces_lines(f: dict) -> list:
     L += ["", f"At the baseline f2/fmax = {_mi(f.get('f2_over_fmax'))}, f3/(m g) = "
           f"{_mi(f.get('f3_over_mg'))}, f1/(m g) = {_mi(f.get('f1_over_mg'))}.", ""]
     L += verdicts(ex)
+    for var, unit in (("fmax", "N"), ("g", "m/s²")):
+        pts = (f.get("by_point") or {}).get(var) or []
+        if not pts:
+            continue
+        L += [f"Per {var} (mean [95 %] over the packings): f2/fmax, the phase of re-jamming (c) "
+              "after the force minimum [periods], f3/(m g):", "",
+              f"| {var} [{unit}] | f2 / fmax | phase of (c) | f3 / (m g) |", "|---|---|---|---|"]
+        L += [f"| {e[var]:g} | {_mi(e.get('f2_over_fmax'))} | {_mi(e.get('phase_c'))} | "
+              f"{_mi(e.get('f3_over_mg'))} |" for e in pts]
+        L.append("")
     return L
 
 
