@@ -316,8 +316,9 @@ def fit_period(ts, p, m, nu, fmax, fmin=0.0) -> dict:
 
 def model_curves(ts, p, fit, m, nu, fmax, fmin=0.0) -> dict:
     """The curves of figs 9–12 for one fitted period: {'active': (t, x, v, f_g),
-    'passive': ..., 'passive_paper': ..., 'active_lo': (t, x), 'passive_analytic': (t, x),
-    'data': (t, x, v, f_g) from t_a to t_c}."""
+    'passive': ..., 'passive_paper': ... (held jammed after t_c to the window's end),
+    'active_lo': (t, x), 'passive_analytic': (t, x), 'data': (t, x, v, f_g) over the period's
+    window (t_start to t_end, or t_a to t_c if they reach past it)}."""
     act, pas = period_arrays(ts, p)
     force = drive(nu, fmax, fmin)
     dx, x_j, x_b = float(p["dx_max"]), float(p["x_j"]), float(p["x_b"])
@@ -333,6 +334,14 @@ def model_curves(ts, p, fit, m, nu, fmax, fmin=0.0) -> dict:
     out["passive_analytic"] = (pas[0], passive_analytic(pas[0], pas[0][0], pas[1][0], pas[2][0],
                                                         m, nu, fmax, fmin, f3, K))
     t = ts["t"].to_numpy(float)
-    w = (t >= p["t_a"] - 1e-12) & (t <= p["t_c"] + 1e-12)
+    lo = min(p.get("t_start", p["t_a"]), p["t_a"])
+    hi = max(p.get("t_end", p["t_c"]), p["t_c"])
+    w = (t >= lo - 1e-12) & (t <= hi + 1e-12)
     out["data"] = tuple(ts[c].to_numpy(float)[w] for c in ("t", "x", "v", "f_g"))
+    # the model wall stays jammed from its jam to the window's end (v = 0, f_g = f)
+    tj = t[(t > p["t_c"] + 1e-12) & (t <= hi + 1e-12)]
+    for tag in ("passive", "passive_paper"):
+        tt, xx, vv, ff = out[tag]
+        out[tag] = (np.r_[tt, tj], np.r_[xx, np.full(len(tj), xx[-1])], np.r_[vv, np.zeros(len(tj))],
+                    np.r_[ff, force(tj)])
     return out
