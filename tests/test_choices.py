@@ -140,6 +140,9 @@ def test_choices_summary_has_the_known_answers():
     text = "\n".join(ch.report_lines(s))
     assert "C reaches the paper's 0.04" in text and "grain density = 1.35e+03 kg/m³" in text
     assert "| grain density | 2.7e+03 kg/m³ (default) | 3 | 0.02 [" in text
+    # an interval that includes the target is not enough when the change is not resolved
+    assert not ch.reaches(0.03, [0.015, 0.06], [0.6, 2.5], 0.04)
+    assert ch.reaches(0.03, [0.025, 0.045], [1.1, 2.0], 0.04) and ch.reaches(0.041, [0.01, 0.2], [0.2, 5], 0.04)
     none = ch.summarize(synthetic_runs()[lambda r: r["engine"] != "light"], VARIANTS,
                         {"default": "default"}, (5.0, 20.0))
     assert "None of the choices tried reaches" in ch.target_sentence(none["choices"], none["target"])

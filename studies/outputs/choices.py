@@ -10,7 +10,9 @@ Student-t interval over the packings (C: geometric). Against the default: C's ra
 the logs; the packings of a `prep` variant are not those of the default) and the exponent's
 difference. Per parameter, C ∝ p^a (ln C linear in p for a parameter that can be 0) fitted over
 every packing of the parameter's variants and the default, and the value of p at which that law
-reaches the paper's C, which is an extrapolation outside the values tried.
+reaches the paper's C, which is an extrapolation outside the values tried. A value "reaches" the
+paper's C if its mean C is at or above it, or if its interval includes it while C / C_default's
+interval excludes 1 (with three packings the default's own interval may include 0.04).
 
 summary.json's `choices`: one entry per parameter {parameter, label, unit, values, variants,
 packings, C, C_interval, dx_exponent_nu, dx_exponent_nu_interval, f2_over_fmax(_interval),
@@ -66,6 +68,19 @@ def per_packing(runs, fit_range, baseline_nu) -> pd.DataFrame:
     """One row per (variant, seed): C, dx_exponent_nu, f2_over_fmax, f3_over_mg, ...."""
     return scaling.per_packing(runs, ("engine", "seed"), fit_range, baseline_nu,
                                BASELINE_COLUMNS).rename(columns={"engine": "variant"})
+
+
+def reaches(C, C_interval, ratio_interval, target) -> bool:
+    """A choice reaches the target C if its mean C is at least the target, or if its interval
+    includes the target while C / C_default's interval excludes 1 (a change, not the scatter of
+    three packings: the default's own interval may include the target)."""
+    if not math.isfinite(C):
+        return False
+    if C >= target:
+        return True
+    lo, hi = C_interval
+    rlo, rhi = ratio_interval
+    return bool(math.isfinite(hi) and hi >= target and math.isfinite(rlo) and rlo > 1.0)
 
 
 def _law(p, C):
@@ -124,8 +139,8 @@ def summarize(runs: pd.DataFrame, variants: dict, cfg: dict, fit_range=(0.0, np.
             e["C_ratio_interval"].append(r[1:])
             e["dx_exponent_nu_change"].append(list(scaling.welch(g["dx_exponent_nu"],
                                                                  d_pp["dx_exponent_nu"])))
-        e["reaches_target"] = [bool(math.isfinite(hi) and hi >= target) if math.isfinite(c)
-                               else False for c, (lo, hi) in zip(e["C"], e["C_interval"])]
+        e["reaches_target"] = [reaches(c, iv, r, target) for c, iv, r in
+                               zip(e["C"], e["C_interval"], e["C_ratio_interval"])]
         sub = pp[pp["variant"].isin(e["variants"])]
         pv = sub["variant"].map({v: x for x, v in vals})
         law = _law(pv, sub["C"])
@@ -169,9 +184,11 @@ def target_sentence(entries, target) -> str:
     """Which choices reach the paper's C, and where each parameter's law would reach it."""
     t = target["C"]
     reach = target["reached_by"]
-    s = (f"C reaches the paper's {t:g} (its 95 % interval up to {t:g} or above) with "
+    s = (f"C reaches the paper's {t:g} (a mean at or above it, or an interval that includes it "
+         "with C / C_default's excluding 1) with "
          + "; ".join(reach) + "." if reach else
-         f"None of the choices tried reaches the paper's C = {t:g} (no interval reaches it).")
+         f"None of the choices tried reaches the paper's C = {t:g} (no mean at or above it, no "
+         "resolved change whose interval includes it).")
     ext = []
     for e in entries:
         x, law = e.get("value_for_target"), e.get("law")
