@@ -221,15 +221,15 @@ def verdicts(ex) -> list:
 
 # ----------------------------------------------------------------------------- figures
 def _period(res, base):
-    """(run row, period row) of the figures: the baseline's first packing, its second fitted
-    steady period (the paper shows one period)."""
-    b = res.select(**base).sort_values("seed")
-    for _, row in b.iterrows():
-        per = baseline_periods(res, base)
-        per = per[(per["key"] == row["key"])].dropna(subset=["k", "k_prime"])
-        if len(per):
-            return row, per.iloc[min(1, len(per) - 1)]
-    raise LookupError("no baseline period with a fitted model")
+    """(run row, period row) of the figures: of every fitted baseline period, the one whose
+    rms(x_model − x)/Δx_max is closest to their median (a typical fit; the paper shows one
+    period)."""
+    per = baseline_periods(res, base).dropna(subset=["k", "k_prime", "rms_x"])
+    if per.empty:
+        raise LookupError("no baseline period with a fitted model")
+    p = per.loc[(per["rms_x"] - per["rms_x"].median()).abs().idxmin()]
+    row = res.runs[res.runs["key"] == p["key"]].iloc[0]
+    return row, p
 
 
 def _curves(res, base):
