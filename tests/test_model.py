@@ -227,7 +227,7 @@ def test_f1_f2_f3_are_read_where_the_paper_defines_them():
     extension (b), f2: f_g at re-jamming (c), each through the ±T/100 running mean."""
     ts, truth = wall_signal()
     per = cycle.period_table(ts, NU, t_skip=0.0)
-    T, h = 1 / NU, 1 / NU / 100
+    h = 1 / NU / 100
     smooth_q = 4e6 * h * h / 3        # the running mean of c (t − t_1)² at its minimum
     for _, tr in truth.iterrows():
         p = per[per["period"] == tr.period].iloc[0]

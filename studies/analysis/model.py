@@ -279,7 +279,6 @@ def fit_period(ts, p, m, nu, fmax, fmin=0.0) -> dict:
                k_at_bound=bool(kedge), kp_at_bound=bool(pedge),
                transient_time=float(p["t_1"] - p["t_a"]),
                transient_share=float((p["x_1"] - x_j) / dx) if "x_1" in p else float("nan"))
-    t_all = np.concatenate([act[0], pas[0][1:]])
     x_all = np.concatenate([act[1], pas[1][1:]])
     v_all = np.concatenate([act[2], pas[2][1:]])
     fg_all = np.concatenate([act[3], pas[3][1:]])

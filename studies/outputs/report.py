@@ -12,15 +12,11 @@ import math
 import time
 from pathlib import Path
 
-import numpy as np
-
 from incore.experiment.rundir import atomic_write, write_json
 
 from . import figures, kinds, results, wallmodel
 from .section import clean
 
-
-_clean = clean
 
 
 def _fmt(v, digits=3):
