@@ -194,7 +194,9 @@ def build_parser() -> Parser:
                     "against YADE on the same packings; convergence: incore against its own "
                     "time step, NLGS tolerances and overlap treatment; size: the paper's laws in "
                     "boxes of 95, 380 and 950 grains, same fmax or same stress; longtime: φ over 250 "
-                    "periods, its logarithmic and stretched-exponential fits, ν_c from long runs) or a study .toml file")
+                    "periods, its logarithmic and stretched-exponential fits, ν_c from long runs; "
+                    "choices: C, the ν exponent, f2/fmax and f3/(m g) against the box width, grain "
+                    "density, wall mass, lid gap and wall friction, one at a time) or a study .toml file")
     ps.add_argument("--quick", action="store_true", help="the study's [quick] variant: fewer seeds and points")
     ps.add_argument("--jobs", type=positive_count, default=None,
                     help="worker processes of the local pool (default: the number of cores)")
@@ -418,13 +420,8 @@ def cmd_study(args):
           f"{len(info['failed'])} failed; {fin['wall_time_s']:.1f} s; "
           f"Δx_max ∝ ν^{s['dx_max_exponent_nu']['value']:.2f}, C = {s['C']['value']:.3g}; "
           f"report: {out / 'report.md'}")
-    conv = s.get("convergence")
-    if conv and conv.get("finest"):
-        parts = ", ".join(f"{e['nu']:g} Hz {100 * e['numerical_part']['signed']:+.0f} %"
-                          for e in conv["per_nu"] if e["numerical_part"]["n"])
-        print(f"numerical part of the default's Δx_max (against {conv['finest']}): {parts}")
-    for v, a in (s.get("size") or {}).get("answers", {}).items():
-        print(f"{v}: C(N = {a['C']['n_hi']}) / C(N = {a['C']['n_lo']}) = {a['C']['value']:.3g}")
+    for line in fin.get("headline", []):
+        print(line)
     return 1 if info["failed"] else 0
 
 
