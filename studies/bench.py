@@ -10,6 +10,10 @@ Times are wall-clock per step (perf_counter_ns around each step; medians, since 
 machine is noisy). `ns_per_contact_sweep` divides the whole step time by the contact updates
 (contacts × sweeps) of the step, so it also carries detection and bookkeeping: an upper bound
 of the cost of one local solve.
+
+`stages` splits the step: the run goes on for `stage_steps` more steps taken stage by stage
+(`staged_step`: the kernels the step calls, called one by one from Python, so the same bits as
+`Simulation.step`), each stage timed in process CPU time and wall time: STAGES below.
 """
 from __future__ import annotations
 
@@ -27,6 +31,12 @@ from incore.experiment.params import RunParams
 from incore.experiment.sample import validate_sample
 from incore.experiment.tile import tile_sample
 from incore.mechanics.layout import ST_CONV, ST_ERROR, ST_ITER, ST_NC, ST_THREADED
+
+# The step's stages as `stages` reports them: detection (prediction, world vertices, broad and
+# narrow phase), the local problem (lever arms, W blocks, v_free, q), the warm start, NLGS, the
+# impulse memory (store_impulses), and the rest of the step's end (natural-map error, q⁺,
+# reactions, statistics)
+STAGES = ("detection", "local_problem", "warm_start", "nlgs", "memory", "rest")
 
 # Solver settings `vibro bench` takes (the flags of `vibro run`)
 SOLVER_FIELDS = ("tol", "min_iter", "max_iter", "error_tol", "relax", "anderson", "nlgs_order",
@@ -67,6 +77,89 @@ def first_step_seconds() -> float:
     return inner, time.perf_counter() - t0
 
 
+def _timed(stage, kernel, *args):
+    """kernel(*args) and its (process CPU, wall) time in ns."""
+    c0, w0 = time.process_time_ns(), time.perf_counter_ns()
+    out = kernel(*args)
+    return out, (time.process_time_ns() - c0, time.perf_counter_ns() - w0)
+
+
+def staged_step(sim, call=_timed) -> dict:
+    """One step of sim taken stage by stage: the kernels `kernels.step` (or `step_threaded`, as
+    `Simulation.step` chooses) calls, in its order, each through call(stage, kernel, *args) →
+    (result, cost tuple); returns {stage: summed cost} (STAGES) and leaves sim as `sim.step()`
+    would."""
+    from incore.mechanics import coloured, detect, kernels, layout as L, solve
+    p = sim.par
+    threaded = sim.n_grains >= detect.DETECT_PAR_MIN or sim.params.nlgs_order != "sequential"
+    if threaded:
+        p[L.P_THREADS] = numba.get_num_threads()
+    cost = {}
+
+    def run(stage, kernel, *args):
+        out, c = call(stage, kernel, *args)
+        cost[stage] = c if stage not in cost else tuple(a + b for a, b in zip(cost[stage], c))
+        return out
+
+    h, theta = p[L.P_H], p[L.P_THETA]
+    run("detection", kernels.predict_positions, sim.q, sim.v, h, theta, sim.qm)
+    run("detection", detect.transform_vertices, sim.qm, sim.kind, sim.voff, sim.vbody, sim.vworld)
+    while True:
+        args = (sim.qm, sim.kind, sim.voff, sim.vworld, sim.radius, sim.wnorm, sim.mat, sim.mutab,
+                p[L.P_MARGIN], sim.cint, sim.cflt)
+        nc = (run("detection", detect.detect_contacts_threaded, *args, int(p[L.P_THREADS]))
+              if threaded else run("detection", detect.detect_contacts, *args))
+        if nc <= sim.cint.shape[0]:
+            break
+        sim._alloc(2 * max(nc, sim.cint.shape[0]))
+    run("local_problem", solve.build_local_problem, sim.qm, sim.invm, sim.cint, sim.cflt, nc)
+    fdrive = -kernels.drive_force(p[L.P_T] + theta * h, p[L.P_FMEAN], p[L.P_FAMP], p[L.P_OMEGA])
+    run("local_problem", kernels.free_velocity, sim.v, sim.invm, sim.fext, h, int(p[L.P_DRIVEN]),
+        fdrive)
+    run("local_problem", solve.free_local_velocity, sim.v, sim.cint, sim.cflt, nc, h, theta,
+        p[L.P_BETA], p[L.P_SLOP])
+    run("warm_start", solve.warm_start, sim.v, sim.invm, sim.cint, sim.cflt, nc, sim.wkeys,
+        sim.wr, sim.wcount[0])
+    if threaded and int(p[L.P_ORDER]) == L.ORDER_COLOURED:
+        run("nlgs", coloured.nlgs_coloured, sim.v, sim.invm, sim.kind, sim.qm, sim.cint, sim.cflt,
+            nc, p[L.P_TOL], int(p[L.P_MINIT]), int(p[L.P_MAXIT]), p[L.P_ETOL], p[L.P_RELAX],
+            int(p[L.P_STRIPS]), int(p[L.P_THREADS]), sim.stats)
+    else:
+        run("nlgs", kernels._sequential_nlgs, sim.v, sim.invm, sim.cint, sim.cflt, nc, p,
+            sim.stats)
+        sim.stats[ST_THREADED] = 0.0
+    run("rest", kernels._finish, sim.q, sim.v, p, sim.qm, sim.cint, sim.cflt, nc, sim.wkeys,
+        sim.wr, sim.wcount, sim.react, sim.stats)
+    # _finish stored the impulses; storing them again gives the same memory, at the same cost
+    run("memory", solve.store_impulses, sim.cint, sim.cflt, nc, sim.q.shape[0], sim.wkeys, sim.wr)
+    cost["rest"] = tuple(a - b for a, b in zip(cost["rest"], cost["memory"]))
+    sim.nc = nc
+    sim.steps += 1
+    if sim.stats[ST_CONV] == 0.0:
+        sim.unconverged_steps += 1
+    return cost
+
+
+def stage_table(sim, steps: int) -> dict:
+    """`steps` staged steps of sim: per stage the mean process CPU time and the median wall time
+    of a step [ms], and the CPU time per contact [ns] (NLGS: per contact update, contacts ×
+    sweeps)."""
+    costs, nc, upd = [], [], []
+    for _ in range(steps):
+        costs.append(staged_step(sim))
+        nc.append(float(sim.nc))
+        upd.append(float(sim.nc) * sim.stats[ST_ITER])
+    out = {}
+    for stage in STAGES:
+        cpu = np.array([c[stage][0] for c in costs], float)
+        wall = np.array([c[stage][1] for c in costs], float)
+        per = sum(upd) if stage == "nlgs" else sum(nc)
+        out[stage] = {"cpu_ms": float(cpu.mean() / 1e6),
+                      "wall_ms_median": float(np.median(wall) / 1e6),
+                      "cpu_ns_per_contact": float(cpu.sum() / max(per, 1.0))}
+    return out
+
+
 def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float:
     """Cost of one local solve alone: the NLGS kernel on the box's current local problem, cold
     started and run for exactly `sweeps` sweeps (median over `repeats`), per contact and sweep."""
@@ -104,7 +197,7 @@ def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float
 
 def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
           fmax: float = 2.0e4, threads: int | None = None, tile: tuple[int, int] = (1, 1),
-          ab_steps: int = 100, **solver) -> dict:
+          ab_steps: int = 100, stage_steps: int = 100, **solver) -> dict:
     """solver: RunParams overrides of the solver's settings (tol, min_iter, anderson,
     nlgs_order, nlgs_strips, ...)."""
     sample = sample or packaged_sample()
@@ -136,6 +229,7 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
     cpu_s = time.process_time() - cpu0
     updates = nc * it
     nlgs_ns = nlgs_ns_per_contact_sweep(sim)
+    stages = stage_table(sim, stage_steps) if stage_steps > 0 else None
     threads_now = numba.get_num_threads()
     ab = (thread_ab(sim, min(n, ab_steps), threads_now)
           if run.nlgs_order == "coloured" and threads_now > 1 and ab_steps > 0 else None)
@@ -159,6 +253,8 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         "ns_per_contact_sweep": float(t_ns.sum() / max(updates.sum(), 1.0)),
         "ns_per_contact_sweep_median": float(np.median(t_ns[updates > 0] / updates[updates > 0])),
         "nlgs_ns_per_contact_sweep": nlgs_ns,
+        "stage_steps": stage_steps,
+        "stages": stages,
         "converged_fraction": float(conv.mean()),
         "unconverged_steps": int(n - conv.sum()),
         "cpu_ns_per_contact_sweep": float(cpu_s * 1e9 / max(updates.sum(), 1.0)),

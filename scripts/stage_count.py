@@ -1,0 +1,165 @@
+"""Instructions of the step's stages under valgrind's callgrind: counts that the load of a
+shared machine does not change (docs/performance/constant-factors.md).
+
+    python scripts/stage_count.py save WHICH WARM STATE.npz [coloured]
+    python scripts/stage_count.py count STATE.npz STEPS
+
+WHICH: 95, 950 (the packaged boxes), 9500 (the paper box tiled 10 × 10) or a sample.json.
+`save` runs WARM steps natively and keeps the state (q, v, t, the impulse memory), and fills
+numba's cache; `count` runs itself under `valgrind --tool=callgrind` and takes STEPS steps from
+that state stage by stage (studies.bench.staged_step: the same bits as the step), collecting
+around each kernel call only (client requests, scripts/cgreq.c), one dump per call, less the
+same call to a kernel that does nothing; prints one JSON object: per stage
+(studies.bench.STAGES) the instructions of a step (mean over the steps), per contact, and for
+NLGS per contact update. Run `save` after every change of the kernels (it compiles them outside
+valgrind, where compiling is 50 times faster).
+"""
+import ctypes
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+
+
+def _sample(which):
+    from incore.experiment.tile import tile_sample
+    data = resources.files("incore").joinpath("data")
+    if which.endswith(".json"):
+        return json.loads(Path(which).read_text())
+    s = json.loads(data.joinpath("box950_seed0.json" if which == "950" else
+                                 "paper_box_seed0.json").read_text())
+    return tile_sample(s, 10, 10) if which == "9500" else s
+
+
+def _sim(which, order):
+    from incore.experiment.box import build_run
+    from incore.experiment.params import RunParams
+    return build_run(_sample(which), RunParams(nlgs_order=order))
+
+
+def save(which, warm, path, order="sequential"):
+    from studies.bench import staged_step
+    sim = _sim(which, order)
+    for _ in range(warm):
+        sim.step()
+    n = int(sim.wcount[0])
+    staged_step(_sim(which, order))       # compiles (or loads) every stage kernel natively
+    np.savez(path, which=which, order=order, q=sim.q, v=sim.v, par=sim.par,
+             wkeys=sim.wkeys[:n], wr=sim.wr[:n], steps=warm)
+
+
+def load(path):
+    """The simulation saved by `save`, as it was (the memory in its own order)."""
+    z = np.load(path)
+    sim = _sim(str(z["which"]), str(z["order"]))
+    sim.q[:] = z["q"]
+    sim.v[:] = z["v"]
+    sim.par[:] = z["par"]
+    n = len(z["wkeys"])
+    if n > sim.cint.shape[0]:
+        sim._alloc(n)
+    sim.wkeys[:n] = z["wkeys"]
+    sim.wr[:n] = z["wr"]
+    sim.wcount[0] = n
+    return sim
+
+
+def _requests():
+    lib = Path(tempfile.gettempdir()) / f"libcgreq-{os.getuid()}.so"
+    if not lib.exists():
+        subprocess.run(["gcc", "-O2", "-shared", "-fPIC", "-o", str(lib), str(HERE / "cgreq.c")],
+                       check=True)
+    cg = ctypes.CDLL(str(lib))
+    cg.cg_toggle.argtypes = ()
+    cg.cg_toggle.restype = None
+    cg.cg_dump.argtypes = (ctypes.c_char_p,)
+    cg.cg_dump.restype = None
+    return cg
+
+
+def inner(path, steps):
+    """Under callgrind: the staged steps, each kernel call collected and dumped apart (named by
+    its stage), then the same call made to a kernel that does nothing (dumped as "null"): the
+    cost of calling a numba kernel from Python, subtracted from the stage."""
+    from numba import njit
+    from studies.bench import staged_step
+    cg = _requests()
+
+    @njit
+    def null(*a):
+        return 0
+
+    def call(stage, kernel, *args):
+        cg.cg_toggle()
+        out = kernel(*args)
+        cg.cg_toggle()
+        cg.cg_dump(stage.encode())
+        cg.cg_toggle()
+        null(*args)
+        cg.cg_toggle()
+        cg.cg_dump(b"null")
+        return out, (0,)
+
+    sim = load(path)
+    staged_step(sim, call)          # compiles null for every signature: these dumps are dropped
+    cg.cg_dump(b"compiled")
+    sim = load(path)
+    rows = []
+    for _ in range(steps):
+        staged_step(sim, call)
+        rows.append((float(sim.nc), float(sim.stats[2])))
+    print(json.dumps(rows))
+
+
+def count(path, steps):
+    from studies.bench import STAGES
+    with tempfile.TemporaryDirectory() as tmp:
+        out = subprocess.run(["valgrind", "--tool=callgrind", "--collect-atstart=no",
+                              f"--callgrind-out-file={tmp}/cg.out", sys.executable, __file__,
+                              "_inner", path, str(steps)], capture_output=True, text=True)
+        if out.returncode != 0:
+            sys.exit(out.stderr[-3000:])
+        rows = json.loads(out.stdout.strip().splitlines()[-1])
+        dumps = sorted(Path(tmp).glob("cg.out.*"), key=lambda p: int(p.name.rsplit(".", 1)[1]))
+        per, counting, last = {s: 0 for s in STAGES}, False, None
+        for d in dumps:
+            text = d.read_text(errors="replace")
+            trig = re.search(r"^desc: Trigger: Client Request: (\S+)", text, re.M)
+            tot = re.search(r"^(?:summary|totals): (\d+)", text, re.M)
+            name, n = (trig.group(1) if trig else ""), (int(tot.group(1)) if tot else 0)
+            if name == "compiled":
+                counting = True
+            elif counting and name in per:
+                per[name] += n
+                last = name
+            elif counting and name == "null":
+                per[last] -= n
+    nc = sum(r[0] for r in rows)
+    upd = sum(r[0] * r[1] for r in rows)
+    per["rest"] -= per["memory"]     # staged_step's memory is _finish's store_impulses again
+    res = {"steps": steps, "contacts": nc / steps, "sweeps": upd / max(nc, 1.0),
+           "stages": {s: {"instructions_per_step": per[s] / steps,
+                          "per_contact": per[s] / max(upd if s == "nlgs" else nc, 1.0)}
+                      for s in STAGES}}
+    res["instructions_per_step"] = sum(per.values()) / steps
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    a = sys.argv[1:]
+    if a and a[0] == "save":
+        save(a[1], int(a[2]), a[3], a[4] if len(a) > 4 else "sequential")
+    elif a and a[0] == "count":
+        count(a[1], int(a[2]))
+    elif a and a[0] == "_inner":
+        inner(a[1], int(a[2]))
+    else:
+        sys.exit(__doc__)
