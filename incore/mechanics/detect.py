@@ -35,20 +35,38 @@ def transform_vertices(qm, kind, voff, vbody, vworld):
 
 # ----------------------------------------------------------------------------- narrow phase
 @njit(cache=True)
-def _max_separation(vw, oa, na, ob, nb):
+def edge_normals(voff, vworld, kind, edges):
+    """edges[k] = (n_x, n_y, length) of the edge from vertex k to the next vertex of its grain:
+    the outward unit normal and the length, computed once per step for every pair that uses the
+    edge (as 1/√(e·e) times the edge, the same arithmetic as the pair test had)."""
+    for i in range(kind.shape[0]):
+        if kind[i] != GRAIN:
+            continue
+        o = voff[i]
+        n = voff[i + 1] - o
+        for k in range(n):
+            j = k + 1 if k + 1 < n else 0
+            ex = vworld[o + j, 0] - vworld[o + k, 0]
+            ey = vworld[o + j, 1] - vworld[o + k, 1]
+            length = math.sqrt(ex * ex + ey * ey)
+            inv = 1.0 / length
+            edges[o + k, 0] = ey * inv
+            edges[o + k, 1] = -ex * inv
+            edges[o + k, 2] = length
+
+
+@njit(cache=True)
+def _max_separation(vw, edges, oa, na, ob, nb, margin):
     """Largest over A's edges of the smallest separation of B's vertices along that edge's
-    outward normal (separating-axis test); returns (separation, edge index)."""
+    outward normal (separating-axis test); returns (separation, edge index). Stops at the first
+    edge that separates by more than `margin`: the pair has no contact then."""
     best = -np.inf
     best_i = 0
     for i in range(na):
-        j = i + 1 if i + 1 < na else 0
         x1 = vw[oa + i, 0]
         y1 = vw[oa + i, 1]
-        ex = vw[oa + j, 0] - x1
-        ey = vw[oa + j, 1] - y1
-        inv = 1.0 / math.sqrt(ex * ex + ey * ey)
-        nx = ey * inv
-        ny = -ex * inv
+        nx = edges[oa + i, 0]
+        ny = edges[oa + i, 1]
         s = np.inf
         for k in range(nb):
             d = nx * (vw[ob + k, 0] - x1) + ny * (vw[ob + k, 1] - y1)
@@ -57,6 +75,8 @@ def _max_separation(vw, oa, na, ob, nb):
         if s > best:
             best = s
             best_i = i
+            if s > margin:
+                break
     return best, best_i
 
 
@@ -77,23 +97,23 @@ def _add_contact(cint, cflt, nc, a, b, fid, nx, ny, gap, px, py, mu):
 
 
 @njit(cache=True)
-def collide_polygons(ia, ib, vw, voff, margin, mu, cint, cflt, nc):
+def collide_polygons(ia, ib, vw, edges, voff, margin, mu, cint, cflt, nc):
     """Contact points of two convex polygons (Box2D's reference-face clipping).
 
     The reference face is the edge of largest separation (SAT) over both polygons; the incident
     face is the other polygon's edge most anti-parallel to it; the incident edge is clipped to the
     reference face's extent and every clipped end closer than `margin` becomes a point, placed
     midway between the incident point and the reference face. 0, 1 or 2 points; the normal points
-    from the reference polygon (A) to the incident one (B).
+    from the reference polygon (A) to the incident one (B). edges: edge_normals of vw.
     """
     oa = voff[ia]
     na = voff[ia + 1] - oa
     ob = voff[ib]
     nb = voff[ib + 1] - ob
-    sa, ea = _max_separation(vw, oa, na, ob, nb)
+    sa, ea = _max_separation(vw, edges, oa, na, ob, nb, margin)
     if sa > margin:
         return nc
-    sb, eb = _max_separation(vw, ob, nb, oa, na)
+    sb, eb = _max_separation(vw, edges, ob, nb, oa, na, margin)
     if sb > margin:
         return nc
     if sb > sa + FLIP_TOL:
@@ -106,7 +126,7 @@ def collide_polygons(ia, ib, vw, voff, margin, mu, cint, cflt, nc):
     v1y = vw[oref + eref, 1]
     ex = vw[oref + j, 0] - v1x
     ey = vw[oref + j, 1] - v1y
-    length = math.sqrt(ex * ex + ey * ey)
+    length = edges[oref + eref, 2]
     tex = ex / length
     tey = ey / length
     nx = tey
@@ -118,7 +138,7 @@ def collide_polygons(ia, ib, vw, voff, margin, mu, cint, cflt, nc):
         k = i + 1 if i + 1 < ninc else 0
         fx = vw[oinc + k, 0] - vw[oinc + i, 0]
         fy = vw[oinc + k, 1] - vw[oinc + i, 1]
-        d = (nx * fy - ny * fx) / math.sqrt(fx * fx + fy * fy)
+        d = (nx * fy - ny * fx) / edges[oinc + i, 2]
         if d < dmin:
             dmin = d
             einc = i
@@ -235,8 +255,8 @@ def _cell_grid(qm, kind, radius, margin):
 
 
 @njit(cache=True)
-def _cell_contacts(c0, c1, start, order, gx, gy, qm, voff, vworld, radius, mat, mutab, margin,
-                   cint, cflt):
+def _cell_contacts(c0, c1, start, order, gx, gy, qm, voff, vworld, edges, radius, mat, mutab,
+                   margin, cint, cflt):
     """Grain–grain contacts of cells c0 … c1 − 1 with the grains of their half stencil (same
     cell, later entries; then E, NW, N, NE), in cell order, into cint/cflt from row 0; returns
     their number (may exceed the arrays' length)."""
@@ -270,25 +290,25 @@ def _cell_contacts(c0, c1, start, order, gx, gy, qm, voff, vworld, radius, mat, 
                     rr = radius[i] + radius[j] + margin
                     if dx * dx + dy * dy < rr * rr:
                         a, b = (i, j) if i < j else (j, i)
-                        nc = collide_polygons(a, b, vworld, voff, margin,
+                        nc = collide_polygons(a, b, vworld, edges, voff, margin,
                                               mutab[mat[a], mat[b]], cint, cflt, nc)
     return nc
 
 
 @njit(cache=True, parallel=True)
-def _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, radius,
-                      mat, mutab, margin, cint, cflt):
+def _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, edges,
+                      radius, mat, mutab, margin, cint, cflt):
     """Band k's contacts into rows k·share … (k+1)·share − 1, all bands at the same time."""
     for k in prange(bounds.shape[0] - 1):
         lo = k * share
         counts[k] = _cell_contacts(bounds[k], bounds[k + 1], start, order, gx, gy, qm, voff,
-                                   vworld, radius, mat, mutab, margin, cint[lo:lo + share],
+                                   vworld, edges, radius, mat, mutab, margin, cint[lo:lo + share],
                                    cflt[lo:lo + share])
 
 
 @njit(cache=True)
-def _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, radius, mat, mutab,
-                               margin, cint, cflt):
+def _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, edges, radius, mat,
+                               mutab, margin, cint, cflt):
     """The grain–grain contacts of _cell_contacts over the whole grid, on threads: DETECT_CHUNKS
     bands of cell rows, each into its share of the arrays, then moved together in band order,
     which is the one-thread order; returns their number, or −1 when a band overflowed its share."""
@@ -298,8 +318,8 @@ def _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, radius, m
     for k in range(nbands + 1):
         bounds[k] = (k * gy // nbands) * gx
     counts = np.zeros(nbands, np.int64)
-    _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, radius,
-                      mat, mutab, margin, cint, cflt)
+    _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, edges,
+                      radius, mat, mutab, margin, cint, cflt)
     if counts.max() > share:
         return -1
     nc = 0
@@ -339,9 +359,11 @@ def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, c
     nc = 0
     for i in range(qm.shape[0]):
         if kind[i] == GRAIN:
+            edges = np.empty((vworld.shape[0], 3))
+            edge_normals(voff, vworld, kind, edges)
             start, order, gx, gy = _cell_grid(qm, kind, radius, margin)
-            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, radius, mat,
-                                mutab, margin, cint, cflt)
+            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, edges, radius,
+                                mat, mutab, margin, cint, cflt)
             break
     return _wall_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
                           nc)
@@ -359,13 +381,15 @@ def detect_contacts_threaded(qm, kind, voff, vworld, radius, wnorm, mat, mutab, 
             ng += 1
     nc = 0
     if ng > 0:
+        edges = np.empty((vworld.shape[0], 3))
+        edge_normals(voff, vworld, kind, edges)
         start, order, gx, gy = _cell_grid(qm, kind, radius, margin)
         nc = -1
         if nthreads > 1 and ng >= DETECT_PAR_MIN and gy > 1:
-            nc = _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, radius, mat,
-                                            mutab, margin, cint, cflt)
+            nc = _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, edges, radius,
+                                            mat, mutab, margin, cint, cflt)
         if nc < 0:
-            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, radius, mat,
-                                mutab, margin, cint, cflt)
+            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, edges, radius,
+                                mat, mutab, margin, cint, cflt)
     return _wall_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
                           nc)
