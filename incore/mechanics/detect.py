@@ -19,6 +19,10 @@ from numba import njit, prange
 
 from .layout import (A, B, FID, FLIP_TOL, GAP, GRAIN, MU, NX, NY, OPEN, PX, PY, STATUS, WALL)
 
+# The narrow phase is inlined into the pair loop (inline="always": numba's own inlining, before
+# LLVM): as calls, each pair paid for passing a dozen arrays and their reference counts, ~20 %
+# of detection.
+
 
 @njit(cache=True)
 def transform_vertices(qm, kind, voff, vbody, vworld):
@@ -55,7 +59,7 @@ def edge_normals(voff, vworld, kind, edges):
             edges[o + k, 2] = length
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _max_separation(vw, edges, oa, na, ob, nb, margin):
     """Largest over A's edges of the smallest separation of B's vertices along that edge's
     outward normal (separating-axis test); returns (separation, edge index). Stops at the first
@@ -80,7 +84,7 @@ def _max_separation(vw, edges, oa, na, ob, nb, margin):
     return best, best_i
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _add_contact(cint, cflt, nc, a, b, fid, nx, ny, gap, px, py, mu):
     if nc < cint.shape[0]:
         cint[nc, A] = a
@@ -96,7 +100,7 @@ def _add_contact(cint, cflt, nc, a, b, fid, nx, ny, gap, px, py, mu):
     return nc + 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def collide_polygons(ia, ib, vw, edges, voff, margin, mu, cint, cflt, nc):
     """Contact points of two convex polygons (Box2D's reference-face clipping).
 
@@ -174,7 +178,7 @@ def collide_polygons(ia, ib, vw, edges, voff, margin, mu, cint, cflt, nc):
     return nc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def collide_wall(iw, ig, qm, wnorm, vw, voff, margin, mu, cint, cflt, nc):
     """Contact points of grain ig with the half-plane wall iw: its (at most) two vertices
     closest to the wall face, when closer than `margin`. Normal = the wall's inward normal."""
