@@ -38,44 +38,85 @@ def transform_vertices(qm, kind, voff, vbody, vworld):
 
 
 # ----------------------------------------------------------------------------- narrow phase
+SAT_SKIP_TOL = 1e-9   # m: an edge is skipped only when it is sure to lose by more than this,
+                      # far above the round-off of a separation (~1e-17 m)
+
+
 @njit(cache=True)
-def edge_normals(voff, vworld, kind, edges):
+def edge_normals(qm, voff, vworld, kind, edges, inner):
     """edges[k] = (n_x, n_y, length) of the edge from vertex k to the next vertex of its grain:
     the outward unit normal and the length, computed once per step for every pair that uses the
-    edge (as 1/√(e·e) times the edge, the same arithmetic as the pair test had)."""
+    edge (as 1/√(e·e) times the edge, the same arithmetic as the pair test had); inner[i] = the
+    distance from grain i's centre to its nearest edge line (a disc of that radius about the
+    centre lies inside the grain)."""
     for i in range(kind.shape[0]):
         if kind[i] != GRAIN:
             continue
         o = voff[i]
         n = voff[i + 1] - o
+        rin = np.inf
         for k in range(n):
             j = k + 1 if k + 1 < n else 0
             ex = vworld[o + j, 0] - vworld[o + k, 0]
             ey = vworld[o + j, 1] - vworld[o + k, 1]
             length = math.sqrt(ex * ex + ey * ey)
             inv = 1.0 / length
-            edges[o + k, 0] = ey * inv
-            edges[o + k, 1] = -ex * inv
+            nx = ey * inv
+            ny = -ex * inv
+            edges[o + k, 0] = nx
+            edges[o + k, 1] = ny
             edges[o + k, 2] = length
+            rin = min(rin, nx * (vworld[o + k, 0] - qm[i, 0]) + ny * (vworld[o + k, 1] - qm[i, 1]))
+        inner[i] = rin
 
 
 @njit(cache=True, inline="always")
-def _max_separation(vw, edges, oa, na, ob, nb, margin):
+def _edge_separation(vw, edges, i, ob, nb):
+    """Smallest separation of the nb vertices from ob along the outward normal of edge i."""
+    x1 = vw[i, 0]
+    y1 = vw[i, 1]
+    nx = edges[i, 0]
+    ny = edges[i, 1]
+    s = np.inf
+    for k in range(nb):
+        d = nx * (vw[ob + k, 0] - x1) + ny * (vw[ob + k, 1] - y1)
+        if d < s:
+            s = d
+    return s
+
+
+@njit(cache=True, inline="always")
+def _max_separation(vw, edges, oa, na, ob, nb, cbx, cby, rin_b, margin):
     """Largest over A's edges of the smallest separation of B's vertices along that edge's
-    outward normal (separating-axis test); returns (separation, edge index). Stops at the first
-    edge that separates by more than `margin`: the pair has no contact then."""
+    outward normal (separating-axis test); returns (separation, edge index), the first such edge
+    on a tie. Stops at the first edge that separates by more than `margin` (no contact then).
+
+    An edge's separation is at most that of B's inner disc, (centre − edge)·n − rin_b (the disc
+    lies in B); the edge with the largest such bound is tried first, and an edge whose bound is
+    below its separation by more than SAT_SKIP_TOL cannot be the largest: it is skipped. The
+    answer is the full test's, bit for bit."""
+    top = 0
+    bmax = -np.inf
+    for i in range(na):
+        bound = edges[oa + i, 0] * (cbx - vw[oa + i, 0]) + edges[oa + i, 1] * (cby - vw[oa + i, 1])
+        if bound > bmax:
+            bmax = bound
+            top = i
+    s_top = _edge_separation(vw, edges, oa + top, ob, nb)
+    if s_top > margin:
+        return s_top, top
+    floor = s_top + rin_b - SAT_SKIP_TOL
     best = -np.inf
     best_i = 0
     for i in range(na):
-        x1 = vw[oa + i, 0]
-        y1 = vw[oa + i, 1]
-        nx = edges[oa + i, 0]
-        ny = edges[oa + i, 1]
-        s = np.inf
-        for k in range(nb):
-            d = nx * (vw[ob + k, 0] - x1) + ny * (vw[ob + k, 1] - y1)
-            if d < s:
-                s = d
+        if i == top:
+            s = s_top
+        else:
+            bound = edges[oa + i, 0] * (cbx - vw[oa + i, 0]) \
+                + edges[oa + i, 1] * (cby - vw[oa + i, 1])
+            if bound < floor:
+                continue
+            s = _edge_separation(vw, edges, oa + i, ob, nb)
         if s > best:
             best = s
             best_i = i
@@ -101,23 +142,23 @@ def _add_contact(cint, cflt, nc, a, b, fid, nx, ny, gap, px, py, mu):
 
 
 @njit(cache=True, inline="always")
-def collide_polygons(ia, ib, vw, edges, voff, margin, mu, cint, cflt, nc):
+def collide_polygons(ia, ib, qm, vw, edges, inner, voff, margin, mu, cint, cflt, nc):
     """Contact points of two convex polygons (Box2D's reference-face clipping).
 
     The reference face is the edge of largest separation (SAT) over both polygons; the incident
     face is the other polygon's edge most anti-parallel to it; the incident edge is clipped to the
     reference face's extent and every clipped end closer than `margin` becomes a point, placed
     midway between the incident point and the reference face. 0, 1 or 2 points; the normal points
-    from the reference polygon (A) to the incident one (B). edges: edge_normals of vw.
+    from the reference polygon (A) to the incident one (B). edges, inner: edge_normals of vw.
     """
     oa = voff[ia]
     na = voff[ia + 1] - oa
     ob = voff[ib]
     nb = voff[ib + 1] - ob
-    sa, ea = _max_separation(vw, edges, oa, na, ob, nb, margin)
+    sa, ea = _max_separation(vw, edges, oa, na, ob, nb, qm[ib, 0], qm[ib, 1], inner[ib], margin)
     if sa > margin:
         return nc
-    sb, eb = _max_separation(vw, edges, ob, nb, oa, na, margin)
+    sb, eb = _max_separation(vw, edges, ob, nb, oa, na, qm[ia, 0], qm[ia, 1], inner[ia], margin)
     if sb > margin:
         return nc
     if sb > sa + FLIP_TOL:
@@ -259,8 +300,8 @@ def _cell_grid(qm, kind, radius, margin):
 
 
 @njit(cache=True)
-def _cell_contacts(c0, c1, start, order, gx, gy, qm, voff, vworld, edges, radius, mat, mutab,
-                   margin, cint, cflt):
+def _cell_contacts(c0, c1, start, order, gx, gy, qm, voff, vworld, edges, inner, radius, mat,
+                   mutab, margin, cint, cflt):
     """Grain–grain contacts of cells c0 … c1 − 1 with the grains of their half stencil (same
     cell, later entries; then E, NW, N, NE), in cell order, into cint/cflt from row 0; returns
     their number (may exceed the arrays' length)."""
@@ -294,25 +335,26 @@ def _cell_contacts(c0, c1, start, order, gx, gy, qm, voff, vworld, edges, radius
                     rr = radius[i] + radius[j] + margin
                     if dx * dx + dy * dy < rr * rr:
                         a, b = (i, j) if i < j else (j, i)
-                        nc = collide_polygons(a, b, vworld, edges, voff, margin,
+                        nc = collide_polygons(a, b, qm, vworld, edges, inner, voff, margin,
                                               mutab[mat[a], mat[b]], cint, cflt, nc)
     return nc
 
 
 @njit(cache=True, parallel=True)
 def _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, edges,
-                      radius, mat, mutab, margin, cint, cflt):
+                      inner, radius, mat, mutab, margin, cint, cflt):
     """Band k's contacts into rows k·share … (k+1)·share − 1, all bands at the same time."""
     for k in prange(bounds.shape[0] - 1):
         lo = k * share
         counts[k] = _cell_contacts(bounds[k], bounds[k + 1], start, order, gx, gy, qm, voff,
-                                   vworld, edges, radius, mat, mutab, margin, cint[lo:lo + share],
+                                   vworld, edges, inner, radius, mat, mutab, margin,
+                                   cint[lo:lo + share],
                                    cflt[lo:lo + share])
 
 
 @njit(cache=True)
-def _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, edges, radius, mat,
-                               mutab, margin, cint, cflt):
+def _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, edges, inner, radius,
+                               mat, mutab, margin, cint, cflt):
     """The grain–grain contacts of _cell_contacts over the whole grid, on threads: DETECT_CHUNKS
     bands of cell rows, each into its share of the arrays, then moved together in band order,
     which is the one-thread order; returns their number, or −1 when a band overflowed its share."""
@@ -323,7 +365,7 @@ def _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, edges, ra
         bounds[k] = (k * gy // nbands) * gx
     counts = np.zeros(nbands, np.int64)
     _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, edges,
-                      radius, mat, mutab, margin, cint, cflt)
+                      inner, radius, mat, mutab, margin, cint, cflt)
     if counts.max() > share:
         return -1
     nc = 0
@@ -364,10 +406,11 @@ def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, c
     for i in range(qm.shape[0]):
         if kind[i] == GRAIN:
             edges = np.empty((vworld.shape[0], 3))
-            edge_normals(voff, vworld, kind, edges)
+            inner = np.empty(qm.shape[0])
+            edge_normals(qm, voff, vworld, kind, edges, inner)
             start, order, gx, gy = _cell_grid(qm, kind, radius, margin)
-            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, edges, radius,
-                                mat, mutab, margin, cint, cflt)
+            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, edges, inner,
+                                radius, mat, mutab, margin, cint, cflt)
             break
     return _wall_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
                           nc)
@@ -386,14 +429,15 @@ def detect_contacts_threaded(qm, kind, voff, vworld, radius, wnorm, mat, mutab, 
     nc = 0
     if ng > 0:
         edges = np.empty((vworld.shape[0], 3))
-        edge_normals(voff, vworld, kind, edges)
+        inner = np.empty(qm.shape[0])
+        edge_normals(qm, voff, vworld, kind, edges, inner)
         start, order, gx, gy = _cell_grid(qm, kind, radius, margin)
         nc = -1
         if nthreads > 1 and ng >= DETECT_PAR_MIN and gy > 1:
-            nc = _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, edges, radius,
-                                            mat, mutab, margin, cint, cflt)
+            nc = _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, edges, inner,
+                                            radius, mat, mutab, margin, cint, cflt)
         if nc < 0:
-            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, edges, radius,
-                                mat, mutab, margin, cint, cflt)
+            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, edges, inner,
+                                radius, mat, mutab, margin, cint, cflt)
     return _wall_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
                           nc)
