@@ -26,7 +26,20 @@ from pathlib import Path
 
 import numpy as np
 
+from numba import njit
+
 HERE = Path(__file__).resolve().parent
+
+
+@njit(cache=True)
+def null(*a):
+    """A kernel that does nothing: what calling a kernel from Python costs."""
+    return 0
+
+
+def _with_null(stage, kernel, *args):
+    null(*args)
+    return kernel(*args), (0,)
 
 
 def _sample(which):
@@ -51,7 +64,8 @@ def save(which, warm, path, order="sequential"):
     for _ in range(warm):
         sim.step()
     n = int(sim.wcount[0])
-    staged_step(_sim(which, order))       # compiles (or loads) every stage kernel natively
+    staged_step(_sim(which, order), _with_null)   # compiles every stage kernel, and null for
+                                                  # every one's arguments, natively
     np.savez(path, which=which, order=order, q=sim.q, v=sim.v, par=sim.par,
              wkeys=sim.wkeys[:n], wr=sim.wr[:n], steps=warm)
 
@@ -89,13 +103,8 @@ def inner(path, steps):
     """Under callgrind: the staged steps, each kernel call collected and dumped apart (named by
     its stage), then the same call made to a kernel that does nothing (dumped as "null"): the
     cost of calling a numba kernel from Python, subtracted from the stage."""
-    from numba import njit
     from studies.bench import staged_step
     cg = _requests()
-
-    @njit
-    def null(*a):
-        return 0
 
     def call(stage, kernel, *args):
         cg.cg_toggle()
@@ -109,9 +118,7 @@ def inner(path, steps):
         return out, (0,)
 
     sim = load(path)
-    staged_step(sim, call)          # compiles null for every signature: these dumps are dropped
     cg.cg_dump(b"compiled")
-    sim = load(path)
     rows = []
     for _ in range(steps):
         staged_step(sim, call)
