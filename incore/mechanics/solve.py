@@ -83,16 +83,65 @@ def apply_impulse(v, invm, cint, cflt, c, drn, drt):
     v[b, 2] += invm[b, 2] * (cflt[c, CNB] * drn + cflt[c, CTB] * drt)
 
 
+@njit(cache=True, inline="always")
+def _slot(key, bits):
+    """Home slot of a key in a table of 2**bits slots (Fibonacci hashing of the int64 key)."""
+    return np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
+
+
+@njit(cache=True)
+def _key_table(wkeys, nw):
+    """Open-addressing table (linear probing, at most half full) of the rows of wkeys[:nw]:
+    (table, bits), table[slot] = a row or −1 (int32: 2**31 contacts are far beyond memory)."""
+    bits = 4
+    while (1 << bits) < 2 * nw:
+        bits += 1
+    table = np.full(1 << bits, -1, np.int32)
+    mask = np.int64((1 << bits) - 1)
+    for k in range(nw):
+        h = _slot(wkeys[k], bits)
+        while table[h] >= 0:
+            h = (h + 1) & mask
+        table[h] = k
+    return table, bits
+
+
+@njit(cache=True, inline="always")
+def _find_key(table, bits, wkeys, key):
+    """The row of wkeys holding key, or −1 (table: _key_table)."""
+    mask = np.int64((1 << bits) - 1)
+    h = _slot(key, bits)
+    while table[h] >= 0:
+        if wkeys[table[h]] == key:
+            return np.int64(table[h])
+        h = (h + 1) & mask
+    return -1
+
+
 @njit(cache=True)
 def warm_start(v, invm, cint, cflt, nc, wkeys, wr, nw):
     """Start every contact from last step's impulse on the same (pair, feature), and add it to v.
 
-    wkeys[:nw] are sorted; unmatched contacts start from zero."""
+    wkeys[:nw] in any order (store_impulses leaves last step's contact order); unmatched contacts
+    start from zero. O(contacts): the contact order barely changes from a step to the next, so a
+    contact's key is first looked for in the row after the last match, and only when it is not
+    there in a hash table of the memory (built at the first such miss). Keys are unique, so this
+    finds what a search of the sorted keys found."""
     nb = v.shape[0]
+    table = np.empty(0, np.int32)
+    bits = 0
+    built = False
+    last = -1
     for c in range(nc):
         key = contact_key(cint[c, A], cint[c, B], cint[c, FID], nb)
-        k = np.searchsorted(wkeys[:nw], key)
-        if k < nw and wkeys[k] == key:
+        k = last + 1
+        if not (k < nw and wkeys[k] == key):
+            if not built:
+                table, bits = _key_table(wkeys, nw)
+                built = True
+            k = _find_key(table, bits, wkeys, key)
+        if k >= 0:
+            last = k
             cflt[c, RN] = wr[k, 0]
             cflt[c, RT] = wr[k, 1]
             apply_impulse(v, invm, cint, cflt, c, wr[k, 0], wr[k, 1])
@@ -291,16 +340,12 @@ def contact_reactions(cint, cflt, nc, react):
 
 @njit(cache=True)
 def store_impulses(cint, cflt, nc, nb, wkeys, wr):
-    """Keep (pair, feature) → (r_n, r_t) of this step, sorted by key; returns their number."""
-    keys = np.empty(nc, np.int64)
+    """Keep (pair, feature) → (r_n, r_t) of this step, in contact order (what warm_start reads
+    fastest); returns their number. Simulation.impulse_memory gives them sorted by key."""
     for c in range(nc):
-        keys[c] = contact_key(cint[c, A], cint[c, B], cint[c, FID], nb)
-    order = np.argsort(keys)
-    for k in range(nc):
-        c = order[k]
-        wkeys[k] = keys[c]
-        wr[k, 0] = cflt[c, RN]
-        wr[k, 1] = cflt[c, RT]
+        wkeys[c] = contact_key(cint[c, A], cint[c, B], cint[c, FID], nb)
+        wr[c, 0] = cflt[c, RN]
+        wr[c, 1] = cflt[c, RT]
     return nc
 
 

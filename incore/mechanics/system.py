@@ -315,7 +315,8 @@ class Simulation:
         """Copies of the impulses kept for the next step's warm start: keys (n,) sorted, as
         layout.contact_key, and r (n, 2) = (r_n, r_t) [N·s]."""
         n = int(self.wcount[0])
-        return self.wkeys[:n].copy(), self.wr[:n].copy()
+        order = np.argsort(self.wkeys[:n], kind="stable")   # the step keeps them in contact order
+        return self.wkeys[:n][order], self.wr[:n][order]
 
     def set_impulse_memory(self, keys, r):
         """Replace the warm-start memory (keys as layout.contact_key, any order; r (n, 2))."""

@@ -1,0 +1,87 @@
+"""The step's stages as the speed work of issue 21 left them: each a faster way to the same
+answer, checked against a plain one.
+
+  * the bench's stage-by-stage step (studies.bench.staged_step) is the step, bit for bit;
+  * the warm start finds last step's impulses whatever the memory's order, with contacts gone
+    and contacts new, as the reference backend's dictionary does;
+"""
+import numpy as np
+import pytest
+
+from incore.experiment.box import build_run
+from incore.experiment.params import RunParams
+from incore.mechanics import detect, kernels, layout as L, reference, solve
+from studies.bench import STAGES, staged_step
+
+
+@pytest.mark.parametrize("order", ["sequential", "coloured"])
+def test_staged_step_is_the_step_bit_for_bit(paper_sample, order):
+    a = build_run(paper_sample, RunParams(nlgs_order=order))
+    b = build_run(paper_sample, RunParams(nlgs_order=order))
+    for _ in range(20):
+        a.step()
+        cost = staged_step(b)
+    assert set(cost) == set(STAGES)
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.v, b.v)
+    np.testing.assert_array_equal(a.stats, b.stats)
+    for x, y in zip(a.impulse_memory(), b.impulse_memory()):
+        np.testing.assert_array_equal(x, y)
+
+
+def _pre_warm(sim):
+    """The step's stages up to the warm start, on sim's state: (nc, v)."""
+    p = sim.par
+    kernels.predict_positions(sim.q, sim.v, p[L.P_H], p[L.P_THETA], sim.qm)
+    detect.transform_vertices(sim.qm, sim.kind, sim.voff, sim.vbody, sim.vworld)
+    nc = detect.detect_contacts(sim.qm, sim.kind, sim.voff, sim.vworld, sim.radius, sim.wnorm,
+                                sim.mat, sim.mutab, p[L.P_MARGIN], sim.cint, sim.cflt)
+    solve.build_local_problem(sim.qm, sim.invm, sim.cint, sim.cflt, nc)
+    return nc, sim.v.copy()
+
+
+def test_warm_start_finds_the_memory_in_any_order(paper_sample):
+    """Memory in contact order, sorted, reversed, shuffled with a tenth of it gone and keys of
+    contacts that are not there: the same impulses as the reference's dictionary lookup (a
+    search that trusted the row after the last match, or skipped the key check, would not)."""
+    sim = build_run(paper_sample, RunParams())
+    for _ in range(5):
+        sim.step()
+    n = int(sim.wcount[0])
+    keys, r = sim.wkeys[:n].copy(), sim.wr[:n].copy()          # contact order
+    nc, v0 = _pre_warm(sim)
+    rng = np.random.default_rng(0)
+    keep = rng.permutation(n)[: int(0.9 * n)]
+    nb = sim.q.shape[0]
+    ghosts = L.contact_key(np.arange(5), np.arange(5) + 1, np.full(5, 3), nb)  # grain pairs
+    ghosts = ghosts[~np.isin(ghosts, keys)]
+    o = np.argsort(keys)
+    memories = {"contact order": (keys, r), "sorted": (keys[o], r[o]), "reversed": (keys[::-1], r[::-1]),
+                "shuffled, gaps, strangers": (np.concatenate([keys[keep], ghosts]),
+                                              np.concatenate([r[keep], np.ones((len(ghosts), 2))]))}
+    found = 0
+    for name, (wk, wr) in memories.items():
+        cf_k, cf_r = sim.cflt.copy(), sim.cflt.copy()
+        vk, vr = v0.copy(), v0.copy()
+        solve.warm_start(vk, sim.invm, sim.cint, cf_k, nc, wk.copy(), wr.copy(), len(wk))
+        reference.warm_start(vr, sim.invm, sim.cint, cf_r, nc, wk.copy(), wr.copy(), len(wk))
+        np.testing.assert_array_equal(cf_k[:nc, [L.RN, L.RT]], cf_r[:nc, [L.RN, L.RT]],
+                                      err_msg=name)
+        np.testing.assert_allclose(vk, vr, rtol=0, atol=1e-14 * np.abs(v0).max(), err_msg=name)
+        found = max(found, int((cf_k[:nc, L.RN] != 0).sum()))
+    assert found > nc / 2                       # the memory did carry impulses
+
+
+def test_impulse_memory_is_sorted_and_round_trips(paper_sample):
+    sim = build_run(paper_sample, RunParams())
+    for _ in range(3):
+        sim.step()
+    keys, r = sim.impulse_memory()
+    assert np.all(np.diff(keys) > 0)
+    other = build_run(paper_sample, RunParams())
+    for _ in range(3):
+        other.step()
+    other.set_impulse_memory(keys[::-1], r[::-1])
+    sim.step()
+    other.step()
+    np.testing.assert_array_equal(sim.q, other.q)
