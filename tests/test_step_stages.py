@@ -4,6 +4,7 @@ answer, checked against a plain one.
   * the bench's stage-by-stage step (studies.bench.staged_step) is the step, bit for bit;
   * the warm start finds last step's impulses whatever the memory's order, with contacts gone
     and contacts new, as the reference backend's dictionary does;
+  * the coloured order's threads leave fixed walls' velocities unwritten;
 """
 import numpy as np
 import pytest
@@ -85,3 +86,31 @@ def test_impulse_memory_is_sorted_and_round_trips(paper_sample):
     sim.step()
     other.step()
     np.testing.assert_array_equal(sim.q, other.q)
+
+
+def test_coloured_sweep_leaves_fixed_walls_unwritten(paper_sample):
+    """The coloured order's sweeps never write a fixed wall's velocity (several strips touch
+    the floor: with writes, a race on its row between threads, harmless only because each writes
+    back what it read). Seen through the sign of zero: -0 less a -0 update is +0, so a written
+    row of -0 turns +0; the sequential sweep, which does write it, shows that the probe works."""
+    from incore.mechanics.coloured import nlgs_coloured
+    sim = build_run(paper_sample, RunParams())
+    for _ in range(3):
+        sim.step()
+    nc, _ = _pre_warm(sim)
+    fixed = [i for i in range(sim.n_grains, sim.q.shape[0]) if not sim.invm[i].any()]
+    assert fixed
+    p = sim.params
+    signs = {}
+    for order in ("sequential", "coloured"):
+        v, ci, cf, st = sim.v.copy(), sim.cint.copy(), sim.cflt.copy(), np.zeros(L.NSTAT)
+        cf[:nc, [L.RN, L.RT, L.SHIFT]] = 0.0
+        v[fixed] = -0.0
+        if order == "coloured":
+            nlgs_coloured(v, sim.invm, sim.kind, sim.qm, ci, cf, nc, p.tol, 20, 20, 0.0, 1.0, 2,
+                          1, st)
+        else:
+            solve.nlgs(v, sim.invm, ci, cf, nc, p.tol, 20, 20, 0.0, 1.0, st)
+        assert (cf[:nc, L.RN] > 0).sum() > nc / 4          # the walls did push
+        signs[order] = np.signbit(v[fixed]).all()
+    assert signs["coloured"] and not signs["sequential"]

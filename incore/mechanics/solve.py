@@ -84,6 +84,26 @@ def apply_impulse(v, invm, cint, cflt, c, drn, drt):
 
 
 @njit(cache=True, inline="always")
+def apply_impulse_mobile(v, invm, cint, cflt, c, drn, drt):
+    """apply_impulse, leaving A's v alone when A cannot move (a fixed wall: its M⁻¹ is 0, so the
+    update would write back its own value, ±0 added). B is a grain (a wall is always A). The
+    coloured order's threads use this: no two of them write a fixed wall's row at once."""
+    a = cint[c, A]
+    b = cint[c, B]
+    nx = cflt[c, NX]
+    ny = cflt[c, NY]
+    px = nx * drn - ny * drt
+    py = ny * drn + nx * drt
+    if invm[a, 0] + invm[a, 1] + invm[a, 2] > 0.0:
+        v[a, 0] -= invm[a, 0] * px
+        v[a, 1] -= invm[a, 1] * py
+        v[a, 2] -= invm[a, 2] * (cflt[c, CNA] * drn + cflt[c, CTA] * drt)
+    v[b, 0] += invm[b, 0] * px
+    v[b, 1] += invm[b, 1] * py
+    v[b, 2] += invm[b, 2] * (cflt[c, CNB] * drn + cflt[c, CTB] * drt)
+
+
+@njit(cache=True, inline="always")
 def _slot(key, bits):
     """Home slot of a key in a table of 2**bits slots (Fibonacci hashing of the int64 key)."""
     return np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
@@ -253,7 +273,10 @@ def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax):
         if relax != 1.0:
             rn = max(0.0, rn0 + relax * (rn - rn0))
             rt = min(mu * rn, max(-mu * rn, rt0 + relax * (rt - rt0)))
-        apply_impulse(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
+        if perm is None:
+            apply_impulse(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
+        else:       # the coloured order, maybe on threads: no writes to fixed walls (1-2 % slower)
+            apply_impulse_mobile(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
         cflt[c, RN] = rn
         cflt[c, RT] = rt
         cint[c, 3] = st
