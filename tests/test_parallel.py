@@ -134,11 +134,14 @@ def test_coloured_impulses_in_the_cone_and_error_tolerance_reached(paper_sample)
 
 
 @njit(cache=True)
-def _narrow_phase_of(pairs, walls, grains, qm, wnorm, vworld, voff, margin, cint, cflt):
+def _narrow_phase_of(pairs, walls, grains, qm, kind, wnorm, vworld, voff, margin, cint, cflt):
+    edges = np.empty((vworld.shape[0], 3))
+    inner = np.empty(qm.shape[0])
+    detect.edge_normals(qm, voff, vworld, kind, edges, inner)
     nc = 0
     for k in range(pairs.shape[0]):
-        nc = detect.collide_polygons(pairs[k, 0], pairs[k, 1], vworld, voff, margin, 0.4, cint,
-                                     cflt, nc)
+        nc = detect.collide_polygons(pairs[k, 0], pairs[k, 1], qm, vworld, edges, inner, voff,
+                                     margin, 0.4, cint, cflt, nc)
     for w in walls:
         for i in grains:
             nc = detect.collide_wall(w, i, qm, wnorm, vworld, voff, margin, 0.4, cint, cflt, nc)
@@ -165,8 +168,8 @@ def test_detection_finds_every_contact_of_a_30000_contact_packing():
     d = np.hypot(*(q[pairs[:, 1], :2] - q[pairs[:, 0], :2]).T)
     pairs = np.sort(pairs[d < sim.radius[pairs].sum(axis=1) + margin], axis=1)
     cint, cflt = np.zeros_like(sim.cint), np.zeros_like(sim.cflt)
-    n2 = _narrow_phase_of(pairs, np.flatnonzero(sim.kind == WALL), grains, q, sim.wnorm,
-                          sim.vworld, sim.voff, margin, cint, cflt)
+    n2 = _narrow_phase_of(pairs, np.flatnonzero(sim.kind == WALL), grains, q, sim.kind,
+                          sim.wnorm, sim.vworld, sim.voff, margin, cint, cflt)
     want = np.sort(contact_key(cint[:n2, A], cint[:n2, B], cint[:n2, FID], len(q)))
     assert n2 == nc and np.array_equal(got, want)
 
