@@ -114,3 +114,38 @@ def test_coloured_sweep_leaves_fixed_walls_unwritten(paper_sample):
         assert (cf[:nc, L.RN] > 0).sum() > nc / 4          # the walls did push
         signs[order] = np.signbit(v[fixed]).all()
     assert signs["coloured"] and not signs["sequential"]
+
+
+def _contact_set(n, ci, cf):
+    o = np.lexsort((ci[:n, L.FID], ci[:n, L.B], ci[:n, L.A]))
+    return ci[:n][o], cf[:n][o][:, [L.NX, L.NY, L.GAP, L.PX, L.PY]]
+
+
+def test_a_grain_flung_far_keeps_the_grid_small_and_the_contacts(paper_sample):
+    """One grain 1e9 m away: the grid still has the pile's small cells (before, it grew its
+    cells until all the pile shared one: O(N²) pairs), and the contacts are the all-pairs ones."""
+    sim = build_run(paper_sample, RunParams())
+    sim.q[7, :2] = (1e9, -3e8)
+    sim.qm[:] = sim.q
+    detect.transform_vertices(sim.qm, sim.kind, sim.voff, sim.vbody, sim.vworld)
+    start, order, gx, gy = detect._cell_grid(sim.qm, sim.kind, sim.radius, sim.params.margin)
+    assert np.diff(start).max() <= 6 and gx * gy <= 4 * sim.n_grains + 16
+    assert sorted(order) == list(range(sim.n_grains))
+    out = {}
+    for mod in (detect, reference):
+        ci, cf = np.zeros((4000, 4), np.int64), np.zeros((4000, L.NCF))
+        n = mod.detect_contacts(sim.qm, sim.kind, sim.voff, sim.vworld, sim.radius, sim.wnorm,
+                                sim.mat, sim.mutab, sim.params.margin, ci, cf)
+        out[mod] = _contact_set(n, ci, cf)
+    assert len(out[detect][0]) > 200
+    np.testing.assert_array_equal(out[detect][0], out[reference][0])
+    np.testing.assert_allclose(out[detect][1], out[reference][1], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_position_that_is_not_a_number_stops_the_step_with_a_clear_error(paper_sample, bad):
+    sim = build_run(paper_sample, RunParams())
+    sim.step()
+    sim.q[3, 1] = bad
+    with pytest.raises(FloatingPointError, match="not finite"):
+        sim.step()

@@ -257,8 +257,13 @@ DETECT_PAR_MIN = 2000     # grains below which detection runs in one thread
 def _cell_grid(qm, kind, radius, margin):
     """Counting sort of the grain centres into a uniform grid of cells (cell = largest bounding
     diameter + margin): (start, order, gx, gy); order[start[c]:start[c+1]] are cell c's grains.
-    The grid covers the grains' bounding box, its cell count held to at most 4 per grain + 16
-    (a cell is doubled until then: a grain flung far away cannot exhaust the memory)."""
+
+    The grid covers the grains' bounding box, in at most 4 cells per grain + 16. When that box
+    is too big for it (a few grains flung far from the rest), the grid covers the central 98 %
+    of the centres instead (all but the outermost one on each side below 100 grains), doubling the cell until it fits, and the grains outside fall in its
+    border cells (a clamp keeps neighbours in neighbouring cells, so no contact is lost): the
+    memory stays O(N) and the pile keeps its small cells. A centre that is not a finite number
+    raises FloatingPointError (the dynamics blew up: nothing sensible can be detected)."""
     nb = qm.shape[0]
     ng = 0
     rmax = 0.0
@@ -268,6 +273,9 @@ def _cell_grid(qm, kind, radius, margin):
     ymax = -np.inf
     for i in range(nb):
         if kind[i] == GRAIN:
+            if not (math.isfinite(qm[i, 0]) and math.isfinite(qm[i, 1])):
+                raise FloatingPointError("contact detection: a grain's position is not finite "
+                                         "(NaN or infinite): the simulation blew up")
             ng += 1
             rmax = max(rmax, radius[i])
             xmin = min(xmin, qm[i, 0])
@@ -275,17 +283,33 @@ def _cell_grid(qm, kind, radius, margin):
             ymin = min(ymin, qm[i, 1])
             ymax = max(ymax, qm[i, 1])
     cell = 2.0 * rmax + margin
-    while (xmax - xmin) / cell * ((ymax - ymin) / cell) > 4.0 * ng + 16.0:
-        cell *= 2.0
+    if (xmax - xmin) / cell * ((ymax - ymin) / cell) > 4.0 * ng + 16.0:
+        xs = np.empty(ng)
+        ys = np.empty(ng)
+        k = 0
+        for i in range(nb):
+            if kind[i] == GRAIN:
+                xs[k] = qm[i, 0]
+                ys[k] = qm[i, 1]
+                k += 1
+        xs.sort()
+        ys.sort()
+        cut = max(ng // 100, 1) if ng > 2 else 0
+        xmin, xmax, ymin, ymax = xs[cut], xs[ng - 1 - cut], ys[cut], ys[ng - 1 - cut]
+        if not (math.isfinite(xmax - xmin) and math.isfinite(ymax - ymin)):
+            raise FloatingPointError("contact detection: the grains are spread over more than "
+                                     "1e308 m: the simulation blew up")
+        while (xmax - xmin) / cell * ((ymax - ymin) / cell) > 4.0 * ng + 16.0:
+            cell *= 2.0
     gx = int((xmax - xmin) / cell) + 1
     gy = int((ymax - ymin) / cell) + 1
     ncell = gx * gy
     cell_of = np.empty(nb, np.int64)
     start = np.zeros(ncell + 1, np.int64)
     for i in range(nb):
-        if kind[i] == GRAIN:
-            cx = min(int((qm[i, 0] - xmin) / cell), gx - 1)
-            cy = min(int((qm[i, 1] - ymin) / cell), gy - 1)
+        if kind[i] == GRAIN:     # clamped as floats: a far grain's index would overflow an int
+            cx = int(min(max((qm[i, 0] - xmin) / cell, 0.0), gx - 1.0))
+            cy = int(min(max((qm[i, 1] - ymin) / cell, 0.0), gy - 1.0))
             cell_of[i] = cy * gx + cx
             start[cell_of[i] + 1] += 1
     for c in range(ncell):
