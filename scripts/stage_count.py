@@ -5,14 +5,14 @@ shared machine does not change (docs/performance/constant-factors.md).
     python scripts/stage_count.py count STATE.npz STEPS
 
 WHICH: 95, 950 (the packaged boxes), 9500 (the paper box tiled 10 × 10) or a sample.json.
-`save` runs WARM steps natively and keeps the state (q, v, t, the impulse memory), and fills
-numba's cache; `count` runs itself under `valgrind --tool=callgrind` and takes STEPS steps from
-that state stage by stage (studies.bench.staged_step: the same bits as the step), collecting
+`save` runs WARM steps natively and keeps the state (q, v, t, the impulse memory); `count` runs
+itself under `valgrind --tool=callgrind` and takes STEPS steps from that state stage by stage (studies.bench.staged_step: the same bits as the step), collecting
 around each kernel call only (client requests, scripts/cgreq.c), one dump per call, less the
 same call to a kernel that does nothing; prints one JSON object: per stage
 (studies.bench.STAGES) the instructions of a step (mean over the steps), per contact, and for
-NLGS per contact update. Run `save` after every change of the kernels (it compiles them outside
-valgrind, where compiling is 50 times faster).
+NLGS per contact update. The counts are those of the kernels compiled for the CPU valgrind
+emulates (a Haswell: numba compiles them for it natively first, where compiling is 50 times
+faster), not of the host's own build: the same arithmetic, scheduled for another core.
 """
 import ctypes
 import json
@@ -25,7 +25,6 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-
 from numba import njit
 
 HERE = Path(__file__).resolve().parent
@@ -59,13 +58,10 @@ def _sim(which, order):
 
 
 def save(which, warm, path, order="sequential"):
-    from studies.bench import staged_step
     sim = _sim(which, order)
     for _ in range(warm):
         sim.step()
     n = int(sim.wcount[0])
-    staged_step(_sim(which, order), _with_null)   # compiles every stage kernel, and null for
-                                                  # every one's arguments, natively
     np.savez(path, which=which, order=order, q=sim.q, v=sim.v, par=sim.par,
              wkeys=sim.wkeys[:n], wr=sim.wr[:n], steps=warm)
 
@@ -126,12 +122,32 @@ def inner(path, steps):
     print(json.dumps(rows))
 
 
+def _valgrind_cpu() -> dict:
+    """NUMBA_CPU_NAME and NUMBA_CPU_FEATURES as the CPU valgrind emulates (a Haswell here):
+    numba keys its cache on the CPU, so the kernels are compiled natively for that CPU first
+    and valgrind finds them in the cache (else it compiles them itself, 50 times slower)."""
+    code = ("import llvmlite.binding as b; print(b.get_host_cpu_name()); "
+            "print(b.get_host_cpu_features().flatten())")
+    out = subprocess.run(["valgrind", "--tool=none", "-q", sys.executable, "-c", code],
+                         capture_output=True, text=True, check=True).stdout.split()
+    return {"NUMBA_CPU_NAME": out[0], "NUMBA_CPU_FEATURES": out[1]}
+
+
+def warm(path):
+    """Natively, for the CPU of NUMBA_CPU_NAME: every kernel a staged step calls, and null."""
+    from studies.bench import staged_step
+    staged_step(load(path), _with_null)
+
+
 def count(path, steps):
     from studies.bench import STAGES
+    env = dict(os.environ, **_valgrind_cpu())
+    subprocess.run([sys.executable, __file__, "_warm", path], env=env, check=True)
     with tempfile.TemporaryDirectory() as tmp:
         out = subprocess.run(["valgrind", "--tool=callgrind", "--collect-atstart=no",
                               f"--callgrind-out-file={tmp}/cg.out", sys.executable, __file__,
-                              "_inner", path, str(steps)], capture_output=True, text=True)
+                              "_inner", path, str(steps)], capture_output=True, text=True,
+                             env=env)
         if out.returncode != 0:
             sys.exit(out.stderr[-3000:])
         rows = json.loads(out.stdout.strip().splitlines()[-1])
@@ -168,5 +184,7 @@ if __name__ == "__main__":
         count(a[1], int(a[2]))
     elif a and a[0] == "_inner":
         inner(a[1], int(a[2]))
+    elif a and a[0] == "_warm":
+        warm(a[1])
     else:
         sys.exit(__doc__)
