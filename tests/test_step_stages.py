@@ -5,6 +5,9 @@ answer, checked against a plain one.
   * the warm start finds last step's impulses whatever the memory's order, with contacts gone
     and contacts new, as the reference backend's dictionary does;
   * the coloured order's threads leave fixed walls' velocities unwritten;
+  * the broad phase's grid stays small with a grain flung far, and a position that is not a
+    number stops the step with a clear error;
+  * numba's cache is dropped when the sources a kernel inlines change, whatever their times.
 """
 import numpy as np
 import pytest
@@ -149,3 +152,33 @@ def test_a_position_that_is_not_a_number_stops_the_step_with_a_clear_error(paper
     sim.q[3, 1] = bad
     with pytest.raises(FloatingPointError, match="not finite"):
         sim.step()
+
+
+def test_a_stale_numba_cache_is_dropped_by_the_sources_not_their_times(tmp_path):
+    """kernels._drop_stale_cache: an index is kept while the sources it was compiled from are
+    the same, and dropped when a dependency's contents change even though its file time does
+    not (an archive or `cp -p` keeps old times; the check by file times missed that)."""
+    import os
+    from types import SimpleNamespace
+    flushed = []
+    index = tmp_path / "mod.step-10.py311.nbi"
+    cache = SimpleNamespace(_cache_file=SimpleNamespace(_index_path=str(index)),
+                            flush=lambda: flushed.append(1))
+    disp = SimpleNamespace(_cache=cache)
+    mod, dep = tmp_path / "mod.py", tmp_path / "dep.py"
+    mod.write_text("x = 1\n")
+    dep.write_text("A = 0\n")
+    modules = (SimpleNamespace(__file__=str(mod)), SimpleNamespace(__file__=str(dep)))
+    kernels._drop_stale_cache(disp, modules)          # no index yet: nothing to drop, stamped
+    assert flushed == []
+    index.write_text("compiled")
+    kernels._drop_stale_cache(disp, modules)          # the same sources: kept
+    assert flushed == []
+    t = dep.stat().st_mtime
+    dep.write_text("A = 1\n")                         # an edit that keeps the file's time
+    os.utime(dep, (t - 100, t - 100))
+    os.utime(index, (t + 100, t + 100))
+    kernels._drop_stale_cache(disp, modules)
+    assert flushed == [1]
+    kernels._drop_stale_cache(disp, modules)          # stamped anew: kept
+    assert flushed == [1]

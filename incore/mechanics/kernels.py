@@ -43,7 +43,9 @@ contact's local velocity between two sweeps and WR = W_αα r:
 """
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -180,23 +182,47 @@ def step_threaded(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab
     return nc
 
 
-def _drop_stale_cache(dispatcher, modules):
+def _sources_digest(modules) -> str:
+    """SHA-256 over the source files of `modules`, in order."""
+    h = hashlib.sha256()
+    for m in modules:
+        h.update(Path(m.__file__).read_bytes())
+    return h.hexdigest()
+
+
+def _drop_stale_cache(dispatcher, modules, digest=None):
     """numba's on-disk cache of a function is keyed on its own file alone, but `step` inlines
     the stages of detect.py and solve.py, and every kernel freezes the constants of layout.py:
     after an edit there, a cached kernel would keep running the old code (seen: `step` kept the
-    fastmath callees after they were recompiled without). Drop a cache older than a dependency."""
+    fastmath callees after they were recompiled without). So each cache index gets a stamp
+    beside it, the SHA-256 of the sources it was compiled from (its module and the modules it
+    inlines); a cache whose stamp is not the sources' digest, or that has none, is dropped.
+    Contents, not file times: an archive, `cp -p` or a wheel's fixed times cannot fool it."""
     try:
         index = Path(dispatcher._cache._cache_file._index_path)   # numba internals
     except AttributeError:
         return
-    newest = max(Path(m.__file__).stat().st_mtime for m in modules)
-    if index.exists() and index.stat().st_mtime < newest:
+    digest = digest or _sources_digest(modules)
+    stamp = index.with_name(index.name + ".sources")
+    try:
+        if stamp.read_text() == digest:
+            return
+    except OSError:
+        pass
+    if index.exists():
         dispatcher._cache.flush()
+    try:                                   # atomically: another process may read it meanwhile
+        tmp = stamp.with_name(f"{stamp.name}.{os.getpid()}.tmp")
+        tmp.write_text(digest)
+        os.replace(tmp, stamp)
+    except OSError:                        # a read-only cache: numba will not write there either
+        pass
 
 
 for _mod, _deps in ((detect, (layout,)), (solve, (layout,)), (coloured, (solve, layout)),
                     (accel, (solve, layout)),
                     (sys.modules[__name__], (accel, detect, solve, coloured, layout))):
+    _digest = _sources_digest((_mod,) + _deps)
     for _f in list(vars(_mod).values()):
         if isinstance(_f, Dispatcher) and _f.__module__ == _mod.__name__:
-            _drop_stale_cache(_f, (_mod,) + _deps)
+            _drop_stale_cache(_f, (_mod,) + _deps, _digest)
