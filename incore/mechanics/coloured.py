@@ -27,7 +27,8 @@ run in a plain loop (a parallel region costs microseconds: more than a sweep of 
 A sweep joins its threads at least once, so on a machine whose cores are all busy with other jobs
 every join waits for a time slice: use one thread there (README, *The solver at scale*).
 
-Stopping rule, error checks and statistics are solve.nlgs's.
+Stopping rule, error checks and statistics are solve.nlgs's; the sweeps before min_iter − 1
+leave out the local velocities and the norms, which no one reads (solve.sweep_range's quad).
 """
 from __future__ import annotations
 
@@ -93,11 +94,11 @@ def strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff):
 
 
 @njit(cache=True)
-def _sweep_group(v, invm, cint, cflt, perm, lo, hi, relax, sums, g):
+def _sweep_group(v, invm, cint, cflt, perm, lo, hi, relax, sums, g, quad):
     """One Gauss–Seidel pass over contacts perm[lo:hi] (solve.sweep_range), its Quad sums
     into sums[g]."""
     s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, cint, cflt, perm, lo, hi,
-                                                                relax)
+                                                                relax, quad)
     sums[g, 0] = s_dvdv
     sums[g, 1] = s_wrwr
     sums[g, 2] = s_dvdvrr
@@ -107,15 +108,15 @@ def _sweep_group(v, invm, cint, cflt, perm, lo, hi, relax, sums, g):
 
 
 @njit(cache=True, parallel=True)
-def _phase_threads(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums):
+def _phase_threads(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, quad):
     """Groups g0, g0 + step, … (n of them) at the same time: they share no mobile body."""
     for k in prange(n):
         g = g0 + k * step
-        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
+        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g, quad)
 
 
 @njit(cache=True)
-def _phase(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, threads):
+def _phase(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, threads, quad):
     """The same groups as _phase_threads, in one thread unless it pays (module docstring);
     returns 1 when they ran on threads."""
     size = 0
@@ -125,11 +126,11 @@ def _phase(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, threads):
         size += m
         busy += 1 if m > 0 else 0
     if threads and busy > 1 and size >= PAR_MIN_CONTACTS:
-        _phase_threads(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums)
+        _phase_threads(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, quad)
         return 1
     for k in range(n):
         g = g0 + k * step
-        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
+        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g, quad)
     return 0
 
 
@@ -158,13 +159,15 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     n_odd = (nstrip - 1) // 2
     while not converged and it < max_iter:
         it += 1
-        threaded += _phase(v, invm, cint, cflt, perm, goff, 0, 1, nstrip, relax, sums, threads)
+        quad = it >= min_iter - 1         # the norms are read from sweep min_iter on
+        threaded += _phase(v, invm, cint, cflt, perm, goff, 0, 1, nstrip, relax, sums, threads,
+                           quad)
         threaded += _phase(v, invm, cint, cflt, perm, goff, nstrip, 2, n_even, relax, sums,
-                           threads)
+                           threads, quad)
         threaded += _phase(v, invm, cint, cflt, perm, goff, nstrip + 1, 2, n_odd, relax, sums,
-                           threads)
+                           threads, quad)
         g = 2 * nstrip - 1
-        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g)
+        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g, quad)
         s_dvdv = 0.0
         s_wrwr = 0.0
         s_dvdvrr = 0.0

@@ -236,17 +236,22 @@ def solve_local(wnn, wnt, wtt, mu, bn, bt):
 
 
 @njit(cache=True)
-def sweep(v, invm, cint, cflt, nc, relax):
+def sweep(v, invm, cint, cflt, nc, relax, quad=True):
     """One NLGS sweep in contact order (nlgs's, and accel.anderson_nlgs's); returns the Quad sums
-    (Σ|ΔV|², Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active count)."""
-    return sweep_range(v, invm, cint, cflt, None, 0, nc, relax)
+    (Σ|ΔV|², Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active count); quad: as sweep_range."""
+    return sweep_range(v, invm, cint, cflt, None, 0, nc, relax, quad)
 
 
 @njit(cache=True)
-def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax):
+def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax, quad=True):
     """The NLGS update of contacts lo … hi−1 in turn (perm None), or of perm[lo:hi] (the coloured
     order's groups): each local problem from the current v, solve_local, the impulse change
     pushed into v; returns the Quad sums over the active contacts, as sweep.
+
+    quad False: the impulses and v alone, no local velocities (UN, UT) and no sums (zeros
+    returned), for the sweeps whose norms nobody reads; a fifth fewer instructions an update.
+    The sweep after one without them has wrong sums (its ΔV starts from stale UN, UT): a sweep
+    whose norms are read must follow one with quad True.
 
     One loop for both: numba compiles the perm-is-None case apart and prunes the branch."""
     s_dvdv = 0.0
@@ -280,6 +285,8 @@ def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax):
         cflt[c, RN] = rn
         cflt[c, RT] = rt
         cint[c, 3] = st
+        if not quad:
+            continue
         wrn = wnn * rn + wnt * rt
         wrt = wnt * rn + wtt * rt
         un = wrn + bn
