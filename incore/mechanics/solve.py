@@ -330,7 +330,9 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, relax, sta
     nact = 0
     while not converged and it < max_iter:
         it += 1
-        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep(v, invm, cint, cflt, nc, relax)
+        # the norms are read from sweep min_iter on: the sweeps before need none (sweep_range)
+        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep(v, invm, cint, cflt, nc, relax,
+                                                              it >= min_iter - 1)
         if nact == 0:     # nothing pushes: every contact open, r = 0 solves the problem
             qdv = qdvr = mdvor = 0.0
             converged = it >= min_iter
