@@ -113,8 +113,9 @@ def inner(path, steps):
         cg.cg_dump(b"null")
         return out, (0,)
 
+    staged_step(load(path), call)   # the first call of a kernel loads it from the cache (~10⁷
+    cg.cg_dump(b"compiled")         # instructions): a step to load them all, not counted
     sim = load(path)
-    cg.cg_dump(b"compiled")
     rows = []
     for _ in range(steps):
         staged_step(sim, call)
@@ -152,7 +153,7 @@ def count(path, steps):
             sys.exit(out.stderr[-3000:])
         rows = json.loads(out.stdout.strip().splitlines()[-1])
         dumps = sorted(Path(tmp).glob("cg.out.*"), key=lambda p: int(p.name.rsplit(".", 1)[1]))
-        per, counting, last = {s: 0 for s in STAGES}, False, None
+        per, counting, last, calls = {s: 0 for s in STAGES}, False, None, []
         for d in dumps:
             text = d.read_text(errors="replace")
             trig = re.search(r"^desc: Trigger: Client Request: (\S+)", text, re.M)
@@ -163,8 +164,10 @@ def count(path, steps):
             elif counting and name in per:
                 per[name] += n
                 last = name
+                calls.append([name, n])
             elif counting and name == "null":
                 per[last] -= n
+                calls[-1].append(n)
     nc = sum(r[0] for r in rows)
     upd = sum(r[0] * r[1] for r in rows)
     per["rest"] -= per["memory"]     # staged_step's memory is _finish's store_impulses again
@@ -173,6 +176,8 @@ def count(path, steps):
                           "per_contact": per[s] / max(upd if s == "nlgs" else nc, 1.0)}
                       for s in STAGES}}
     res["instructions_per_step"] = sum(per.values()) / steps
+    res["calls"] = calls[:len(calls) // steps]   # the first step's kernel calls: (stage,
+                                                 # instructions, those of the empty call)
     print(json.dumps(res))
 
 
