@@ -19,6 +19,10 @@ from numba import njit, prange
 
 from .layout import (A, B, FID, FLIP_TOL, GAP, GRAIN, MU, NX, NY, OPEN, PX, PY, STATUS, WALL)
 
+# The narrow phase is inlined into the pair loop (inline="always": numba's own inlining, before
+# LLVM): as calls, each pair paid for passing a dozen arrays and their reference counts, ~20 %
+# of detection.
+
 
 @njit(cache=True)
 def transform_vertices(qm, kind, voff, vbody, vworld):
@@ -34,33 +38,94 @@ def transform_vertices(qm, kind, voff, vbody, vworld):
 
 
 # ----------------------------------------------------------------------------- narrow phase
+SAT_SKIP_TOL = 1e-9   # m: an edge is skipped only when it is sure to lose by more than this,
+                      # far above the round-off of a separation (~1e-17 m)
+
+
 @njit(cache=True)
-def _max_separation(vw, oa, na, ob, nb):
+def edge_normals(qm, voff, vworld, kind, edges, inner):
+    """edges[k] = (n_x, n_y, length) of the edge from vertex k to the next vertex of its grain:
+    the outward unit normal and the length, computed once per step for every pair that uses the
+    edge (as 1/√(e·e) times the edge, the same arithmetic as the pair test had); inner[i] = the
+    distance from grain i's centre to its nearest edge line (a disc of that radius about the
+    centre lies inside the grain)."""
+    for i in range(kind.shape[0]):
+        if kind[i] != GRAIN:
+            continue
+        o = voff[i]
+        n = voff[i + 1] - o
+        rin = np.inf
+        for k in range(n):
+            j = k + 1 if k + 1 < n else 0
+            ex = vworld[o + j, 0] - vworld[o + k, 0]
+            ey = vworld[o + j, 1] - vworld[o + k, 1]
+            length = math.sqrt(ex * ex + ey * ey)
+            inv = 1.0 / length
+            nx = ey * inv
+            ny = -ex * inv
+            edges[o + k, 0] = nx
+            edges[o + k, 1] = ny
+            edges[o + k, 2] = length
+            rin = min(rin, nx * (vworld[o + k, 0] - qm[i, 0]) + ny * (vworld[o + k, 1] - qm[i, 1]))
+        inner[i] = rin
+
+
+@njit(cache=True, inline="always")
+def _edge_separation(vw, edges, i, ob, nb):
+    """Smallest separation of the nb vertices from ob along the outward normal of edge i."""
+    x1 = vw[i, 0]
+    y1 = vw[i, 1]
+    nx = edges[i, 0]
+    ny = edges[i, 1]
+    s = np.inf
+    for k in range(nb):
+        d = nx * (vw[ob + k, 0] - x1) + ny * (vw[ob + k, 1] - y1)
+        if d < s:
+            s = d
+    return s
+
+
+@njit(cache=True, inline="always")
+def _max_separation(vw, edges, oa, na, ob, nb, cbx, cby, rin_b, margin):
     """Largest over A's edges of the smallest separation of B's vertices along that edge's
-    outward normal (separating-axis test); returns (separation, edge index)."""
+    outward normal (separating-axis test); returns (separation, edge index), the first such edge
+    on a tie. Stops at the first edge that separates by more than `margin` (no contact then).
+
+    An edge's separation is at most that of B's inner disc, (centre − edge)·n − rin_b (the disc
+    lies in B); the edge with the largest such bound is tried first, and an edge whose bound is
+    below its separation by more than SAT_SKIP_TOL cannot be the largest: it is skipped. The
+    answer is the full test's, bit for bit."""
+    top = 0
+    bmax = -np.inf
+    for i in range(na):
+        bound = edges[oa + i, 0] * (cbx - vw[oa + i, 0]) + edges[oa + i, 1] * (cby - vw[oa + i, 1])
+        if bound > bmax:
+            bmax = bound
+            top = i
+    s_top = _edge_separation(vw, edges, oa + top, ob, nb)
+    if s_top > margin:
+        return s_top, top
+    floor = s_top + rin_b - SAT_SKIP_TOL
     best = -np.inf
     best_i = 0
     for i in range(na):
-        j = i + 1 if i + 1 < na else 0
-        x1 = vw[oa + i, 0]
-        y1 = vw[oa + i, 1]
-        ex = vw[oa + j, 0] - x1
-        ey = vw[oa + j, 1] - y1
-        inv = 1.0 / math.sqrt(ex * ex + ey * ey)
-        nx = ey * inv
-        ny = -ex * inv
-        s = np.inf
-        for k in range(nb):
-            d = nx * (vw[ob + k, 0] - x1) + ny * (vw[ob + k, 1] - y1)
-            if d < s:
-                s = d
+        if i == top:
+            s = s_top
+        else:
+            bound = edges[oa + i, 0] * (cbx - vw[oa + i, 0]) \
+                + edges[oa + i, 1] * (cby - vw[oa + i, 1])
+            if bound < floor:
+                continue
+            s = _edge_separation(vw, edges, oa + i, ob, nb)
         if s > best:
             best = s
             best_i = i
+            if s > margin:
+                break
     return best, best_i
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _add_contact(cint, cflt, nc, a, b, fid, nx, ny, gap, px, py, mu):
     if nc < cint.shape[0]:
         cint[nc, A] = a
@@ -76,24 +141,24 @@ def _add_contact(cint, cflt, nc, a, b, fid, nx, ny, gap, px, py, mu):
     return nc + 1
 
 
-@njit(cache=True)
-def collide_polygons(ia, ib, vw, voff, margin, mu, cint, cflt, nc):
+@njit(cache=True, inline="always")
+def collide_polygons(ia, ib, qm, vw, edges, inner, voff, margin, mu, cint, cflt, nc):
     """Contact points of two convex polygons (Box2D's reference-face clipping).
 
     The reference face is the edge of largest separation (SAT) over both polygons; the incident
     face is the other polygon's edge most anti-parallel to it; the incident edge is clipped to the
     reference face's extent and every clipped end closer than `margin` becomes a point, placed
     midway between the incident point and the reference face. 0, 1 or 2 points; the normal points
-    from the reference polygon (A) to the incident one (B).
+    from the reference polygon (A) to the incident one (B). edges, inner: edge_normals of vw.
     """
     oa = voff[ia]
     na = voff[ia + 1] - oa
     ob = voff[ib]
     nb = voff[ib + 1] - ob
-    sa, ea = _max_separation(vw, oa, na, ob, nb)
+    sa, ea = _max_separation(vw, edges, oa, na, ob, nb, qm[ib, 0], qm[ib, 1], inner[ib], margin)
     if sa > margin:
         return nc
-    sb, eb = _max_separation(vw, ob, nb, oa, na)
+    sb, eb = _max_separation(vw, edges, ob, nb, oa, na, qm[ia, 0], qm[ia, 1], inner[ia], margin)
     if sb > margin:
         return nc
     if sb > sa + FLIP_TOL:
@@ -106,7 +171,7 @@ def collide_polygons(ia, ib, vw, voff, margin, mu, cint, cflt, nc):
     v1y = vw[oref + eref, 1]
     ex = vw[oref + j, 0] - v1x
     ey = vw[oref + j, 1] - v1y
-    length = math.sqrt(ex * ex + ey * ey)
+    length = edges[oref + eref, 2]
     tex = ex / length
     tey = ey / length
     nx = tey
@@ -118,7 +183,7 @@ def collide_polygons(ia, ib, vw, voff, margin, mu, cint, cflt, nc):
         k = i + 1 if i + 1 < ninc else 0
         fx = vw[oinc + k, 0] - vw[oinc + i, 0]
         fy = vw[oinc + k, 1] - vw[oinc + i, 1]
-        d = (nx * fy - ny * fx) / math.sqrt(fx * fx + fy * fy)
+        d = (nx * fy - ny * fx) / edges[oinc + i, 2]
         if d < dmin:
             dmin = d
             einc = i
@@ -154,7 +219,7 @@ def collide_polygons(ia, ib, vw, voff, margin, mu, cint, cflt, nc):
     return nc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def collide_wall(iw, ig, qm, wnorm, vw, voff, margin, mu, cint, cflt, nc):
     """Contact points of grain ig with the half-plane wall iw: its (at most) two vertices
     closest to the wall face, when closer than `margin`. Normal = the wall's inward normal."""
@@ -192,8 +257,13 @@ DETECT_PAR_MIN = 2000     # grains below which detection runs in one thread
 def _cell_grid(qm, kind, radius, margin):
     """Counting sort of the grain centres into a uniform grid of cells (cell = largest bounding
     diameter + margin): (start, order, gx, gy); order[start[c]:start[c+1]] are cell c's grains.
-    The grid covers the grains' bounding box, its cell count held to at most 4 per grain + 16
-    (a cell is doubled until then: a grain flung far away cannot exhaust the memory)."""
+
+    The grid covers the grains' bounding box, in at most 4 cells per grain + 16. When that box
+    is too big for it (a few grains flung far from the rest), the grid covers the central 98 %
+    of the centres instead (all but the outermost one on each side below 100 grains), doubling the cell until it fits, and the grains outside fall in its
+    border cells (a clamp keeps neighbours in neighbouring cells, so no contact is lost): the
+    memory stays O(N) and the pile keeps its small cells. A centre that is not a finite number
+    raises FloatingPointError (the dynamics blew up: nothing sensible can be detected)."""
     nb = qm.shape[0]
     ng = 0
     rmax = 0.0
@@ -203,6 +273,9 @@ def _cell_grid(qm, kind, radius, margin):
     ymax = -np.inf
     for i in range(nb):
         if kind[i] == GRAIN:
+            if not (math.isfinite(qm[i, 0]) and math.isfinite(qm[i, 1])):
+                raise FloatingPointError("contact detection: a grain's position is not finite "
+                                         "(NaN or infinite): the simulation blew up")
             ng += 1
             rmax = max(rmax, radius[i])
             xmin = min(xmin, qm[i, 0])
@@ -210,17 +283,33 @@ def _cell_grid(qm, kind, radius, margin):
             ymin = min(ymin, qm[i, 1])
             ymax = max(ymax, qm[i, 1])
     cell = 2.0 * rmax + margin
-    while (xmax - xmin) / cell * ((ymax - ymin) / cell) > 4.0 * ng + 16.0:
-        cell *= 2.0
+    if (xmax - xmin) / cell * ((ymax - ymin) / cell) > 4.0 * ng + 16.0:
+        xs = np.empty(ng)
+        ys = np.empty(ng)
+        k = 0
+        for i in range(nb):
+            if kind[i] == GRAIN:
+                xs[k] = qm[i, 0]
+                ys[k] = qm[i, 1]
+                k += 1
+        xs.sort()
+        ys.sort()
+        cut = max(ng // 100, 1) if ng > 2 else 0
+        xmin, xmax, ymin, ymax = xs[cut], xs[ng - 1 - cut], ys[cut], ys[ng - 1 - cut]
+        if not (math.isfinite(xmax - xmin) and math.isfinite(ymax - ymin)):
+            raise FloatingPointError("contact detection: the grains are spread over more than "
+                                     "1e308 m: the simulation blew up")
+        while (xmax - xmin) / cell * ((ymax - ymin) / cell) > 4.0 * ng + 16.0:
+            cell *= 2.0
     gx = int((xmax - xmin) / cell) + 1
     gy = int((ymax - ymin) / cell) + 1
     ncell = gx * gy
     cell_of = np.empty(nb, np.int64)
     start = np.zeros(ncell + 1, np.int64)
     for i in range(nb):
-        if kind[i] == GRAIN:
-            cx = min(int((qm[i, 0] - xmin) / cell), gx - 1)
-            cy = min(int((qm[i, 1] - ymin) / cell), gy - 1)
+        if kind[i] == GRAIN:     # clamped as floats: a far grain's index would overflow an int
+            cx = int(min(max((qm[i, 0] - xmin) / cell, 0.0), gx - 1.0))
+            cy = int(min(max((qm[i, 1] - ymin) / cell, 0.0), gy - 1.0))
             cell_of[i] = cy * gx + cx
             start[cell_of[i] + 1] += 1
     for c in range(ncell):
@@ -235,8 +324,8 @@ def _cell_grid(qm, kind, radius, margin):
 
 
 @njit(cache=True)
-def _cell_contacts(c0, c1, start, order, gx, gy, qm, voff, vworld, radius, mat, mutab, margin,
-                   cint, cflt):
+def _cell_contacts(c0, c1, start, order, gx, gy, qm, voff, vworld, edges, inner, radius, mat,
+                   mutab, margin, cint, cflt):
     """Grain–grain contacts of cells c0 … c1 − 1 with the grains of their half stencil (same
     cell, later entries; then E, NW, N, NE), in cell order, into cint/cflt from row 0; returns
     their number (may exceed the arrays' length)."""
@@ -270,25 +359,26 @@ def _cell_contacts(c0, c1, start, order, gx, gy, qm, voff, vworld, radius, mat, 
                     rr = radius[i] + radius[j] + margin
                     if dx * dx + dy * dy < rr * rr:
                         a, b = (i, j) if i < j else (j, i)
-                        nc = collide_polygons(a, b, vworld, voff, margin,
+                        nc = collide_polygons(a, b, qm, vworld, edges, inner, voff, margin,
                                               mutab[mat[a], mat[b]], cint, cflt, nc)
     return nc
 
 
 @njit(cache=True, parallel=True)
-def _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, radius,
-                      mat, mutab, margin, cint, cflt):
+def _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, edges,
+                      inner, radius, mat, mutab, margin, cint, cflt):
     """Band k's contacts into rows k·share … (k+1)·share − 1, all bands at the same time."""
     for k in prange(bounds.shape[0] - 1):
         lo = k * share
         counts[k] = _cell_contacts(bounds[k], bounds[k + 1], start, order, gx, gy, qm, voff,
-                                   vworld, radius, mat, mutab, margin, cint[lo:lo + share],
+                                   vworld, edges, inner, radius, mat, mutab, margin,
+                                   cint[lo:lo + share],
                                    cflt[lo:lo + share])
 
 
 @njit(cache=True)
-def _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, radius, mat, mutab,
-                               margin, cint, cflt):
+def _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, edges, inner, radius,
+                               mat, mutab, margin, cint, cflt):
     """The grain–grain contacts of _cell_contacts over the whole grid, on threads: DETECT_CHUNKS
     bands of cell rows, each into its share of the arrays, then moved together in band order,
     which is the one-thread order; returns their number, or −1 when a band overflowed its share."""
@@ -298,8 +388,8 @@ def _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, radius, m
     for k in range(nbands + 1):
         bounds[k] = (k * gy // nbands) * gx
     counts = np.zeros(nbands, np.int64)
-    _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, radius,
-                      mat, mutab, margin, cint, cflt)
+    _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, edges,
+                      inner, radius, mat, mutab, margin, cint, cflt)
     if counts.max() > share:
         return -1
     nc = 0
@@ -339,9 +429,12 @@ def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, c
     nc = 0
     for i in range(qm.shape[0]):
         if kind[i] == GRAIN:
+            edges = np.empty((vworld.shape[0], 3))
+            inner = np.empty(qm.shape[0])
+            edge_normals(qm, voff, vworld, kind, edges, inner)
             start, order, gx, gy = _cell_grid(qm, kind, radius, margin)
-            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, radius, mat,
-                                mutab, margin, cint, cflt)
+            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, edges, inner,
+                                radius, mat, mutab, margin, cint, cflt)
             break
     return _wall_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
                           nc)
@@ -359,13 +452,16 @@ def detect_contacts_threaded(qm, kind, voff, vworld, radius, wnorm, mat, mutab, 
             ng += 1
     nc = 0
     if ng > 0:
+        edges = np.empty((vworld.shape[0], 3))
+        inner = np.empty(qm.shape[0])
+        edge_normals(qm, voff, vworld, kind, edges, inner)
         start, order, gx, gy = _cell_grid(qm, kind, radius, margin)
         nc = -1
         if nthreads > 1 and ng >= DETECT_PAR_MIN and gy > 1:
-            nc = _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, radius, mat,
-                                            mutab, margin, cint, cflt)
+            nc = _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, edges, inner,
+                                            radius, mat, mutab, margin, cint, cflt)
         if nc < 0:
-            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, radius, mat,
-                                mutab, margin, cint, cflt)
+            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, edges, inner,
+                                radius, mat, mutab, margin, cint, cflt)
     return _wall_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
                           nc)

@@ -84,16 +84,85 @@ def apply_impulse(v, invm, cint, cflt, c, drn, drt):
     v[b, 2] += invm[b, 2] * (cflt[c, CNB] * drn + cflt[c, CTB] * drt)
 
 
+@njit(cache=True, inline="always")
+def apply_impulse_mobile(v, invm, cint, cflt, c, drn, drt):
+    """apply_impulse, leaving A's v alone when A cannot move (a fixed wall: its M⁻¹ is 0, so the
+    update would write back its own value, ±0 added). B is a grain (a wall is always A). The
+    coloured order's threads use this: no two of them write a fixed wall's row at once."""
+    a = cint[c, A]
+    b = cint[c, B]
+    nx = cflt[c, NX]
+    ny = cflt[c, NY]
+    px = nx * drn - ny * drt
+    py = ny * drn + nx * drt
+    if invm[a, 0] + invm[a, 1] + invm[a, 2] > 0.0:
+        v[a, 0] -= invm[a, 0] * px
+        v[a, 1] -= invm[a, 1] * py
+        v[a, 2] -= invm[a, 2] * (cflt[c, CNA] * drn + cflt[c, CTA] * drt)
+    v[b, 0] += invm[b, 0] * px
+    v[b, 1] += invm[b, 1] * py
+    v[b, 2] += invm[b, 2] * (cflt[c, CNB] * drn + cflt[c, CTB] * drt)
+
+
+@njit(cache=True, inline="always")
+def _slot(key, bits):
+    """Home slot of a key in a table of 2**bits slots (Fibonacci hashing of the int64 key)."""
+    return np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
+
+
+@njit(cache=True)
+def _key_table(wkeys, nw):
+    """Open-addressing table (linear probing, at most half full) of the rows of wkeys[:nw]:
+    (table, bits), table[slot] = a row or −1 (int32: 2**31 contacts are far beyond memory)."""
+    bits = 4
+    while (1 << bits) < 2 * nw:
+        bits += 1
+    table = np.full(1 << bits, -1, np.int32)
+    mask = np.int64((1 << bits) - 1)
+    for k in range(nw):
+        h = _slot(wkeys[k], bits)
+        while table[h] >= 0:
+            h = (h + 1) & mask
+        table[h] = k
+    return table, bits
+
+
+@njit(cache=True, inline="always")
+def _find_key(table, bits, wkeys, key):
+    """The row of wkeys holding key, or −1 (table: _key_table)."""
+    mask = np.int64((1 << bits) - 1)
+    h = _slot(key, bits)
+    while table[h] >= 0:
+        if wkeys[table[h]] == key:
+            return np.int64(table[h])
+        h = (h + 1) & mask
+    return -1
+
+
 @njit(cache=True)
 def warm_start(v, invm, cint, cflt, nc, wkeys, wr, nw):
     """Start every contact from last step's impulse on the same (pair, feature), and add it to v.
 
-    wkeys[:nw] are sorted; unmatched contacts start from zero."""
+    wkeys[:nw] in any order (store_impulses leaves last step's contact order); unmatched contacts
+    start from zero. O(contacts): the contact order barely changes from a step to the next, so a
+    contact's key is first looked for in the row after the last match, and only when it is not
+    there in a hash table of the memory (built at the first such miss). Keys are unique, so this
+    finds what a search of the sorted keys found."""
     nb = v.shape[0]
+    table = np.empty(0, np.int32)
+    bits = 0
+    built = False
+    last = -1
     for c in range(nc):
         key = contact_key(cint[c, A], cint[c, B], cint[c, FID], nb)
-        k = np.searchsorted(wkeys[:nw], key)
-        if k < nw and wkeys[k] == key:
+        k = last + 1
+        if not (k < nw and wkeys[k] == key):
+            if not built:
+                table, bits = _key_table(wkeys, nw)
+                built = True
+            k = _find_key(table, bits, wkeys, key)
+        if k >= 0:
+            last = k
             cflt[c, RN] = wr[k, 0]
             cflt[c, RT] = wr[k, 1]
             apply_impulse(v, invm, cint, cflt, c, wr[k, 0], wr[k, 1])
@@ -135,7 +204,7 @@ def free_local_velocity(v, cint, cflt, nc, h, theta, beta, slop):
         cflt[c, QT] = ut
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")    # inlined into the sweep: a call on every update cost 18 %
 def solve_local(wnn, wnt, wtt, mu, bn, bt):
     """Exact solution r of the 2D Signorini–Coulomb problem u = W r + b:
 
@@ -168,17 +237,22 @@ def solve_local(wnn, wnt, wtt, mu, bn, bt):
 
 
 @njit(cache=True)
-def sweep(v, invm, cint, cflt, nc, relax):
+def sweep(v, invm, cint, cflt, nc, relax, quad=True):
     """One NLGS sweep in contact order (nlgs's, and accel.anderson_nlgs's); returns the Quad sums
-    (Σ|ΔV|², Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active count)."""
-    return sweep_range(v, invm, cint, cflt, None, 0, nc, relax)
+    (Σ|ΔV|², Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active count); quad: as sweep_range."""
+    return sweep_range(v, invm, cint, cflt, None, 0, nc, relax, quad)
 
 
 @njit(cache=True)
-def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax):
+def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax, quad=True):
     """The NLGS update of contacts lo … hi−1 in turn (perm None), or of perm[lo:hi] (the coloured
     order's groups): each local problem from the current v, solve_local, the impulse change
     pushed into v; returns the Quad sums over the active contacts, as sweep.
+
+    quad False: the impulses and v alone, no local velocities (UN, UT) and no sums (zeros
+    returned), for the sweeps whose norms nobody reads; a fifth fewer instructions an update.
+    The sweep after one without them has wrong sums (its ΔV starts from stale UN, UT): a sweep
+    whose norms are read must follow one with quad True.
 
     One loop for both: numba compiles the perm-is-None case apart and prunes the branch."""
     s_dvdv = 0.0
@@ -205,10 +279,15 @@ def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax):
         if relax != 1.0:
             rn = max(0.0, rn0 + relax * (rn - rn0))
             rt = min(mu * rn, max(-mu * rn, rt0 + relax * (rt - rt0)))
-        apply_impulse(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
+        if perm is None:
+            apply_impulse(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
+        else:       # the coloured order, maybe on threads: no writes to fixed walls (1-2 % slower)
+            apply_impulse_mobile(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
         cflt[c, RN] = rn
         cflt[c, RT] = rt
         cint[c, 3] = st
+        if not quad:
+            continue
         wrn = wnn * rn + wnt * rt
         wrt = wnt * rn + wtt * rt
         un = wrn + bn
@@ -261,7 +340,9 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
     nact = 0
     while not converged and it < max_iter:
         it += 1
-        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep(v, invm, cint, cflt, nc, relax)
+        # the norms are read from sweep min_iter on: the sweeps before need none (sweep_range)
+        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep(v, invm, cint, cflt, nc, relax,
+                                                              it >= min_iter - 1)
         if nact == 0:     # nothing pushes: every contact open, r = 0 solves the problem
             qdv = qdvr = mdvor = 0.0
             converged = it >= min_iter
@@ -300,16 +381,12 @@ def contact_reactions(cint, cflt, nc, react):
 
 @njit(cache=True)
 def store_impulses(cint, cflt, nc, nb, wkeys, wr):
-    """Keep (pair, feature) → (r_n, r_t) of this step, sorted by key; returns their number."""
-    keys = np.empty(nc, np.int64)
+    """Keep (pair, feature) → (r_n, r_t) of this step, in contact order (what warm_start reads
+    fastest); returns their number. Simulation.impulse_memory gives them sorted by key."""
     for c in range(nc):
-        keys[c] = contact_key(cint[c, A], cint[c, B], cint[c, FID], nb)
-    order = np.argsort(keys)
-    for k in range(nc):
-        c = order[k]
-        wkeys[k] = keys[c]
-        wr[k, 0] = cflt[c, RN]
-        wr[k, 1] = cflt[c, RT]
+        wkeys[c] = contact_key(cint[c, A], cint[c, B], cint[c, FID], nb)
+        wr[c, 0] = cflt[c, RN]
+        wr[c, 1] = cflt[c, RT]
     return nc
 
 

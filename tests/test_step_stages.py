@@ -1,0 +1,184 @@
+"""The step's stages as the speed work of issue 21 left them: each a faster way to the same
+answer, checked against a plain one.
+
+  * the bench's stage-by-stage step (studies.bench.staged_step) is the step, bit for bit;
+  * the warm start finds last step's impulses whatever the memory's order, with contacts gone
+    and contacts new, as the reference backend's dictionary does;
+  * the coloured order's threads leave fixed walls' velocities unwritten;
+  * the broad phase's grid stays small with a grain flung far, and a position that is not a
+    number stops the step with a clear error;
+  * numba's cache is dropped when the sources a kernel inlines change, whatever their times.
+"""
+import numpy as np
+import pytest
+
+from incore.experiment.box import build_run
+from incore.experiment.params import RunParams
+from incore.mechanics import detect, kernels, layout as L, reference, solve
+from studies.bench import STAGES, staged_step
+
+
+@pytest.mark.parametrize("order", ["sequential", "coloured"])
+def test_staged_step_is_the_step_bit_for_bit(paper_sample, order):
+    a = build_run(paper_sample, RunParams(nlgs_order=order))
+    b = build_run(paper_sample, RunParams(nlgs_order=order))
+    for _ in range(20):
+        a.step()
+        cost = staged_step(b)
+    assert set(cost) == set(STAGES)
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.v, b.v)
+    np.testing.assert_array_equal(a.stats, b.stats)
+    for x, y in zip(a.impulse_memory(), b.impulse_memory()):
+        np.testing.assert_array_equal(x, y)
+
+
+def _pre_warm(sim):
+    """The step's stages up to the warm start, on sim's state: (nc, v)."""
+    p = sim.par
+    kernels.predict_positions(sim.q, sim.v, p[L.P_H], p[L.P_THETA], sim.qm)
+    detect.transform_vertices(sim.qm, sim.kind, sim.voff, sim.vbody, sim.vworld)
+    nc = detect.detect_contacts(sim.qm, sim.kind, sim.voff, sim.vworld, sim.radius, sim.wnorm,
+                                sim.mat, sim.mutab, p[L.P_MARGIN], sim.cint, sim.cflt)
+    solve.build_local_problem(sim.qm, sim.invm, sim.cint, sim.cflt, nc)
+    return nc, sim.v.copy()
+
+
+def test_warm_start_finds_the_memory_in_any_order(paper_sample):
+    """Memory in contact order, sorted, reversed, shuffled with a tenth of it gone and keys of
+    contacts that are not there: the same impulses as the reference's dictionary lookup (a
+    search that trusted the row after the last match, or skipped the key check, would not)."""
+    sim = build_run(paper_sample, RunParams())
+    for _ in range(5):
+        sim.step()
+    n = int(sim.wcount[0])
+    keys, r = sim.wkeys[:n].copy(), sim.wr[:n].copy()          # contact order
+    nc, v0 = _pre_warm(sim)
+    rng = np.random.default_rng(0)
+    keep = rng.permutation(n)[: int(0.9 * n)]
+    nb = sim.q.shape[0]
+    ghosts = L.contact_key(np.arange(5), np.arange(5) + 1, np.full(5, 3), nb)  # grain pairs
+    ghosts = ghosts[~np.isin(ghosts, keys)]
+    o = np.argsort(keys)
+    memories = {"contact order": (keys, r), "sorted": (keys[o], r[o]), "reversed": (keys[::-1], r[::-1]),
+                "shuffled, gaps, strangers": (np.concatenate([keys[keep], ghosts]),
+                                              np.concatenate([r[keep], np.ones((len(ghosts), 2))]))}
+    found = 0
+    for name, (wk, wr) in memories.items():
+        cf_k, cf_r = sim.cflt.copy(), sim.cflt.copy()
+        vk, vr = v0.copy(), v0.copy()
+        solve.warm_start(vk, sim.invm, sim.cint, cf_k, nc, wk.copy(), wr.copy(), len(wk))
+        reference.warm_start(vr, sim.invm, sim.cint, cf_r, nc, wk.copy(), wr.copy(), len(wk))
+        np.testing.assert_array_equal(cf_k[:nc, [L.RN, L.RT]], cf_r[:nc, [L.RN, L.RT]],
+                                      err_msg=name)
+        np.testing.assert_allclose(vk, vr, rtol=0, atol=1e-14 * np.abs(v0).max(), err_msg=name)
+        found = max(found, int((cf_k[:nc, L.RN] != 0).sum()))
+    assert found > nc / 2                       # the memory did carry impulses
+
+
+def test_impulse_memory_is_sorted_and_round_trips(paper_sample):
+    sim = build_run(paper_sample, RunParams())
+    for _ in range(3):
+        sim.step()
+    keys, r = sim.impulse_memory()
+    assert np.all(np.diff(keys) > 0)
+    other = build_run(paper_sample, RunParams())
+    for _ in range(3):
+        other.step()
+    other.set_impulse_memory(keys[::-1], r[::-1])
+    sim.step()
+    other.step()
+    np.testing.assert_array_equal(sim.q, other.q)
+
+
+def test_coloured_sweep_leaves_fixed_walls_unwritten(paper_sample):
+    """The coloured order's sweeps never write a fixed wall's velocity (several strips touch
+    the floor: with writes, a race on its row between threads, harmless only because each writes
+    back what it read). Seen through the sign of zero: -0 less a -0 update is +0, so a written
+    row of -0 turns +0; the sequential sweep, which does write it, shows that the probe works."""
+    from incore.mechanics.coloured import nlgs_coloured
+    sim = build_run(paper_sample, RunParams())
+    for _ in range(3):
+        sim.step()
+    nc, _ = _pre_warm(sim)
+    fixed = [i for i in range(sim.n_grains, sim.q.shape[0]) if not sim.invm[i].any()]
+    assert fixed
+    p = sim.params
+    signs = {}
+    for order in ("sequential", "coloured"):
+        v, ci, cf, st = sim.v.copy(), sim.cint.copy(), sim.cflt.copy(), np.zeros(L.NSTAT)
+        cf[:nc, [L.RN, L.RT, L.SHIFT]] = 0.0
+        v[fixed] = -0.0
+        if order == "coloured":
+            nlgs_coloured(v, sim.invm, sim.kind, sim.qm, ci, cf, nc, p.tol, 20, 20, 0.0, 1.0, 2,
+                          1, st)
+        else:
+            solve.nlgs(v, sim.invm, ci, cf, nc, p.tol, 20, 20, 0.0, 1.0, st)
+        assert (cf[:nc, L.RN] > 0).sum() > nc / 4          # the walls did push
+        signs[order] = np.signbit(v[fixed]).all()
+    assert signs["coloured"] and not signs["sequential"]
+
+
+def _contact_set(n, ci, cf):
+    o = np.lexsort((ci[:n, L.FID], ci[:n, L.B], ci[:n, L.A]))
+    return ci[:n][o], cf[:n][o][:, [L.NX, L.NY, L.GAP, L.PX, L.PY]]
+
+
+def test_a_grain_flung_far_keeps_the_grid_small_and_the_contacts(paper_sample):
+    """One grain 1e9 m away: the grid still has the pile's small cells (before, it grew its
+    cells until all the pile shared one: O(N²) pairs), and the contacts are the all-pairs ones."""
+    sim = build_run(paper_sample, RunParams())
+    sim.q[7, :2] = (1e9, -3e8)
+    sim.qm[:] = sim.q
+    detect.transform_vertices(sim.qm, sim.kind, sim.voff, sim.vbody, sim.vworld)
+    start, order, gx, gy = detect._cell_grid(sim.qm, sim.kind, sim.radius, sim.params.margin)
+    assert np.diff(start).max() <= 6 and gx * gy <= 4 * sim.n_grains + 16
+    assert sorted(order) == list(range(sim.n_grains))
+    out = {}
+    for mod in (detect, reference):
+        ci, cf = np.zeros((4000, 4), np.int64), np.zeros((4000, L.NCF))
+        n = mod.detect_contacts(sim.qm, sim.kind, sim.voff, sim.vworld, sim.radius, sim.wnorm,
+                                sim.mat, sim.mutab, sim.params.margin, ci, cf)
+        out[mod] = _contact_set(n, ci, cf)
+    assert len(out[detect][0]) > 200
+    np.testing.assert_array_equal(out[detect][0], out[reference][0])
+    np.testing.assert_allclose(out[detect][1], out[reference][1], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_position_that_is_not_a_number_stops_the_step_with_a_clear_error(paper_sample, bad):
+    sim = build_run(paper_sample, RunParams())
+    sim.step()
+    sim.q[3, 1] = bad
+    with pytest.raises(FloatingPointError, match="not finite"):
+        sim.step()
+
+
+def test_a_stale_numba_cache_is_dropped_by_the_sources_not_their_times(tmp_path):
+    """kernels._drop_stale_cache: an index is kept while the sources it was compiled from are
+    the same, and dropped when a dependency's contents change even though its file time does
+    not (an archive or `cp -p` keeps old times; the check by file times missed that)."""
+    import os
+    from types import SimpleNamespace
+    flushed = []
+    index = tmp_path / "mod.step-10.py311.nbi"
+    cache = SimpleNamespace(_cache_file=SimpleNamespace(_index_path=str(index)),
+                            flush=lambda: flushed.append(1))
+    disp = SimpleNamespace(_cache=cache)
+    mod, dep = tmp_path / "mod.py", tmp_path / "dep.py"
+    mod.write_text("x = 1\n")
+    dep.write_text("A = 0\n")
+    modules = (SimpleNamespace(__file__=str(mod)), SimpleNamespace(__file__=str(dep)))
+    kernels._drop_stale_cache(disp, modules)          # no index yet: nothing to drop, stamped
+    assert flushed == []
+    index.write_text("compiled")
+    kernels._drop_stale_cache(disp, modules)          # the same sources: kept
+    assert flushed == []
+    t = dep.stat().st_mtime
+    dep.write_text("A = 1\n")                         # an edit that keeps the file's time
+    os.utime(dep, (t - 100, t - 100))
+    os.utime(index, (t + 100, t + 100))
+    kernels._drop_stale_cache(disp, modules)
+    assert flushed == [1]
+    kernels._drop_stale_cache(disp, modules)          # stamped anew: kept
+    assert flushed == [1]
