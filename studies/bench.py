@@ -123,7 +123,8 @@ def staged_step(sim, call=_timed) -> dict:
         sim.wr, sim.wcount[0])
     if threaded and int(p[L.P_ORDER]) == L.ORDER_COLOURED:
         run("nlgs", coloured.nlgs_coloured, sim.v, sim.invm, sim.kind, sim.qm, sim.cint, sim.cflt,
-            nc, p[L.P_TOL], int(p[L.P_MINIT]), int(p[L.P_MAXIT]), p[L.P_ETOL], p[L.P_RELAX],
+            nc, p[L.P_TOL], int(p[L.P_MINIT]), int(p[L.P_MAXIT]), p[L.P_ETOL],
+            kernels.res_tol_velocity(p), p[L.P_RELAX],
             int(p[L.P_STRIPS]), int(p[L.P_THREADS]), sim.stats)
     else:
         run("nlgs", kernels._sequential_nlgs, sim.v, sim.invm, sim.cint, sim.cflt, nc, p,

@@ -110,10 +110,10 @@ def test_coloured_sweep_leaves_fixed_walls_unwritten(paper_sample):
         cf[:nc, [L.RN, L.RT, L.SHIFT]] = 0.0
         v[fixed] = -0.0
         if order == "coloured":
-            nlgs_coloured(v, sim.invm, sim.kind, sim.qm, ci, cf, nc, p.tol, 20, 20, 0.0, 1.0, 2,
+            nlgs_coloured(v, sim.invm, sim.kind, sim.qm, ci, cf, nc, p.tol, 20, 20, 0.0, 0.0, 1.0, 2,
                           1, st)
         else:
-            solve.nlgs(v, sim.invm, ci, cf, nc, p.tol, 20, 20, 0.0, 1.0, st)
+            solve.nlgs(v, sim.invm, ci, cf, nc, p.tol, 20, 20, 0.0, 0.0, 1.0, st)
         assert (cf[:nc, L.RN] > 0).sum() > nc / 4          # the walls did push
         signs[order] = np.signbit(v[fixed]).all()
     assert signs["coloured"] and not signs["sequential"]
