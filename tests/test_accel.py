@@ -76,12 +76,17 @@ def test_reaches_the_requested_error_in_fewer_sweeps_inside_the_cones(jammed_pro
     _, cf0, v0, st0, conv0 = solve_copy(jammed_problem, solve.nlgs, 1.666e-4, 1, 5000, etol, 0.0, 1.0)
     assert conv0 and solve.natural_map_error(v0, cint, cf0, nc) <= etol
     assert st[L.ST_ITER] * 2 <= st0[L.ST_ITER]       # measured: 4–6× fewer
-    # both answers solve the same problem: the same wall forces to the error's precision
+    # both answers solve the same problem: each contact's law holds to a few µm/s (the size-free
+    # measure), and the wall forces agree. Not to the error's precision: a jammed network is
+    # hyperstatic and its impulses are not unique; two answers with residual velocities of 2e-6
+    # and 4e-6 m/s put 0.16-0.39 % apart on the walls (measured, depths 1-5). Catches a solver
+    # that answers another problem (a wrong free velocity or W moves the walls' forces by O(1)).
+    assert solve.residual_rms(v, cint, cf, nc) < 1e-5 and solve.residual_rms(v0, cint, cf0, nc) < 1e-5
     react, react0 = np.zeros((len(invm), 2)), np.zeros((len(invm), 2))
     solve.contact_reactions(cint, cf, nc, react)
     solve.contact_reactions(cint, cf0, nc, react0)
     walls = slice(int((invm[:, 2] > 0).sum()), None)
-    assert np.allclose(react[walls], react0[walls], rtol=1e-3, atol=1e-3 * np.abs(react0).max())
+    assert np.abs(react[walls] - react0[walls]).max() <= 1e-2 * np.abs(react0).max()
 
 
 def test_reference_backend_stops_on_the_error(jammed_problem):

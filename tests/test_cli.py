@@ -500,13 +500,15 @@ def test_prepare_too_few_grains_for_the_box(tmp_path, cache, flags, msg):
 
 
 def test_prepare_refuses_a_pile_too_low_for_the_control_volume(tmp_path, cache, monkeypatch):
-    """A network that passes the count but settles below 1.5 d_max (12 grains in 4 × 3 sites,
-    top 0.064 m): one line, exit 2, no sample.json, as `vibro run --sample` would refuse it."""
+    """A network that passes the count but settles below 1.5 d_max (9 grains in 4 × 3 sites:
+    every seed 0-5 leaves the control volume's top 12-23 mm below its floor; 12 grains were
+    marginal, 5 mm above with seed 1 since the corner contacts): one line, exit 2, no
+    sample.json, as `vibro run --sample` would refuse it."""
     from incore.experiment import prepare as prep_mod
     real = prep_mod.prepare
     monkeypatch.setattr("studies.cli.prepare", lambda seed, cfg, progress=None: real(seed, cfg))
     out = tmp_path / "out"
-    res = vibro("prepare", "--n-grains", "12", "--width", "0.2", "--seed", "1", "--out", out, cache=cache)
+    res = vibro("prepare", "--n-grains", "9", "--width", "0.2", "--seed", "1", "--out", out, cache=cache)
     assert_usage_error(res)
     assert "control volume is empty" in res.stderr and not out.exists()
 

@@ -31,7 +31,7 @@ from incore.experiment.rundir import execute
 
 CONSTRAINTS = Path(__file__).resolve().parents[1] / "constraints.txt"
 HASH_VERSIONS = {"numpy": "2.4.6", "numba": "0.68.1", "llvmlite": "0.50.0", "scipy": "1.17.1"}
-PINNED_SHA256 = "d0857a0c972c881684af19116eb393b5e9c74332ea811c18cc46b9145e9b9efa"
+PINNED_SHA256 = "9b89112e83a0ca63134e19130ba082ff0c3ff3ce7472a8793f70bc98e42f63ea"
 RUN = dict(duration=0.2)           # 800 steps of the packaged box at the paper's defaults
 
 

@@ -361,3 +361,43 @@ def test_settled_pile_same_state_to_the_solver_tolerance():
     for name in BACKENDS:   # frictionless side walls: the floor carries the whole weight
         floor = np.mean([f for _, _, f in runs[name][-100:]])
         assert abs(floor + weight) < 1e-6 * weight
+
+
+def test_corner_facing_corner_gets_the_true_distance():
+    """Analytic case (the ghost contact): 1 cm squares, B up and right of A by 0.5 mm in x and
+    0.3 mm in y beyond A's corner. SAT's largest separation is 0.5 mm, on A's right face, but B's
+    left face lies wholly above that face's extent: the closest points are the two corners,
+    0.583 mm apart. Both backends: one point, gap √(0.5² + 0.3²) mm, normal along the diagonal,
+    midway between the corners. Regression: clipping extrapolated the incident edge to the face's
+    end and reported a point at 0.5 mm with the x normal (a false constraint on sliding past)."""
+    sq = regular_polygon(4, 0.01 * np.sqrt(2), np.pi / 4)        # axis-aligned, side 0.01
+    gx, gy = 5e-4, 3e-4
+    sim = Simulation([grain(sq, 0.05, 0.05, 0.0), grain(sq, 0.06 + gx, 0.06 + gy, 0.0)], [])
+    d = np.hypot(gx, gy)
+    for mod in BACKENDS.values():
+        n, ci, cf = detect(mod, sim)
+        assert n == 1
+        np.testing.assert_allclose(cf[0, GAP], d, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(cf[0, [NX, NY]], [gx / d, gy / d], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(cf[0, [PX, PY]], [0.055 + gx / 2, 0.055 + gy / 2], atol=1e-12)
+    # beyond the margin (1 mm), corners facing each other give no contact at all
+    far = Simulation([grain(sq, 0.05, 0.05, 0.0), grain(sq, 0.06 + 8e-4, 0.06 + 7e-4, 0.0)], [])
+    assert all(detect(mod, far)[0] == 0 for mod in BACKENDS.values())
+
+
+def test_a_corner_on_a_face_keeps_its_feature_id_when_it_turns():
+    """A diamond (a square turned 45°) standing on a square's top face with its corner 0.2 mm
+    above it, turned by −1 and +1 mrad: its incident edge flips from one side of the corner to
+    the other, and the contact keeps its id (ref edge·8 + the corner's vertex), so the warm start
+    finds last step's impulse. Regression: FIDs keyed by the incident edge changed here."""
+    sq = regular_polygon(4, 0.01 * np.sqrt(2), np.pi / 4)        # axis-aligned, side 0.01
+    diamond = regular_polygon(4, 0.01 * np.sqrt(2), 0.0)         # a corner pointing down
+    ids = []
+    for turn in (-1e-3, 1e-3):
+        sim = Simulation([grain(sq, 0.05, 0.05, 0.0),
+                          grain(diamond, 0.05, 0.055 + 2e-4 + 0.01 / np.sqrt(2), turn)], [])
+        for mod in BACKENDS.values():
+            n, ci, cf = detect(mod, sim)
+            assert n == 1 and cf[0, GAP] > 0
+            ids.append(tuple(ci[0, [A, B, FID]]))
+    assert len(set(ids)) == 1, ids

@@ -39,12 +39,14 @@ def test_paper_box_resolves_to_the_fixed_protocol():
 def test_small_box_preparation_is_unchanged():
     """A box no bigger than the paper's is prepared exactly as before the fast compression of
     bigger boxes: the whole sample (but the package version) of 12 grains in 0.2 m, seed 1,
-    hashes to the value the code of main at c4839f3 gives (and seeds 0 and 1 of the paper's box
-    give the same bytes as there, checked once: README, "Bigger boxes")."""
+    hashes to the value the code of main at c4839f3 gave (and seeds 0 and 1 of the paper's box
+    gave the same bytes as there, checked once: README, "Bigger boxes"). Re-pinned once since,
+    for a change of the narrow phase that moves every trajectory's bits (the corner contacts
+    and the edge-vertex feature ids, docs/performance/constant-factors.md)."""
     s = prepare(1, PrepConfig(n_grains=12, width=0.2))
     s.pop("version")
     digest = hashlib.sha256(json.dumps(s, sort_keys=True).encode()).hexdigest()
-    assert digest == "4253508c27a2fb28744fb1cb1a69549136db462b133eb69bddc3a269322345c0"
+    assert digest == "10f1a4749e000f04e9ac253c0b781d6577dd0a70fb6dc4f10a1ffb3910e0aa11"
 
 
 def test_scaled_criterion_follows_height_and_grain_count():

@@ -414,7 +414,7 @@ def test_animation_gif(run, tmp_path, frames):
 def test_animation_mp4_decodes(run, tmp_path, frames):
     """MP4 through the ffmpeg of the imageio-ffmpeg wheel (a dependency: never skipped), read
     back by the same ffmpeg: frame count, size, rate, and each frame the picture of its
-    snapshot (nearer to it than to the next one's)."""
+    snapshot (nearer to it than to any other snapshot's)."""
     import imageio_ffmpeg
     out = pictures.animate(run, tmp_path / "a.mp4", field="speed", every=3, fps=5)
     assert [p.name for p in tmp_path.iterdir()] == ["a.mp4"]
@@ -427,9 +427,9 @@ def test_animation_mp4_decodes(run, tmp_path, frames):
     assert len(got) == len(idx) == 11
     movie = pictures.MovieFigure(frames, snapshots.load_series(run), idx, field="speed")
     ref = [movie.render_full(i)[:, :, :3].astype(int) for i in idx]
-    for k in (1, 5, 9):
-        same, other = np.abs(got[k] - ref[k]).mean(), np.abs(got[k] - ref[k + 1]).mean()
-        assert same < 4 and same < 0.5 * other, (k, same, other)
+    for k in (1, 5, 9):      # nearest to its own snapshot's picture of all (frames shifted or
+        dist = [np.abs(got[k] - r).mean() for r in ref]       # reordered fail; H.264's own
+        assert int(np.argmin(dist)) == k and dist[k] < 4, (k, dist)   # loss is ~1 per channel)
 
 
 def test_movie_frame_is_the_full_drawing(frames, run):

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from ..mechanics.layout import contact_key, split_key
+from ..mechanics.layout import GRAIN, contact_key, split_key
 from ..mechanics.system import MAT_HWALL, MAT_VWALL, Simulation
 
 SAMPLE_FORMAT = "vibro-sample-1"
@@ -22,19 +22,42 @@ class SampleError(ValueError):
     """A sample file that cannot be used (missing, malformed, inconsistent)."""
 
 
+# The feature ids of polygon–polygon contacts in `impulses` (detect.collide_polygons):
+# "edge-vertex" = reference edge·8 + incident vertex. A record without "features" was written
+# with the earlier ids, (reference edge·8 + incident edge)·2 + clip end; load_impulses converts
+# them, so packings prepared before still start warm.
+FEATURES = "edge-vertex"
+
+
 def impulses_record(sim: Simulation) -> dict:
     """The packing's force network at the end of preparation: contact impulses (N·s over one
     step) by body pair and feature id, so that a run starts warm from the settled state."""
     keys, r = sim.impulse_memory()
     a, b, fid = split_key(keys, sim.q.shape[0])
     return {"a": a.tolist(), "b": b.tolist(), "fid": fid.tolist(),
-            "rn": r[:, 0].tolist(), "rt": r[:, 1].tolist(), "dt": sim.dt}
+            "rn": r[:, 0].tolist(), "rt": r[:, 1].tolist(), "dt": sim.dt, "features": FEATURES}
+
+
+def edge_vertex_fids(a, b, fid, kind, voff):
+    """Earlier polygon–polygon feature ids, (ref edge·8 + incident edge e)·2 + end, as today's
+    ref edge·8 + incident vertex: the lower clip end (0) comes from e's second vertex, the upper
+    (1) from its first; B is the incident polygon. Wall contacts (A a wall) are unchanged."""
+    fid = fid.copy()
+    poly = kind[a] == GRAIN
+    nv = (voff[b + 1] - voff[b])[poly]
+    old = fid[poly]
+    eref, einc, end = old // 16, (old // 2) % 8, old % 2
+    fid[poly] = eref * 8 + np.where(end == 0, (einc + 1) % nv, einc)
+    return fid
 
 
 def load_impulses(sim: Simulation, rec: dict):
     """Warm-start memory from impulses_record (rescaled to this time step)."""
-    keys = contact_key(np.asarray(rec["a"], np.int64), np.asarray(rec["b"], np.int64),
-                       np.asarray(rec["fid"], np.int64), sim.q.shape[0])
+    a, b = np.asarray(rec["a"], np.int64), np.asarray(rec["b"], np.int64)
+    fid = np.asarray(rec["fid"], np.int64)
+    if rec.get("features") != FEATURES:
+        fid = edge_vertex_fids(a, b, fid, sim.kind, sim.voff)
+    keys = contact_key(a, b, fid, sim.q.shape[0])
     scale = sim.dt / float(rec.get("dt", sim.dt))
     sim.set_impulse_memory(keys, np.column_stack([rec["rn"], rec["rt"]]) * scale)
 

@@ -74,6 +74,7 @@ def _tile_impulses(rec: dict, n: int, names: list, tiles: list, nx: int, ny: int
                 a2 = a + t * n
             for k, val in zip(out, (a2, b + t * n, fid, rn, rt)):
                 out[k].append(val)
-    if "dt" in rec:
-        out["dt"] = rec["dt"]
+    for k in ("dt", "features"):
+        if k in rec:
+            out[k] = rec[k]
     return out

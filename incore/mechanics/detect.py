@@ -3,7 +3,8 @@
     transform_vertices   world coordinates of every grain vertex at q_m
     detect_contacts      broad phase (uniform cell grid, O(N); row bands on threads when big)
                          and the narrow phase per pair:
-    collide_polygons     polygon–polygon, Box2D's reference-face clipping (0, 1 or 2 points)
+    collide_polygons     polygon–polygon, Box2D's reference-face clipping (0, 1 or 2 points;
+                         one at the true closest points when corners face each other)
     collide_wall         polygon–half-plane (the two vertices closest to the face)
 
 Every contact point closer than the margin (speculative contacts) gets a row in (cint, cflt)
@@ -17,7 +18,9 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .layout import (A, B, FID, FLIP_TOL, GAP, GRAIN, MU, NX, NY, OPEN, PX, PY, STATUS, WALL)
+from .closest import closest_points
+from .layout import (A, B, CORNER_FID, CORNER_SEP, FID, FLIP_TOL, GAP, GRAIN, MU, NX, NY, OPEN, PX, PY, STATUS,
+                     WALL)
 
 # The narrow phase is inlined into the pair loop (inline="always": numba's own inlining, before
 # LLVM): as calls, each pair paid for passing a dozen arrays and their reference counts, ~20 %
@@ -150,6 +153,16 @@ def collide_polygons(ia, ib, qm, vw, edges, inner, voff, margin, mu, cint, cflt,
     reference face's extent and every clipped end closer than `margin` becomes a point, placed
     midway between the incident point and the reference face. 0, 1 or 2 points; the normal points
     from the reference polygon (A) to the incident one (B). edges, inner: edge_normals of vw.
+
+    FID = reference edge·8 + the incident vertex the point comes from (its clipped end), so a
+    vertex keeps its id when the incident edge turns over to its neighbour (a corner resting on a
+    face); a pair's points are written in FID order. When the incident edge lies wholly beyond the
+    reference face's extent and the polygons are apart by more than CORNER_SEP·margin (corner
+    facing corner), the face pair is not where they are closest: the pair gets one point at
+    their true closest points instead (closest.corner_contact), whose gap is the true distance
+    and whose normal joins the two points. Closer than that (a contact that may carry a load)
+    the clipped face points stay, as in Box2D: the direction between two points a round-off
+    apart is not a normal.
     """
     oa = voff[ia]
     na = voff[ia + 1] - oa
@@ -207,15 +220,25 @@ def collide_polygons(ia, ib, qm, vw, edges, inner, voff, margin, mu, cint, cflt,
             s = (length - lower2) / span
             upx = i2x + s * (i1x - i2x)
             upy = i2y + s * (i1y - i2y)
-    base = (eref * 8 + einc) * 2
-    sep = nx * (lox - v1x) + ny * (loy - v1y)
-    if sep < margin:
-        nc = _add_contact(cint, cflt, nc, ra, ri, base, nx, ny, sep,
-                          lox - 0.5 * sep * nx, loy - 0.5 * sep * ny, mu)
-    sep = nx * (upx - v1x) + ny * (upy - v1y)
-    if sep < margin:
-        nc = _add_contact(cint, cflt, nc, ra, ri, base + 1, nx, ny, sep,
-                          upx - 0.5 * sep * nx, upy - 0.5 * sep * ny, mu)
+    if (upper2 < 0.0 or lower2 > length) and (sb if ra == ib else sa) > CORNER_SEP * margin:
+        d, ax, ay, bx, by, fref, finc = closest_points(vw, oref, nref, oinc, ninc)
+        if d < margin:
+            nc = _add_contact(cint, cflt, nc, ra, ri, CORNER_FID + fref * 8 + finc, (bx - ax) / d,
+                              (by - ay) / d, d, 0.5 * (ax + bx), 0.5 * (ay + by), mu)
+        return nc
+    fid_lo = eref * 8 + k           # the lower end comes from vertex k, the upper from einc
+    fid_up = eref * 8 + einc
+    sep_lo = nx * (lox - v1x) + ny * (loy - v1y)
+    sep_up = nx * (upx - v1x) + ny * (upy - v1y)
+    if fid_up < fid_lo and sep_up < margin:      # the pair's points in FID order
+        nc = _add_contact(cint, cflt, nc, ra, ri, fid_up, nx, ny, sep_up,
+                          upx - 0.5 * sep_up * nx, upy - 0.5 * sep_up * ny, mu)
+    if sep_lo < margin:
+        nc = _add_contact(cint, cflt, nc, ra, ri, fid_lo, nx, ny, sep_lo,
+                          lox - 0.5 * sep_lo * nx, loy - 0.5 * sep_lo * ny, mu)
+    if fid_lo < fid_up and sep_up < margin:
+        nc = _add_contact(cint, cflt, nc, ra, ri, fid_up, nx, ny, sep_up,
+                          upx - 0.5 * sep_up * nx, upy - 0.5 * sep_up * ny, mu)
     return nc
 
 

@@ -53,7 +53,7 @@ import numpy as np
 from numba import njit
 from numba.core.registry import CPUDispatcher as Dispatcher
 
-from . import accel, coloured, detect, layout, solve
+from . import accel, closest, coloured, detect, layout, solve
 from .accel import anderson_nlgs
 from .coloured import nlgs_coloured
 from .detect import detect_contacts, detect_contacts_threaded, transform_vertices
@@ -206,7 +206,7 @@ def _sources_digest(modules) -> str:
 
 def _drop_stale_cache(dispatcher, modules, digest=None):
     """numba's on-disk cache of a function is keyed on its own file alone, but `step` inlines
-    the stages of detect.py and solve.py, and every kernel freezes the constants of layout.py:
+    the stages of detect.py (and closest.py) and solve.py, and every kernel freezes the constants of layout.py:
     after an edit there, a cached kernel would keep running the old code (seen: `step` kept the
     fastmath callees after they were recompiled without). So each cache index gets a stamp
     beside it, the SHA-256 of the sources it was compiled from (its module and the modules it
@@ -233,9 +233,9 @@ def _drop_stale_cache(dispatcher, modules, digest=None):
         pass
 
 
-for _mod, _deps in ((detect, (layout,)), (solve, (layout,)), (coloured, (solve, layout)),
-                    (accel, (solve, layout)),
-                    (sys.modules[__name__], (accel, detect, solve, coloured, layout))):
+for _mod, _deps in ((closest, ()), (detect, (closest, layout)), (solve, (layout,)),
+                    (coloured, (solve, layout)), (accel, (solve, layout)),
+                    (sys.modules[__name__], (accel, closest, detect, solve, coloured, layout))):
     _digest = _sources_digest((_mod,) + _deps)
     for _f in list(vars(_mod).values()):
         if isinstance(_f, Dispatcher) and _f.__module__ == _mod.__name__:

@@ -43,8 +43,13 @@ SHIFT = 17               # gap term s(g)/(θh) of the normal velocity [m/s] (ker
 QN, QT = 18, 19          # the local problem's free term q = Hᵀ v_free + (SHIFT, 0) [m/s]
 NCF = 20
 
-# feature ids: polygon–polygon ((ref edge·8 + incident edge)·2 + clip end); polygon–wall: vertex
+# feature ids: polygon–polygon, face points: ref edge·8 + incident vertex (< 64); corner point
+# (polygons apart, closest beyond the reference face): CORNER_FID + ref feature·8 + incident
+# feature; polygon–wall: vertex
 FID_BASE = 128           # every feature id is < FID_BASE
+CORNER_FID = 64
+CORNER_SEP = 0.1         # polygons apart by more than CORNER_SEP·margin, corner facing corner: one
+                         # point at the closest points (detect.collide_polygons)
 
 # step statistics returned by the step kernel, one float array; ST_ERROR is the natural-map
 # residual of the step's local problem (solve.natural_map_error), independent of the stopping rule;
@@ -73,7 +78,7 @@ ORDER_SEQUENTIAL, ORDER_COLOURED = 0, 1
 # Constants of the algorithm that both backends must share to find the same contacts.
 FLIP_TOL = 1.0e-6    # m: prefer polygon A as reference unless B separates by more (stable ids)
 SLIDE_TOL = 1.0e-12  # round-off allowance of the slide test, relative to the terms of u_t
-MAX_VERTICES = 8     # feature ids (ref edge · 8 + incident edge) need at most 8 vertices
+MAX_VERTICES = 8     # feature ids (ref edge · 8 + incident vertex) need at most 8 vertices
 ERROR_EVERY = 5      # NLGS checks its error tolerance at every ERROR_EVERY-th sweep
 G0 = 9.81            # m/s², the unit of the accuracy measure is G0·h (the paper's gravity)
 

@@ -30,7 +30,7 @@ canonical order, then sweeps them in that order:
     1. polygon–polygon contacts by unordered pair (lower body index, higher), then FID;
     2. polygon–wall contacts by (wall, grain), then by gap (deepest first), ties by FID.
 
-Within one pair this is also the kernels' order (clip ends lo, hi = FID base, base+1; a wall's
+Within one pair this is also the kernels' order (a pair's points in FID order; a wall's
 two closest vertices, closest first) and walls come after polygon pairs in both. Only the order
 *between* polygon pairs differs: the kernels follow their cell-grid traversal. The two orders are
 the same when all grain centres fall in one grid cell (then the kernels visit pairs in
@@ -49,7 +49,7 @@ Deliberate differences:
     round-off allowance (`SLIDE_TOL`) and returns the edge point. Off the edge they agree.
   * a local problem with no solution (W not positive definite, NaN input) raises
     ArithmeticError here instead of returning the kernel's fallback.
-Shared limits: FID packs (edge·8 + edge), so polygons need at most 8 vertices; wall normals are
+Shared limits: FID packs (edge·8 + vertex), so polygons need at most 8 vertices; wall normals are
 world directions.
 """
 from __future__ import annotations

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .layout import (A, B, FID, FLIP_TOL, GAP, GRAIN, MU, NX, NY, OPEN, PX, PY, STATUS, WALL)
+from .layout import (A, B, CORNER_FID, CORNER_SEP, FID, FLIP_TOL, GAP, GRAIN, MU, NX, NY, OPEN,
+                     PX, PY, STATUS, WALL)
 
 CLIP_SPAN = 1e-12    # m: an incident edge shorter than this along the reference face is not clipped
 
@@ -51,10 +52,15 @@ def collide_polygons(ia, ib, pa, pb, margin, mu):
     1. Reference face: the edge of largest SAT separation over both polygons, on A unless B's
        is larger by more than FLIP_TOL. Nothing if either separation exceeds the margin.
     2. Incident face: the other polygon's edge whose outward normal is most anti-parallel.
-    3. Clip the incident edge to the reference edge's extent [0, length] along its tangent;
-       each clipped end closer than the margin becomes a point, placed midway between the
-       incident point and the reference face, FID = (ref edge·8 + incident edge)·2 + end
-       (end 0 at the lower abscissa). The normal points from the reference polygon to the other.
+    3. If the incident edge lies wholly outside the reference edge's extent [0, length] along
+       its tangent and the polygons are apart by more than CORNER_SEP·margin (corner facing
+       corner; closer, a contact that may carry a load keeps its face points), one point
+       at their true closest points (`corner_contact`), FID = CORNER_FID + reference
+       feature·8 + incident feature, gap = their distance, normal along the line joining them.
+    4. Otherwise clip the incident edge to that extent; each clipped end closer than the margin
+       becomes a point, placed midway between the incident point and the reference face,
+       FID = ref edge·8 + the incident vertex of that end. The normal points from the reference
+       polygon to the other.
     Returns a list of 0, 1 or 2 contact tuples.
     """
     sa, ea = _max_separation(pa, pb)
@@ -78,6 +84,8 @@ def collide_polygons(ia, ib, pa, pb, margin, mu):
     u_hi = float(tangent @ (i1 - v1))
     u_lo = float(tangent @ (i2 - v1))
     span = u_hi - u_lo
+    if (u_hi < 0.0 or u_lo > length) and (sb if iref == ib else sa) > CORNER_SEP * margin:
+        return corner_contact(iref, iinc, ref, inc, margin, mu)
     lo, hi = i2, i1
     if span > CLIP_SPAN:
         if u_lo < 0.0:
@@ -86,14 +94,45 @@ def collide_polygons(ia, ib, pa, pb, margin, mu):
             hi = i2 + ((length - u_lo) / span) * (i1 - i2)
 
     out = []
-    base = (eref * 8 + einc) * 2
-    for end, p in enumerate((lo, hi)):
+    for vertex, p in (((einc + 1) % len(inc), lo), (einc, hi)):
         gap = float(n @ (p - v1))
         if gap < margin:
             point = p - 0.5 * gap * n
-            out.append((iref, iinc, base + end, float(n[0]), float(n[1]), gap,
+            out.append((iref, iinc, eref * 8 + vertex, float(n[0]), float(n[1]), gap,
                         float(point[0]), float(point[1]), mu))
-    return out
+    return sorted(out, key=lambda c: c[2])
+
+
+def vertex_edge_min(pv, pe):
+    """The closest (vertex of pv, point on an edge of pe) pair: (d², vertex, edge, point);
+    the first in (vertex, edge) order on a tie."""
+    a = pe[None, :, :]
+    d = (np.roll(pe, -1, axis=0) - pe)[None, :, :]
+    rel = pv[:, None, :] - a
+    s = (rel[..., 0] * d[..., 0] + rel[..., 1] * d[..., 1]) / (d[..., 0] * d[..., 0]
+                                                                 + d[..., 1] * d[..., 1])
+    s = np.minimum(np.maximum(s, 0.0), 1.0)
+    q = a + s[..., None] * d                     # (vertex, edge, xy)
+    dq = pv[:, None, :] - q
+    d2 = dq[..., 0] * dq[..., 0] + dq[..., 1] * dq[..., 1]
+    v, e = np.unravel_index(int(np.argmin(d2)), d2.shape)
+    return float(d2[v, e]), int(v), int(e), q[v, e]
+
+
+def corner_contact(iref, iinc, ref, inc, margin, mu):
+    """One contact at the closest points of two disjoint convex polygons, if within margin."""
+    d2i, vi, ei, on_ref = vertex_edge_min(inc, ref)
+    d2r, vr, er, on_inc = vertex_edge_min(ref, inc)
+    if d2i <= d2r:
+        d2, pa, pb, fid = d2i, on_ref, inc[vi], CORNER_FID + ei * 8 + vi
+    else:
+        d2, pa, pb, fid = d2r, ref[vr], on_inc, CORNER_FID + vr * 8 + er
+    d = float(np.sqrt(d2))
+    if not d < margin:
+        return []
+    n = (pb - pa) / d
+    mid = 0.5 * (pa + pb)
+    return [(iref, iinc, fid, float(n[0]), float(n[1]), d, float(mid[0]), float(mid[1]), mu)]
 
 
 def collide_wall(iw, ig, wall_point, wall_normal, poly, margin, mu):
