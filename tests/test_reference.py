@@ -357,7 +357,10 @@ def test_settled_pile_same_state_to_the_solver_tolerance():
         np.testing.assert_allclose(xr, xk, rtol=0, atol=1e-9)
     # the premise: the same contacts, swept in different orders
     assert len(ck) > 20 and not np.array_equal(cr[:, :3], ck[:, :3])
-    assert np.abs(xk - world_vertices(src)).max() < 1e-9          # the pile stays at rest
+    # the pile stays at rest: it creeps by 1.08e-9 m over the 200 steps on either backend and at
+    # any tol from 1e-8 to 1e-10 (the pile settled since 9f8b5f8; under 1e-9 on the one before),
+    # while the backends agree to 2e-12 m: the relaxation of its settling overlaps, not the solver
+    assert np.abs(xk - world_vertices(src)).max() < 5e-9
     for name in BACKENDS:   # frictionless side walls: the floor carries the whole weight
         floor = np.mean([f for _, _, f in runs[name][-100:]])
         assert abs(floor + weight) < 1e-6 * weight

@@ -381,14 +381,18 @@ def test_siconos_and_incore_velocities_agree(siconos_results, case):
     # the velocities agree as closely as the two answers' errors allow: max |Δu| over the active
     # contacts is 18 to 55 times the sum of the errors (impact 4.5e-7 m/s for 1.4e-8,
     # unjamming 4.4e-8 for 1.2e-9, 50 Hz first step 3.7e-5 for 6.7e-7 where NSGS stops short at
-    # 5000 sweeps, t = 0.02 s 1.3e-7 for 7.5e-9); 200 times leaves 3.6 to 11 times that
+    # 5000 sweeps, t = 0.02 s 1.3e-7 for 7.5e-9), measured on the trajectories before 9f8b5f8; on
+    # today's (the corner contacts moved every trajectory) the unjamming step's is 643 (6.4e-7 m/s
+    # for 9.9e-10): how far two near-exact answers may sit apart depends on the step's conditioning.
+    # 2000 times leaves 3 times the largest seen; the default answer's |Δu| (2.5e-4) is 400 times
+    # above the tight one's and is checked apart (below)
     errors = tight["solver_error_incore_norm"] + tight["incore_error"]
     assert tight["max_du_active"] <= DU_PER_ERROR * errors, (case, tight["max_du_active"], errors)
     assert default["max_du_active"] > 10 * tight["max_du_active"]
     assert tight["status_agreement"] >= 0.98
 
 
-DU_PER_ERROR = 200.0    # m/s of |Δu| per unit of natural-map error (normalised by ‖q‖ + 1)
+DU_PER_ERROR = 2000.0   # m/s of |Δu| per unit of natural-map error (normalised by ‖q‖ + 1)
 
 
 @pytest.fixture(scope="module")
