@@ -233,30 +233,28 @@ def natural_map_error(v, cint, cflt, nc):
     mu = cflt[:nc, MU]
     w = local_velocities(v, cint, cflt, nc)
     w[:, 0] += cflt[:nc, SHIFT]
-    x = r - np.column_stack([w[:, 0] + mu * np.abs(w[:, 1]), w[:, 1]])
-    # projection onto K = {|x_t| ≤ μ x_n}: x itself inside, 0 in the polar cone, else the
-    # nearest point of the edge μ-line on x_t's side
+    proj = project_cone(r - np.column_stack([w[:, 0] + mu * np.abs(w[:, 1]), w[:, 1]]), mu)
+    q = cflt[:nc, [QN, QT]]
+    return float(np.linalg.norm(r - proj) / (np.linalg.norm(q) + 1.0))
+
+
+def project_cone(x, mu):
+    """Each row of x (nc, 2) projected onto its Coulomb cone K = {|x_t| ≤ μ x_n}: x itself
+    inside, 0 in the polar cone, else the nearest point of the edge on x_t's side."""
     inside = np.abs(x[:, 1]) <= mu * x[:, 0]
     polar = mu * np.abs(x[:, 1]) <= -x[:, 0]
     edge_n = (mu * np.abs(x[:, 1]) + x[:, 0]) / (1.0 + mu ** 2)
     proj = np.column_stack([edge_n, mu * edge_n * np.sign(x[:, 1])])
     proj[inside] = x[inside]
     proj[polar & ~inside] = 0.0
-    q = cflt[:nc, [QN, QT]]
-    return float(np.linalg.norm(r - proj) / (np.linalg.norm(q) + 1.0))
+    return proj
 
 
 def residual_velocities(r, w, mu, wnn):
     """e_c of solve.velocity_residual from r (nc, 2) [N·s], w = W r + q (nc, 2) [m/s], μ and
     W_nn per contact: ‖s − proj_K(s − w̃)‖, s = W_nn r, w̃ = (w_n + μ|w_t|, w_t)."""
     s = r * wnn[:, None]
-    x = s - np.column_stack([w[:, 0] + mu * np.abs(w[:, 1]), w[:, 1]])
-    inside = np.abs(x[:, 1]) <= mu * x[:, 0]
-    polar = mu * np.abs(x[:, 1]) <= -x[:, 0]
-    edge_n = (mu * np.abs(x[:, 1]) + x[:, 0]) / (1.0 + mu ** 2)
-    proj = np.column_stack([edge_n, mu * edge_n * np.sign(x[:, 1])])
-    proj[inside] = x[inside]
-    proj[polar & ~inside] = 0.0
+    proj = project_cone(s - np.column_stack([w[:, 0] + mu * np.abs(w[:, 1]), w[:, 1]]), mu)
     return np.hypot(*(s - proj).T)
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from .layout import (A, B, ERROR_EVERY, MU, QN, QT, RN, RT, SHIFT, STATUS, ST_CONV, ST_ITER, ST_MDVOR,
                      ST_NACT, ST_QDV, ST_QDVR, UN, UT)
-from .reference import _jacobians, residual_velocities, solve_local
+from .reference import _jacobians, project_cone, residual_velocities, solve_local
 
 REG = 1.0e-10
 
@@ -22,12 +22,7 @@ def error_of(W, q, mu, r):
     """Natural-map error of r (as reference.natural_map_error, from W r + q)."""
     w = W @ r + q
     x = np.column_stack([r[0::2] - (w[0::2] + mu * np.abs(w[1::2])), r[1::2] - w[1::2]])
-    inside = np.abs(x[:, 1]) <= mu * x[:, 0]
-    polar = mu * np.abs(x[:, 1]) <= -x[:, 0]
-    en = (mu * np.abs(x[:, 1]) + x[:, 0]) / (1.0 + mu ** 2)
-    proj = np.column_stack([en, mu * en * np.sign(x[:, 1])])
-    proj[inside] = x[inside]
-    proj[polar & ~inside] = 0.0
+    proj = project_cone(x, mu)
     return float(np.linalg.norm(r.reshape(-1, 2) - proj) / (np.linalg.norm(q) + 1.0))
 
 
