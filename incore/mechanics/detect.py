@@ -159,7 +159,7 @@ def collide_polygons(ia, ib, qm, vw, edges, inner, voff, margin, mu, cint, cflt,
     face); a pair's points are written in FID order. When the incident edge lies wholly beyond the
     reference face's extent and the polygons are apart by more than CORNER_SEP·margin (corner
     facing corner), the face pair is not where they are closest: the pair gets one point at
-    their true closest points instead (closest.corner_contact), whose gap is the true distance
+    their true closest points instead (closest.closest_points), whose gap is the true distance
     and whose normal joins the two points. Closer than that (a contact that may carry a load)
     the clipped face points stay, as in Box2D: the direction between two points a round-off
     apart is not a normal.
@@ -175,9 +175,9 @@ def collide_polygons(ia, ib, qm, vw, edges, inner, voff, margin, mu, cint, cflt,
     if sb > margin:
         return nc
     if sb > sa + FLIP_TOL:
-        ra, oref, nref, eref, oinc, ninc, ri = ib, ob, nb, eb, oa, na, ia
+        ra, oref, nref, eref, sref, oinc, ninc, ri = ib, ob, nb, eb, sb, oa, na, ia
     else:
-        ra, oref, nref, eref, oinc, ninc, ri = ia, oa, na, ea, ob, nb, ib
+        ra, oref, nref, eref, sref, oinc, ninc, ri = ia, oa, na, ea, sa, ob, nb, ib
     # reference edge v1 -> v2, outward normal n, tangent te along the edge
     j = eref + 1 if eref + 1 < nref else 0
     v1x = vw[oref + eref, 0]
@@ -208,6 +208,12 @@ def collide_polygons(ia, ib, qm, vw, edges, inner, voff, margin, mu, cint, cflt,
     # incident edge runs against the reference edge: i2 is at the lower abscissa
     upper2 = tex * (i1x - v1x) + tey * (i1y - v1y)
     lower2 = tex * (i2x - v1x) + tey * (i2y - v1y)
+    if (upper2 < 0.0 or lower2 > length) and sref > CORNER_SEP * margin:   # corner facing corner
+        d, ax, ay, bx, by, fref, finc = closest_points(vw, oref, nref, oinc, ninc)
+        if d < margin:
+            nc = _add_contact(cint, cflt, nc, ra, ri, CORNER_FID + fref * 8 + finc, (bx - ax) / d,
+                              (by - ay) / d, d, 0.5 * (ax + bx), 0.5 * (ay + by), mu)
+        return nc
     span = upper2 - lower2
     lox, loy = i2x, i2y
     upx, upy = i1x, i1y
@@ -220,12 +226,6 @@ def collide_polygons(ia, ib, qm, vw, edges, inner, voff, margin, mu, cint, cflt,
             s = (length - lower2) / span
             upx = i2x + s * (i1x - i2x)
             upy = i2y + s * (i1y - i2y)
-    if (upper2 < 0.0 or lower2 > length) and (sb if ra == ib else sa) > CORNER_SEP * margin:
-        d, ax, ay, bx, by, fref, finc = closest_points(vw, oref, nref, oinc, ninc)
-        if d < margin:
-            nc = _add_contact(cint, cflt, nc, ra, ri, CORNER_FID + fref * 8 + finc, (bx - ax) / d,
-                              (by - ay) / d, d, 0.5 * (ax + bx), 0.5 * (ay + by), mu)
-        return nc
     fid_lo = eref * 8 + k           # the lower end comes from vertex k, the upper from einc
     fid_up = eref * 8 + einc
     sep_lo = nx * (lox - v1x) + ny * (loy - v1y)

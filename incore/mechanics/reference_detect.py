@@ -68,9 +68,9 @@ def collide_polygons(ia, ib, pa, pb, margin, mu):
     if sa > margin or sb > margin:
         return []
     if sb > sa + FLIP_TOL:
-        ref, inc, iref, iinc, eref = pb, pa, ib, ia, eb
+        ref, inc, iref, iinc, eref, sref = pb, pa, ib, ia, eb, sb
     else:
-        ref, inc, iref, iinc, eref = pa, pb, ia, ib, ea
+        ref, inc, iref, iinc, eref, sref = pa, pb, ia, ib, ea, sa
     ref_len, ref_normal = _edges(ref)
     n = ref_normal[eref]
     tangent = np.array([-n[1], n[0]])          # along the reference edge v1 → v2
@@ -83,9 +83,9 @@ def collide_polygons(ia, ib, pa, pb, margin, mu):
     # an anti-parallel incident edge runs against the reference edge: i2 is at the lower abscissa
     u_hi = float(tangent @ (i1 - v1))
     u_lo = float(tangent @ (i2 - v1))
-    span = u_hi - u_lo
-    if (u_hi < 0.0 or u_lo > length) and (sb if iref == ib else sa) > CORNER_SEP * margin:
+    if (u_hi < 0.0 or u_lo > length) and sref > CORNER_SEP * margin:     # corner facing corner
         return corner_contact(iref, iinc, ref, inc, margin, mu)
+    span = u_hi - u_lo
     lo, hi = i2, i1
     if span > CLIP_SPAN:
         if u_lo < 0.0:
