@@ -25,8 +25,9 @@ from numba import njit
 
 from incore.experiment.box import build_run
 from incore.experiment.params import RunParams
-from incore.mechanics import detect, kernels, layout as L, solve
+from incore.mechanics import layout as L
 from incore.mechanics.solve import apply_impulse, apply_impulse_mobile, local_velocity
+from studies.bench import local_problem
 
 
 @njit(cache=True, inline="always")
@@ -87,17 +88,8 @@ def main(rounds=20, n=200, path=None):
     sim = build_run(sample, RunParams())
     for _ in range(800):
         sim.step()
-    p = sim.par
-    kernels.predict_positions(sim.q, sim.v, p[L.P_H], p[L.P_THETA], sim.qm)
-    detect.transform_vertices(sim.qm, sim.kind, sim.voff, sim.vbody, sim.vworld)
-    nc = detect.detect_contacts(sim.qm, sim.kind, sim.voff, sim.vworld, sim.radius, sim.wnorm,
-                                sim.mat, sim.mutab, p[L.P_MARGIN], sim.cint, sim.cflt)
-    solve.build_local_problem(sim.qm, sim.invm, sim.cint, sim.cflt, nc)
-    v0 = sim.v.copy()
-    kernels.free_velocity(v0, sim.invm, sim.fext, p[L.P_H], -1, 0.0)
-    solve.free_local_velocity(v0, sim.cint, sim.cflt, nc, p[L.P_H], p[L.P_THETA], p[L.P_BETA],
-                              p[L.P_SLOP])
-    f = sim.cflt[:nc]
+    _, cint, cflt, nc, v0 = local_problem(sim)
+    f = cflt[:nc]
     idet = 1.0 / (f[:, L.WNN] * f[:, L.WTT] - f[:, L.WNT] ** 2)
     variants = {"division": (False, False), "1/det once": (True, False),
                 "no fixed-wall writes": (False, True), "both": (True, True)}
@@ -105,7 +97,7 @@ def main(rounds=20, n=200, path=None):
     out = {}
     for r in range(rounds + 1):
         for k, (use_inv, mobile) in variants.items():
-            v, ci, cf = v0.copy(), sim.cint.copy(), sim.cflt.copy()
+            v, ci, cf = v0.copy(), cint.copy(), cflt.copy()
             cf[:nc, L.RN] = cf[:nc, L.RT] = 0.0
             t0 = time.perf_counter_ns()
             sweeps(v, sim.invm, ci, cf, idet, nc, n, use_inv, mobile)
@@ -116,7 +108,7 @@ def main(rounds=20, n=200, path=None):
         a = np.array(t[k])
         same = np.array_equal(out[k], out["division"])
         print(f"{k:21s} ns/update min {a.min():.2f} median {np.median(a):.2f}  same bits: {same}")
-    walls = int((sim.kind[sim.cint[:nc, L.A]] == L.WALL).sum())
+    walls = int((sim.kind[cint[:nc, L.A]] == L.WALL).sum())
     print("contacts", nc, "of which on a wall", walls)
 
 

@@ -162,9 +162,9 @@ def stage_table(sim, steps: int) -> dict:
     return out
 
 
-def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float:
-    """Cost of one local solve alone: the NLGS kernel on the box's current local problem, cold
-    started and run for exactly `sweeps` sweeps (median over `repeats`), per contact and sweep."""
+def local_problem(sim):
+    """The local problem of sim's next step, undriven and without a warm start, on copies of its
+    arrays: (qm, cint, cflt, nc, v_free) with the contacts detected, W and the free term built."""
     from incore.mechanics import detect, kernels, layout as L, solve
     p = sim.par
     qm, vworld = sim.qm.copy(), sim.vworld.copy()
@@ -172,11 +172,19 @@ def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float
     kernels.predict_positions(sim.q, sim.v, p[L.P_H], p[L.P_THETA], qm)
     detect.transform_vertices(qm, sim.kind, sim.voff, sim.vbody, vworld)
     nc = detect.detect_contacts(qm, sim.kind, sim.voff, vworld, sim.radius, sim.wnorm, sim.mat,
-                           sim.mutab, p[L.P_MARGIN], cint, cflt)
+                                sim.mutab, p[L.P_MARGIN], cint, cflt)
     solve.build_local_problem(qm, sim.invm, cint, cflt, nc)
     v0 = sim.v.copy()
     kernels.free_velocity(v0, sim.invm, sim.fext, p[L.P_H], -1, 0.0)
     solve.free_local_velocity(v0, cint, cflt, nc, p[L.P_H], p[L.P_THETA], p[L.P_BETA], p[L.P_SLOP])
+    return qm, cint, cflt, nc, v0
+
+
+def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float:
+    """Cost of one local solve alone: the NLGS kernel on the box's current local problem, cold
+    started and run for exactly `sweeps` sweeps (median over `repeats`), per contact and sweep."""
+    from incore.mechanics import layout as L, solve
+    qm, cint, cflt, nc, v0 = local_problem(sim)
     stats = np.zeros_like(sim.stats)
     if sim.params.nlgs_order == "coloured":
         from incore.mechanics.coloured import nlgs_coloured
