@@ -41,7 +41,7 @@ STAGES = ("detection", "local_problem", "warm_start", "nlgs", "memory", "rest")
 
 # Solver settings `vibro bench` takes (the flags of `vibro run`)
 SOLVER_FIELDS = ("tol", "min_iter", "max_iter", "error_tol", "res_tol", "relax", "anderson",
-                 "nlgs_order", "nlgs_strips")
+                 "chebyshev", "nlgs_order", "nlgs_strips")
 
 
 def solver_overrides(options: dict) -> dict:
@@ -125,7 +125,7 @@ def staged_step(sim, call=_timed) -> dict:
         run("nlgs", coloured.nlgs_coloured, sim.v, sim.invm, sim.kind, sim.qm, sim.cint, sim.cflt,
             nc, p[L.P_TOL], int(p[L.P_MINIT]), int(p[L.P_MAXIT]), p[L.P_ETOL],
             kernels.res_tol_velocity(p), p[L.P_RELAX],
-            int(p[L.P_STRIPS]), int(p[L.P_THREADS]), sim.stats)
+            int(p[L.P_STRIPS]), int(p[L.P_THREADS]), sim.stats, p[L.P_CHEB])
     else:
         run("nlgs", kernels._sequential_nlgs, sim.v, sim.invm, sim.cint, sim.cflt, nc, p,
             sim.stats)
@@ -182,18 +182,20 @@ def local_problem(sim):
 
 def nlgs_ns_per_contact_sweep(sim, sweeps: int = 500, repeats: int = 5) -> float:
     """Cost of one local solve alone: the NLGS kernel on the box's current local problem, cold
-    started and run for exactly `sweeps` sweeps (median over `repeats`), per contact and sweep."""
+    started and run for exactly `sweeps` sweeps (median over `repeats`), per contact and sweep,
+    with the Chebyshev pass of the run's settings (CHEB_SWEEPS of them): what a sweep costs."""
     from incore.mechanics import layout as L, solve
     qm, cint, cflt, nc, v0 = local_problem(sim)
     stats = np.zeros_like(sim.stats)
+    rho = 0.0 if sim.params.anderson > 0 else sim.params.chebyshev   # as the step runs it
     if sim.params.nlgs_order == "coloured":
         from incore.mechanics.coloured import nlgs_coloured
         nthreads, strips = numba.get_num_threads(), sim.params.nlgs_strips
         sweep = lambda v: nlgs_coloured(v, sim.invm, sim.kind, qm, cint, cflt, nc, 1e-300, sweeps,
-                                        sweeps, 0.0, 0.0, 1.0, strips, nthreads, stats)
+                                        sweeps, 0.0, 0.0, 1.0, strips, nthreads, stats, rho)
     else:
         sweep = lambda v: solve.nlgs(v, sim.invm, cint, cflt, nc, 1e-300, sweeps, sweeps, 0.0,
-                                     0.0, 1.0, stats)
+                                     0.0, 1.0, stats, rho)
     times = []
     for _ in range(repeats + 1):          # the first call may compile
         v = v0.copy()
@@ -279,7 +281,8 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         "first_step_s": float(first_inner),
         "first_process_s": float(first_total),
         "tol": run.tol, "max_iter": run.max_iter, "min_iter": run.min_iter,
-        "error_tol": run.error_tol, "res_tol": run.res_tol, "relax": run.relax, "anderson": run.anderson, "beta": run.beta, "slop": run.slop,
+        "error_tol": run.error_tol, "res_tol": run.res_tol, "relax": run.relax, "anderson": run.anderson,
+        "chebyshev": run.chebyshev, "beta": run.beta, "slop": run.slop,
         "dt": run.dt,
     }
 

@@ -104,7 +104,8 @@ RUN_OPTIONS = [
     ("--dt", "dt", finite("pos"), "time step h [s] (2.5e-4)"),
     ("--tol", "tol", finite("pos"), "NLGS 'Quad' tolerance (1.666e-4)"),
     ("--max-iter", "max_iter", count, "NLGS sweeps per step at most (2000)"),
-    ("--min-iter", "min_iter", count, "NLGS sweeps before convergence is checked (200)"),
+    ("--min-iter", "min_iter", count, "NLGS sweeps before convergence is checked (80; 200 "
+     "reach the same accuracy with --chebyshev 0)"),
     ("--error-tol", "error_tol", finite("nonneg"), "NLGS also stops only when the step's "
      "natural-map error (column error) is at most this (0: the Quad rule alone) (1e-4)"),
     ("--res-tol", "res_tol", finite("nonneg"), "NLGS also stops only when the step's "
@@ -115,6 +116,8 @@ RUN_OPTIONS = [
      "side by side on NUMBA_NUM_THREADS threads: same bits on any number) (sequential)"),
     ("--nlgs-strips", "nlgs_strips", positive_count, "strips of the coloured order (2)"),
     ("--anderson", "anderson", count, "Anderson acceleration depth of NLGS, in [0, 20] (0: plain)"),
+    ("--chebyshev", "chebyshev", finite("nonneg"), "ρ of the Chebyshev semi-iteration over NLGS's "
+     "sweeps, in [0, 1); --anderson replaces it (0: plain sweeps) (0.95)"),
     ("--theta", "theta", finite("pos"), "θ of the Moreau–Jean scheme, in (0, 1] (0.5)"),
     ("--beta", "beta", finite("nonneg"), "fraction of an overlap beyond the slop removed per step, "
      "in [0, θ) (0.05)"),

@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 import time
+from incore.experiment.params import RunParams
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +41,8 @@ def test_incore_variants_carry_run_parameters_into_the_runs_and_keys():
     plain = [r for r in runs if r.label == "incore"]
     assert all(r.engine == "incore" and r.options == {} for r in half)
     assert all(r.params["dt"] == 1.25e-4 and r.params["min_iter"] == 50 for r in half)
-    assert all(r.params["dt"] == 2.5e-4 and r.params["min_iter"] == 200 for r in plain)
+    assert all(r.params["dt"] == 2.5e-4 and r.params["min_iter"] == RunParams().min_iter
+               for r in plain)
     assert all(r.key.startswith("dt_half-nu") for r in half)
     # the same variant with other overrides gets other keys; the plain runs keep theirs
     other = study_mod.parse(study_mod.tomllib.loads(SMALL.replace("min_iter = 50", "min_iter = 100"))).runs()

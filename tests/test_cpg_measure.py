@@ -46,7 +46,7 @@ def test_captured_problem_is_the_one_the_step_solves(captured):
     cint, cflt, v, nc = prob["cint"].copy(), prob["cflt"].copy(), prob["v"].copy(), prob["nc"]
     stats = np.zeros(L.NSTAT)
     solve.nlgs(v, sim.invm, cint, cflt, nc, p.tol, p.min_iter, p.max_iter, p.error_tol,
-               p.res_tol * 9.81 * p.dt, p.relax, stats)
+               p.res_tol * 9.81 * p.dt, p.relax, stats, p.chebyshev)
     assert nc == sim.nc and stats[L.ST_ITER] == st[L.ST_ITER]
     assert solve.natural_map_error(v, cint, cflt, nc) == st[L.ST_ERROR]
     assert np.array_equal(cflt[:, L.RN], sim.cflt[:nc, L.RN])

@@ -31,8 +31,12 @@ from incore.experiment.rundir import execute
 
 CONSTRAINTS = Path(__file__).resolve().parents[1] / "constraints.txt"
 HASH_VERSIONS = {"numpy": "2.4.6", "numba": "0.68.1", "llvmlite": "0.50.0", "scipy": "1.17.1"}
-PINNED_SHA256 = "9b89112e83a0ca63134e19130ba082ff0c3ff3ce7472a8793f70bc98e42f63ea"
+PINNED_SHA256 = "87f68cccf7671a434914ad088195a1bb038027aa700a80b82bc0d9a3dcbf743d"
 RUN = dict(duration=0.2)           # 800 steps of the packaged box at the paper's defaults
+# the same run in plain sweeps, as the defaults were before the Chebyshev semi-iteration: the
+# hash pinned then (catches a change of the plain NLGS hidden behind the new default)
+PLAIN_SHA256 = "9b89112e83a0ca63134e19130ba082ff0c3ff3ce7472a8793f70bc98e42f63ea"
+PLAIN = dict(duration=0.2, chebyshev=0.0, min_iter=200)
 
 
 def sha256(path):
@@ -83,6 +87,13 @@ def test_timeseries_hash_is_pinned(short_run):
     got = sha256(out / "timeseries.csv")
     versions = f"numpy {np.__version__}, numba {numba.__version__}"
     assert got == PINNED_SHA256, f"timeseries.csv of {RUN} hashes to {got} ({versions})"
+
+
+def test_plain_sweeps_keep_their_hash(tmp_path):
+    sample = json.loads(resources.files("incore").joinpath("data/paper_box_seed0.json").read_text())
+    execute(sample, RunParams(**PLAIN), tmp_path / "plain")
+    got = sha256(tmp_path / "plain" / "timeseries.csv")
+    assert got == PLAIN_SHA256, f"timeseries.csv of {PLAIN} hashes to {got}"
 
 
 FRESH = """

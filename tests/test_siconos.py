@@ -213,20 +213,26 @@ def test_run_writes_fclib_files_that_survive_a_resume(tmp_path):
 
 
 def test_the_new_field_changes_no_key_and_no_finished_folder(tmp_path):
-    params = dataclasses.asdict(RunParams())
+    # every field added later at the value that means "as before" (chebyshev's default is not:
+    # the semi-iteration is another solver, its runs get other keys)
+    before = RunParams(**LATER_FIELDS)
+    params = dataclasses.asdict(before)
     old = {k: v for k, v in params.items() if k not in LATER_FIELDS}   # a params.json of before
     assert run_key("incore", params) == run_key("incore", old)
     assert without_later_defaults(params) == old
-    assert run_key("incore", dataclasses.asdict(RunParams(fclib_every=0.1))) != run_key("incore", params)
+    assert run_key("incore", dataclasses.asdict(RunParams(**dict(LATER_FIELDS, fclib_every=0.1)))) \
+        != run_key("incore", params)
+    assert run_key("incore", dataclasses.asdict(RunParams(**dict(LATER_FIELDS, chebyshev=0.95)))) \
+        != run_key("incore", params)
     sample = load_sample(SAMPLE)
-    rec = params_record(RunParams(), sample)
+    rec = params_record(before, sample)
     out = tmp_path / "run"
     out.mkdir()
     (out / "params.json").write_text(json.dumps(dict(rec, params=old)))
     (out / "DONE").write_text("")
     assert check_out(out, rec) == "done"
     with pytest.raises(ValueError, match="other parameters"):
-        check_out(out, params_record(RunParams(fclib_every=0.1), sample))
+        check_out(out, params_record(RunParams(**dict(LATER_FIELDS, fclib_every=0.1)), sample))
 
 
 def test_cli_fclib_flag(tmp_path):

@@ -23,12 +23,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # sha256[:16] of the sorted run keys, and of the sorted "sample file:cache key" of the packings,
 # of every built-in study as they were before studies had sizes (main at c4839f3)
-PINNED = {("paper", False): (147, "0d2a2fa2e3cb87bd", 28, "51f9138dbc3fcae6"),
-          ("paper", True): (21, "2e84fbcd4af50965", 6, "208785fa2d9f77f7"),
-          ("crosscheck", False): (36, "98ed667480a48a1e", 3, "ccfa24460c54a08f"),
-          ("crosscheck", True): (6, "3b505ed7ee7cbbf0", 1, "157cf92c67a19133"),
-          ("convergence", False): (132, "7312b07c696602c3", 3, "ccfa24460c54a08f"),
-          ("convergence", True): (8, "ee4a5f30ac562acf", 1, "157cf92c67a19133")}
+PINNED = {("paper", False): (147, "96244f2f1c9d7a97", 28, "51f9138dbc3fcae6"),
+          ("paper", True): (21, "c3018ac7eb917d86", 6, "208785fa2d9f77f7"),
+          ("crosscheck", False): (36, "3de0b1f4c36554a1", 3, "ccfa24460c54a08f"),
+          ("crosscheck", True): (6, "a32065f11192c8c7", 1, "157cf92c67a19133"),
+          ("convergence", False): (132, "fa60a8658a347f42", 3, "ccfa24460c54a08f"),
+          ("convergence", True): (8, "52df05e34e1f4787", 1, "157cf92c67a19133")}
 
 
 def _h(items):

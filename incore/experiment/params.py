@@ -17,7 +17,7 @@ DRIVE_SCALINGS = ("force", "stress")
 # without them means the default, and a run key leaves them out at their default, so the keys
 # and folders of earlier runs stay what they were.
 LATER_FIELDS = {"fclib_every": 0.0, "nlgs_order": "sequential", "nlgs_strips": 2, "anderson": 0,
-                "res_tol": 0.0}
+                "res_tol": 0.0, "chebyshev": 0.0}
 
 
 def with_later_defaults(params: dict) -> dict:
@@ -96,11 +96,12 @@ class RunParams:
     theta: float = 0.5
     tol: float = 1.666e-4
     max_iter: int = 2000
-    min_iter: int = 200          # NLGS sweeps before the first convergence check
+    min_iter: int = 80           # NLGS sweeps before the first convergence check (200 without chebyshev)
     error_tol: float = 1.0e-4    # NLGS also needs the natural-map error ≤ this; 0: Quad alone
     res_tol: float = 0.0         # and the accuracy measure (e_rms / (9.81 m/s² · dt)) ≤ this; 0: none
     relax: float = 1.0           # NLGS over-relaxation ω in (0, 2)
     anderson: int = 0            # depth of Anderson acceleration of NLGS (0: plain NLGS)
+    chebyshev: float = 0.95      # ρ of the Chebyshev semi-iteration of NLGS, [0, 1) (0: plain sweeps)
     margin: float = 1.0e-3       # m
     beta: float = 0.05           # fraction of an overlap removed per step
     slop: float = 0.0            # m, overlaps below this are not corrected
@@ -122,7 +123,7 @@ class RunParams:
         for name in ("nu", "duration", "wall_mass", "dt", "tol", "margin"):
             pos(name)
         for name in ("fmax", "fmin", "g", "mu_gg", "mu_hwall", "mu_vwall", "snapshot_every",
-                     "beta", "slop", "error_tol", "res_tol", "fclib_every"):
+                     "beta", "slop", "error_tol", "res_tol", "fclib_every", "chebyshev"):
             val = getattr(self, name)
             if not (isinstance(val, (int, float)) and math.isfinite(val) and val >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {val!r}")
@@ -170,6 +171,7 @@ class RunParams:
                             res_tol=self.res_tol,
                             relax=self.relax, nlgs_order=self.nlgs_order,
                             nlgs_strips=self.nlgs_strips, anderson=self.anderson,
+                            chebyshev=self.chebyshev,
                             margin=self.margin, beta=self.beta, slop=self.slop)
 
     def friction(self) -> Friction:

@@ -98,8 +98,9 @@ def paper_aspect_width(n_grains: int, pitch: float = 0.05) -> float:
 # run defaults changed (issue 11: min_iter 200 and error_tol 1e-4 cost it 4x the sweeps; with
 # slop 0 a 300-grain pile kept jittering at 0.11 mm/s, above the rest criterion, for 5 s). A
 # run (slop 0) removes the sub-µm overlaps left below this slop in its first steps, inside the
-# initial contraction. sample.json records the settings under "solver".
-PREP_SOLVER = SolverParams(min_iter=50, error_tol=0.0, slop=5.0e-7)
+# initial contraction. sample.json records the settings under "solver". Plain sweeps (chebyshev
+# 0): the packings stay the ones prepared before the runs' NLGS took the Chebyshev semi-iteration.
+PREP_SOLVER = SolverParams(min_iter=50, error_tol=0.0, slop=5.0e-7, chebyshev=0.0)
 
 # Boxes with more grains than the paper's compress with a cheaper solver while the packing is
 # loose (README, "Bigger boxes"): a zero-g packing hit by the lid is a gas of collisions, which no

@@ -37,6 +37,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
 from .layout import (A, B, ERROR_EVERY, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
                      ST_QDVR, ST_THREADED, UN, UT)
 from .solve import accurate, local_velocity, sweep_range
@@ -136,14 +137,17 @@ def _phase(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, threads, q
 
 @njit(cache=True)
 def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, relax,
-                  nstrip, nthreads, stats):
+                  nstrip, nthreads, stats, rho=0.0):
     """solve.nlgs with the sweep in the coloured order (module docstring), K = nstrip strips;
-    nthreads = numba.get_num_threads() of the caller (it is no numba-cacheable call inside)."""
+    nthreads = numba.get_num_threads() of the caller (it is no numba-cacheable call inside).
+    ρ > 0: the Chebyshev semi-iteration between sweeps, as solve.nlgs (one thread: a pass over
+    the contacts and the bodies, the same bits on any thread count)."""
     perm = np.empty(nc, np.int64)
     goff = np.zeros(2 * nstrip + 1, np.int64)
     strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff)
     sums = np.zeros((2 * nstrip, NSUM))
     threads = nthreads > 1
+    xh, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], rho)
     for c in range(nc):
         un, ut = local_velocity(v, cint, cflt, c)
         cflt[c, UN] = un
@@ -186,15 +190,19 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
         if nact == 0:
             qdv = qdvr = mdvor = 0.0
             converged = it >= min_iter
-            continue
-        quad_wr = math.sqrt(s_wrwr / nact)
-        mean_wrr = s_wrr / nact
-        qdv = math.sqrt(s_dvdv / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
-        qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
-        mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
-        converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
-        if converged and (error_tol > 0.0 or res_tol > 0.0):
-            converged = it % ERROR_EVERY == 0 and accurate(v, cint, cflt, nc, error_tol, res_tol)
+        else:
+            quad_wr = math.sqrt(s_wrwr / nact)
+            mean_wrr = s_wrr / nact
+            qdv = math.sqrt(s_dvdv / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
+            qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
+            mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
+            converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
+            if converged and (error_tol > 0.0 or res_tol > 0.0):
+                converged = it % ERROR_EVERY == 0 and accurate(v, cint, cflt, nc, error_tol,
+                                                               res_tol)
+        if not converged:
+            chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, xh, vh,
+                                  cheb_state)
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0
     stats[ST_QDV] = qdv

@@ -53,13 +53,13 @@ import numpy as np
 from numba import njit
 from numba.core.registry import CPUDispatcher as Dispatcher
 
-from . import accel, closest, coloured, detect, layout, solve
+from . import accel, chebyshev, closest, coloured, detect, impulse, layout, solve
 from .accel import anderson_nlgs
 from .coloured import nlgs_coloured
 from .detect import detect_contacts, detect_contacts_threaded, transform_vertices
 from .layout import (GAP, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX,
                      P_SLOP, P_T, P_THETA, P_TOL, ST_ERROR, ST_NC, ST_OVERLAP, ORDER_COLOURED,
-                     P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON, ST_THREADED, P_RTOL, G0, ST_RES,
+                     P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON, ST_THREADED, P_RTOL, P_CHEB, G0, ST_RES,
                      ST_RES_MAX, ST_COULOMB)
 from .solve import (build_local_problem, contact_reactions, free_local_velocity,
                     natural_map_error, nlgs, store_impulses, velocity_residual, warm_start)
@@ -121,15 +121,15 @@ def res_tol_velocity(par):
 
 @njit(cache=True)
 def _sequential_nlgs(v, invm, cint, cflt, nc, par, stats):
-    """NLGS in the detection order: plain (solve.nlgs) or Anderson-accelerated (accel.py) when
-    par[P_ANDERSON] > 0."""
+    """NLGS in the detection order (solve.nlgs, with the Chebyshev semi-iteration when
+    par[P_CHEB] > 0), or Anderson-accelerated (accel.py) when par[P_ANDERSON] > 0."""
     if par[P_ANDERSON] > 0.0:
         anderson_nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
                       par[P_ETOL], res_tol_velocity(par), par[P_RELAX], int(par[P_ANDERSON]),
                       stats)
     else:
         nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
-             par[P_ETOL], res_tol_velocity(par), par[P_RELAX], stats)
+             par[P_ETOL], res_tol_velocity(par), par[P_RELAX], stats, par[P_CHEB])
 
 
 @njit(cache=True)
@@ -187,8 +187,7 @@ def step_threaded(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab
     if int(par[P_ORDER]) == ORDER_COLOURED:
         nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]),
                       int(par[P_MAXIT]), par[P_ETOL], res_tol_velocity(par), par[P_RELAX],
-                      int(par[P_STRIPS]),
-                      nthreads, stats)
+                      int(par[P_STRIPS]), nthreads, stats, par[P_CHEB])
     else:
         _sequential_nlgs(v, invm, cint, cflt, nc, par, stats)
         stats[ST_THREADED] = 0.0
@@ -233,9 +232,12 @@ def _drop_stale_cache(dispatcher, modules, digest=None):
         pass
 
 
-for _mod, _deps in ((closest, ()), (detect, (closest, layout)), (solve, (layout,)),
-                    (coloured, (solve, layout)), (accel, (solve, layout)),
-                    (sys.modules[__name__], (accel, closest, detect, solve, coloured, layout))):
+for _mod, _deps in ((closest, ()), (detect, (closest, layout)), (impulse, (layout,)),
+                    (chebyshev, (impulse, layout)), (solve, (impulse, chebyshev, layout)),
+                    (coloured, (solve, impulse, chebyshev, layout)),
+                    (accel, (solve, impulse, layout)),
+                    (sys.modules[__name__], (accel, closest, detect, impulse, chebyshev, solve,
+                                             coloured, layout))):
     _digest = _sources_digest((_mod,) + _deps)
     for _f in list(vars(_mod).values()):
         if isinstance(_f, Dispatcher) and _f.__module__ == _mod.__name__:

@@ -64,9 +64,10 @@ NSTAT = 13
 
 # Parameter vector of a step (floats), filled by the Python wrapper (system.Simulation).
 (P_H, P_THETA, P_TOL, P_MAXIT, P_MARGIN, P_T, P_FMEAN, P_FAMP, P_OMEGA, P_DRIVEN, P_BETA, P_SLOP,
- P_MINIT, P_ETOL, P_RELAX, P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON, P_RTOL) = range(20)
-NPAR = 20                # P_ANDERSON: depth of accel.anderson_nlgs, 0 = plain solve.nlgs
+ P_MINIT, P_ETOL, P_RELAX, P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON, P_RTOL, P_CHEB) = range(21)
+NPAR = 21                # P_ANDERSON: depth of accel.anderson_nlgs, 0 = plain solve.nlgs
 # P_RTOL: bound on the accuracy measure ST_RES (dimensionless; 0: no bound)
+# P_CHEB: ρ of the Chebyshev semi-iteration of NLGS (solve.nlgs; 0: plain sweeps)
 # P_THREADS: numba's thread count, set by the wrapper before each step (a runtime setting that
 # changes no bits: it only lets the coloured order use threads, see coloured.py)
 
@@ -80,6 +81,8 @@ FLIP_TOL = 1.0e-6    # m: prefer polygon A as reference unless B separates by mo
 SLIDE_TOL = 1.0e-12  # round-off allowance of the slide test, relative to the terms of u_t
 MAX_VERTICES = 8     # feature ids (ref edge · 8 + incident vertex) need at most 8 vertices
 ERROR_EVERY = 5      # NLGS checks its error tolerance at every ERROR_EVERY-th sweep
+CHEB_DELAY = 10      # the Chebyshev semi-iteration of NLGS extrapolates from sweep CHEB_DELAY + 1 on
+CHEB_SWEEPS = 400    # and a step not converged after CHEB_SWEEPS sweeps goes on with plain sweeps
 G0 = 9.81            # m/s², the unit of the accuracy measure is G0·h (the paper's gravity)
 
 

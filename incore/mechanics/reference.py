@@ -60,10 +60,10 @@ import numpy as np
 
 from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, MU, NX, NY, OPEN, P_BETA, P_DRIVEN,
                      P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX, P_SLOP, P_T,
-                     P_ANDERSON, P_RTOL, G0, ST_RES, ST_RES_MAX, ST_COULOMB,
+                     P_ANDERSON, P_RTOL, P_CHEB, G0, ST_RES, ST_RES_MAX, ST_COULOMB,
                      P_THETA, P_TOL, PX, PY, QN, QT, RN, RT, SHIFT, SLIDE, SLIDE_TOL, STATUS,
                      STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ERROR, ST_ITER, ST_MDVOR, ST_NACT,
-                     ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR, ERROR_EVERY, contact_key, split_key)
+                     ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR, ERROR_EVERY, CHEB_DELAY, CHEB_SWEEPS, contact_key, split_key)
 # stage 1 (detection) lives in reference_detect.py; its functions are this backend's too
 from .reference_detect import (collide_polygons, collide_wall, detect_contacts,  # noqa: F401
                                transform_vertices)
@@ -269,7 +269,9 @@ def velocity_residual(v, cint, cflt, nc):
     e = residual_velocities(r, w, mu, cflt[:nc, WNN])
     closed = r[:, 0] > 0.0
     cex = float(((np.abs(r[closed, 1]) - mu[closed] * r[closed, 0]) / r[closed, 0]).max(initial=0.0))
-    return float((e * e).sum()), float(e.max()), int(closed.sum()), max(cex, 0.0)
+    # math.fsum: exactly rounded, so zeros (open contacts) added anywhere leave it to the bit
+    # (numpy's pairwise sum regroups with the length)
+    return math.fsum((e * e).tolist()), float(e.max()), int(closed.sum()), max(cex, 0.0)
 
 
 def residual_rms(v, cint, cflt, nc):
@@ -278,7 +280,17 @@ def residual_rms(v, cint, cflt, nc):
     return math.sqrt(s2 / nclosed) if nclosed else 0.0
 
 
-def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, relax, stats):
+def chebyshev_omegas(rho, n):
+    """ω_s for s = 0 … n of Wang's Chebyshev semi-iteration (as solve.chebyshev_omega): 1 up
+    to CHEB_DELAY, 2/(2 − ρ²) at the next sweep, then 4/(4 − ρ² ω_{s−1})."""
+    out = [1.0] * (n + 1)
+    for s in range(CHEB_DELAY + 1, n + 1):
+        out[s] = 2.0 / (2.0 - rho * rho) if s == CHEB_DELAY + 1 else 4.0 / (4.0 - rho * rho * out[s - 1])
+    return out
+
+
+def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, relax, stats,
+         rho=0.0):
     """Nonlinear Gauss–Seidel over the contacts in their order, at least min_iter and at most
     max_iter sweeps, until 'Quad' convergence (and, when error_tol > 0, natural_map_error ≤
     error_tol, and residual_rms ≤ res_tol [m/s] when res_tol > 0, at a sweep that is a multiple
@@ -291,6 +303,13 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
 
     Contact α solves ũ = W_αα r + b_α + (SHIFT_α, 0), with b_α = u_α − W_αα r_α read from the
     current body velocities and SHIFT the gap term of free_local_velocity.
+
+    ρ > 0: after every sweep s > CHEB_DELAY that did not converge (and is not the last one), the
+    Chebyshev semi-iteration x_s = ω_s (x̂_s − x_{s−2}) + x_{s−2} of the impulses, each then
+    clipped into its cone, and of the body velocities (v is linear in r, so the same combination,
+    plus what the clipping removed); ω from `chebyshev_omegas`, restarted (two plain sweeps, then
+    ω from its start) when a sweep changed the impulses more than the one before (Σ|x̂_s −
+    x_{s−1}|² grew), and not after CHEB_SWEEPS sweeps (as solve.nlgs).
     Writes RN, RT, UN, UT, STATUS and the stats; returns True when converged."""
     ha, hb = (x.tolist() for x in _jacobians(cflt, nc))
     a_of, b_of = cint[:nc, A].tolist(), cint[:nc, B].tolist()
@@ -325,6 +344,9 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
     it, converged = 0, nc == 0
     qdv = qdvr = mdvor = 0.0
     nact = 0
+    omegas = chebyshev_omegas(rho, max_iter) if rho > 0.0 else None
+    hist = []            # (x, v) after the last two sweeps: x_{s−1}, x_{s−2}
+    k0, dprev = 0, math.inf   # the sweep ω counts from (a restart moves it), the last change
     while not converged and it < max_iter:
         it += 1
         sum_dv2 = sum_wr2 = sum_dv2r2 = sum_wrr = sum_rdv = 0.0
@@ -355,15 +377,36 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
         if nact == 0:
             qdv = qdvr = mdvor = 0.0
             converged = it >= min_iter
-            continue
-        quad_wr = math.sqrt(sum_wr2 / nact)
-        mean_wrr = sum_wrr / nact
-        qdv = math.sqrt(sum_dv2 / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
-        qdvr = math.sqrt(sum_dv2r2 / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
-        mdvor = abs(sum_rdv) / (sum_wrr * tol) if sum_wrr > 0.0 else 0.0
-        converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
-        if converged and (error_tol > 0.0 or res_tol > 0.0):
-            converged = it % ERROR_EVERY == 0 and _accurate_now(vel, r)
+        else:
+            quad_wr = math.sqrt(sum_wr2 / nact)
+            mean_wrr = sum_wrr / nact
+            qdv = math.sqrt(sum_dv2 / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
+            qdvr = math.sqrt(sum_dv2r2 / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
+            mdvor = abs(sum_rdv) / (sum_wrr * tol) if sum_wrr > 0.0 else 0.0
+            converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
+            if converged and (error_tol > 0.0 or res_tol > 0.0):
+                converged = it % ERROR_EVERY == 0 and _accurate_now(vel, r)
+        if omegas is not None and not converged and CHEB_DELAY - 1 <= it - k0 \
+                and it < min(max_iter, CHEB_SWEEPS):
+            omega = omegas[it - k0]
+            x1 = hist[-1][0] if hist else [[0.0, 0.0]] * nc
+            dsum = sum((r[c][0] - x1[c][0]) ** 2 + (r[c][1] - x1[c][1]) ** 2 for c in range(nc))
+            if omega != 1.0:
+                (x2, v2) = hist[-2]
+                for b in range(len(vel)):
+                    vel[b] = [omega * (vel[b][k] - v2[b][k]) + v2[b][k] for k in range(3)]
+                for c in range(nc):
+                    xn = omega * (r[c][0] - x2[c][0]) + x2[c][0]
+                    xt = omega * (r[c][1] - x2[c][1]) + x2[c][1]
+                    rn = xn if xn > 0.0 else 0.0
+                    rt = min(mu[c] * rn, max(-mu[c] * rn, xt))
+                    if rn != xn or rt != xt:
+                        push(c, (rn - xn, rt - xt))
+                    r[c] = [rn, rt]
+                if dsum > dprev:      # the extrapolation overshot: two plain sweeps, ω anew
+                    k0 = it + 2 - CHEB_DELAY
+            dprev = dsum
+            hist = (hist + [([list(x) for x in r], [list(x) for x in vel])])[-2:]
 
     v[:] = vel
     if nc:
@@ -421,7 +464,7 @@ def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
                       stats)
     else:
         nlgs(v, invm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]), int(par[P_MAXIT]),
-             par[P_ETOL], par[P_RTOL] * G0 * h, par[P_RELAX], stats)
+             par[P_ETOL], par[P_RTOL] * G0 * h, par[P_RELAX], stats, par[P_CHEB])
     stats[ST_ERROR] = natural_map_error(v, cint, cflt, nc)
     s2, emax, nclosed, cex = velocity_residual(v, cint, cflt, nc)
     stats[ST_RES] = math.sqrt(s2 / nclosed) / (G0 * h) if nclosed else 0.0

@@ -4,13 +4,14 @@
     free_local_velocity  the problem's free term q = Hᵀ v_free + (s(g)/(θh), 0), per contact
     warm_start           last step's impulses on the same (pair, feature), added to v
     nlgs                 nonlinear Gauss–Seidel: solve_local on each contact in turn, until 'Quad'
+                         (with chebyshev.py's semi-iteration between sweeps when ρ > 0)
     contact_reactions    Σ of the impulses on each body (wall forces)
     store_impulses       (pair, feature) → r, for the next step's warm start
     natural_map_error    the residual of the solution, independent of NLGS's stopping rule
     velocity_residual    the same residual per contact in velocity units, the size-free measure
 
 Body velocities carry Σ M⁻¹ Hᵀ r, so a contact's u is read from them in O(1) (local_velocity)
-and each impulse change is pushed back (apply_impulse).
+and each impulse change is pushed back (apply_impulse): both in impulse.py.
 """
 from __future__ import annotations
 
@@ -19,6 +20,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
+from .impulse import apply_impulse, apply_impulse_mobile, local_velocity  # noqa: F401 (re-exported)
 from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, MU, NX, NY, OPEN, PX, PY, QN, QT, RN,
                      RT, SHIFT, SLIDE, SLIDE_TOL, ERROR_EVERY, STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ITER,
                      ST_MDVOR, ST_NACT, ST_QDV, ST_QDVR, contact_key as _contact_key)
@@ -65,43 +68,6 @@ def build_local_problem(qm, invm, cint, cflt, nc):
             + ma[2] * cna * cta + mb[2] * cnb * ctb
         cflt[c, WTT] = (ma[0] + mb[0]) * tx * tx + (ma[1] + mb[1]) * ty * ty \
             + ma[2] * cta * cta + mb[2] * ctb * ctb
-
-
-@njit(cache=True)
-def apply_impulse(v, invm, cint, cflt, c, drn, drt):
-    """v += M⁻¹ Hᵀ Δr for contact c (impulse +Δr on B, −Δr on A)."""
-    a = cint[c, A]
-    b = cint[c, B]
-    nx = cflt[c, NX]
-    ny = cflt[c, NY]
-    px = nx * drn - ny * drt
-    py = ny * drn + nx * drt
-    v[a, 0] -= invm[a, 0] * px
-    v[a, 1] -= invm[a, 1] * py
-    v[a, 2] -= invm[a, 2] * (cflt[c, CNA] * drn + cflt[c, CTA] * drt)
-    v[b, 0] += invm[b, 0] * px
-    v[b, 1] += invm[b, 1] * py
-    v[b, 2] += invm[b, 2] * (cflt[c, CNB] * drn + cflt[c, CTB] * drt)
-
-
-@njit(cache=True, inline="always")
-def apply_impulse_mobile(v, invm, cint, cflt, c, drn, drt):
-    """apply_impulse, leaving A's v alone when A cannot move (a fixed wall: its M⁻¹ is 0, so the
-    update would write back its own value, ±0 added). B is a grain (a wall is always A). The
-    coloured order's threads use this: no two of them write a fixed wall's row at once."""
-    a = cint[c, A]
-    b = cint[c, B]
-    nx = cflt[c, NX]
-    ny = cflt[c, NY]
-    px = nx * drn - ny * drt
-    py = ny * drn + nx * drt
-    if invm[a, 0] + invm[a, 1] + invm[a, 2] > 0.0:
-        v[a, 0] -= invm[a, 0] * px
-        v[a, 1] -= invm[a, 1] * py
-        v[a, 2] -= invm[a, 2] * (cflt[c, CNA] * drn + cflt[c, CTA] * drt)
-    v[b, 0] += invm[b, 0] * px
-    v[b, 1] += invm[b, 1] * py
-    v[b, 2] += invm[b, 2] * (cflt[c, CNB] * drn + cflt[c, CTB] * drt)
 
 
 @njit(cache=True, inline="always")
@@ -169,20 +135,6 @@ def warm_start(v, invm, cint, cflt, nc, wkeys, wr, nw):
         else:
             cflt[c, RN] = 0.0
             cflt[c, RT] = 0.0
-
-
-@njit(cache=True)
-def local_velocity(v, cint, cflt, c):
-    """(u_n, u_t) of contact c from the body velocities."""
-    a = cint[c, A]
-    b = cint[c, B]
-    nx = cflt[c, NX]
-    ny = cflt[c, NY]
-    dvx = v[b, 0] - v[a, 0]
-    dvy = v[b, 1] - v[a, 1]
-    un = nx * dvx + ny * dvy + cflt[c, CNB] * v[b, 2] - cflt[c, CNA] * v[a, 2]
-    ut = -ny * dvx + nx * dvy + cflt[c, CTB] * v[b, 2] - cflt[c, CTA] * v[a, 2]
-    return un, ut
 
 
 @njit(cache=True)
@@ -317,12 +269,16 @@ def accurate(v, cint, cflt, nc, error_tol, res_tol):
 
 
 @njit(cache=True)
-def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, relax, stats):
+def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, relax, stats,
+         rho=0.0):
     """Nonlinear Gauss–Seidel over the contacts until converged or max_iter sweeps.
 
     Converged: at least min_iter sweeps, 'Quad' below tol, and the accuracy check of `accurate`
     (error_tol on natural_map_error, res_tol [m/s] on residual_rms; 0 switches either off), made
     at every ERROR_EVERY-th sweep once the rest holds (a check costs about half a sweep).
+
+    ρ > 0: the Chebyshev semi-iteration over the sweeps (chebyshev.py) after every sweep that
+    did not converge; the answer returned is always a sweep's.
 
     Body velocities carry Σ M⁻¹ H r, so each local solve reads its u from them (O(1) per
     contact) and pushes its impulse change back; the gap term SHIFT comes from
@@ -332,6 +288,7 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
         un, ut = local_velocity(v, cint, cflt, c)
         cflt[c, UN] = un
         cflt[c, UT] = ut
+    xh, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], rho)
     it = 0
     converged = nc == 0
     qdv = 0.0
@@ -346,15 +303,19 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
         if nact == 0:     # nothing pushes: every contact open, r = 0 solves the problem
             qdv = qdvr = mdvor = 0.0
             converged = it >= min_iter
-            continue
-        quad_wr = math.sqrt(s_wrwr / nact)
-        mean_wrr = s_wrr / nact
-        qdv = math.sqrt(s_dvdv / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
-        qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
-        mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
-        converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
-        if converged and (error_tol > 0.0 or res_tol > 0.0):
-            converged = it % ERROR_EVERY == 0 and accurate(v, cint, cflt, nc, error_tol, res_tol)
+        else:
+            quad_wr = math.sqrt(s_wrwr / nact)
+            mean_wrr = s_wrr / nact
+            qdv = math.sqrt(s_dvdv / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
+            qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
+            mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
+            converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
+            if converged and (error_tol > 0.0 or res_tol > 0.0):
+                converged = it % ERROR_EVERY == 0 and accurate(v, cint, cflt, nc, error_tol,
+                                                               res_tol)
+        if not converged:
+            chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, xh, vh,
+                                  cheb_state)
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0
     stats[ST_QDV] = qdv

@@ -15,7 +15,7 @@ import numpy as np
 from . import kernels, reference
 from .detect import DETECT_PAR_MIN
 from .layout import (GRAIN, MAX_VERTICES, NCF, NLGS_ORDERS, NPAR, NSTAT, P_BETA, P_DRIVEN, P_FAMP,
-                     P_FMEAN, P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON,
+                     P_FMEAN, P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON, P_CHEB,
                      P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_RTOL, P_OMEGA, P_RELAX, P_SLOP, P_T, P_THETA, P_TOL,
                      ST_CONV, WALL)
 
@@ -35,8 +35,9 @@ class SolverParams:
     theta: float = 0.5          # θ of the θ-method, in (0, 1]
     tol: float = 1.666e-4       # 'Quad' tolerance of NLGS (LMGC90's usual value)
     max_iter: int = 2000        # sweeps per step before a step is counted as not converged
-    min_iter: int = 200         # sweeps per step before convergence is checked (measured:
-                                # README, 'Convergence'; LMGC90's gs_it1 is 50)
+    min_iter: int = 80          # sweeps per step before convergence is checked (measured:
+                                # docs/performance/chebyshev.md; 200 without the Chebyshev
+                                # semi-iteration; LMGC90's gs_it1 is 50)
     margin: float = 1.0e-3      # m, contacts are detected up to this gap (speculative)
     beta: float = 0.05          # fraction of a predicted overlap removed per step, in [0, θ)
     slop: float = 0.0           # m, overlaps below this get no correction velocity
@@ -49,6 +50,9 @@ class SolverParams:
     nlgs_strips: int = 2        # strips of the coloured order (its bits depend on it, never on
                                 # the number of threads); 2 keeps 2 cores busy
     anderson: int = 0           # depth of Anderson acceleration of NLGS (accel.py); 0: plain
+    chebyshev: float = 0.95     # ρ of the Chebyshev semi-iteration over NLGS's sweeps, in
+                                # [0, 1) (chebyshev.py; 0: plain sweeps), either order;
+                                # Anderson (anderson > 0) replaces it
 
     def validate(self):
         if not (np.isfinite(self.dt) and self.dt > 0):
@@ -83,6 +87,9 @@ class SolverParams:
             raise ValueError(f"nlgs_strips must be an integer in [1, 64], got {self.nlgs_strips!r}")
         if int(self.anderson) > 0 and self.nlgs_order != "sequential":
             raise ValueError("anderson acceleration runs in the sequential NLGS order only")
+        if not (np.isfinite(self.chebyshev) and 0.0 <= self.chebyshev < 1.0):
+            raise ValueError(f"chebyshev must lie in [0, 1), got {self.chebyshev}")
+
 
 
 @dataclass(frozen=True)
@@ -226,6 +233,7 @@ class Simulation:
         self.par[P_RTOL] = params.res_tol
         self.par[P_RELAX] = params.relax
         self.par[P_ANDERSON] = params.anderson
+        self.par[P_CHEB] = params.chebyshev
         self.par[P_MARGIN] = params.margin
         self.par[P_BETA] = params.beta
         self.par[P_SLOP] = params.slop

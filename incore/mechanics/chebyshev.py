@@ -1,0 +1,135 @@
+"""Chebyshev semi-iteration over NLGS's sweeps (Wang 2015, "A Chebyshev semi-iterative approach
+for accelerating projective and position-based dynamics"): after sweep s, whose answer is x̂_s,
+
+    x_s = ω_s (x̂_s − x_{s−2}) + x_{s−2},   ω_s = 1 (s ≤ CHEB_DELAY),  2/(2 − ρ²),  4/(4 − ρ² ω_{s−1}),
+
+each impulse clipped back into its cone (r_n ≥ 0, |r_t| ≤ μ r_n), and the body velocities moved
+with them (v = v_free + M⁻¹Hᵀ x is linear in x: the same combination of v̂_s and v_{s−2}, plus
+M⁻¹Hᵀ of what the clipping removed). ρ is the spectral radius the sweeps are taken to have: for
+a linear Gauss–Seidel iteration of that radius the error after s sweeps falls as the Chebyshev
+polynomial does, ~ (ρ/(1 + √(1 − ρ²)))^s instead of ρ^s. NLGS is not linear where statuses
+change, so the sequence restarts (two plain sweeps, then ω from its start) when a sweep changed
+the impulses more than the one before it (Σ|x̂_s − x_{s−1}|² grew: the extrapolation overshot;
+accelerated gradient methods restart their momentum on the same sign, O'Donoghue & Candès 2015),
+and a step not converged after CHEB_SWEEPS sweeps goes on with plain sweeps (where many
+statuses change the semi-iteration can cycle). The fixed point is NLGS's: where x̂_s = x_{s−1} =
+x_{s−2} nothing moves, and nlgs returns a sweep's answer, never an extrapolated one.
+
+Measured (docs/performance/chebyshev.md): ρ = 0.95 reaches in 80 sweeps what 200 plain sweeps
+reach on the paper box, in 100 on the 950-grain box; ρ ≥ 0.97 diverges there.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .impulse import apply_impulse
+from .layout import CHEB_DELAY, CHEB_SWEEPS, MU, RN, RT
+
+
+@njit(cache=True)
+def chebyshev_buffers(nc, nb, rho):
+    """(xh, vh, state) for nlgs: the last two iterates, xh (nc, 4) per contact and vh (nb, 6) per
+    body (empty when ρ = 0), two slots side by side (columns 2k, 2k+1 and 3k … 3k+2 of slot k),
+    and state = [ω, the sweep the sequence counts from, the last sweep's change, the slot of
+    x_{s−1} (the other holds x_{s−2})]."""
+    n, m = (nc, nb) if rho > 0.0 else (0, 0)
+    state = np.array([1.0, 0.0, np.inf, 0.0])
+    return np.zeros((n, 4)), np.zeros((m, 6)), state
+
+
+@njit(cache=True)
+def chebyshev_omega(it, rho, omega):
+    """ω of sweep `it` in Wang's Chebyshev semi-iteration (2015) with spectral radius ρ, from the
+    previous sweep's ω: 1 up to sweep CHEB_DELAY, 2/(2 − ρ²) at the next, then 4/(4 − ρ² ω)
+    (it tends to 2/(1 + √(1 − ρ²)), 1.52 at ρ = 0.95)."""
+    if it <= CHEB_DELAY:
+        return 1.0
+    if it == CHEB_DELAY + 1:
+        return 2.0 / (2.0 - rho * rho)
+    return 4.0 / (4.0 - rho * rho * omega)
+
+
+@njit(cache=True)
+def chebyshev_record(v, cflt, nc, xh, vh, a):
+    """The sweep's answer (RN, RT) and the velocities into slot 1 − a, over x_{s−2} (slot a holds
+    x_{s−1}); returns Σ|x̂_s − x_{s−1}|² (the sweep's change of the impulses, the restart test)."""
+    b = 1 - a
+    dsum = 0.0
+    for c in range(nc):
+        hn = cflt[c, RN]
+        ht = cflt[c, RT]
+        dn = hn - xh[c, 2 * a]
+        dt = ht - xh[c, 2 * a + 1]
+        dsum += dn * dn + dt * dt
+        xh[c, 2 * b] = hn
+        xh[c, 2 * b + 1] = ht
+    nb = v.shape[0]
+    for i in range(nb):
+        for k in range(3):
+            vh[i, 3 * b + k] = v[i, k]
+    return dsum
+
+
+@njit(cache=True)
+def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, xh, vh, a):
+    """After a sweep: x_s = ω (x̂_s − x_{s−2}) + x_{s−2} over the impulses (x̂_s the sweep's
+    answer, in RN, RT; x_{s−2} in slot 1 − a, x_{s−1} in slot a), each clipped back into its
+    cone (r_n ≥ 0, |r_t| ≤ μ r_n), and the bodies' velocities moved to match (v = v_free + M⁻¹Hᵀ
+    x, linear in x: the same combination of v̂_s and v_{s−2}, plus M⁻¹Hᵀ of what the clipping
+    removed); x_s and its velocities then take slot 1 − a. Returns Σ|x̂_s − x_{s−1}|², as
+    chebyshev_record.
+
+    The fixed point is NLGS's: where x̂_s = x_{s−1} = x_{s−2} nothing moves."""
+    b = 1 - a
+    nb = v.shape[0]
+    dsum = 0.0
+    for i in range(nb):
+        for k in range(3):
+            p = vh[i, 3 * b + k]
+            v[i, k] = omega * (v[i, k] - p) + p
+    for c in range(nc):
+        hn = cflt[c, RN]
+        ht = cflt[c, RT]
+        pn = xh[c, 2 * b]
+        pt = xh[c, 2 * b + 1]
+        xn = omega * (hn - pn) + pn
+        xt = omega * (ht - pt) + pt
+        mu = cflt[c, MU]
+        rn = xn if xn > 0.0 else 0.0
+        lim = mu * rn
+        rt = min(lim, max(-lim, xt))
+        if rn != xn or rt != xt:
+            apply_impulse(v, invm, cint, cflt, c, rn - xn, rt - xt)
+        dn = hn - xh[c, 2 * a]
+        dt = ht - xh[c, 2 * a + 1]
+        dsum += dn * dn + dt * dt
+        xh[c, 2 * b] = rn
+        xh[c, 2 * b + 1] = rt
+        cflt[c, RN] = rn
+        cflt[c, RT] = rt
+    for i in range(nb):
+        for k in range(3):
+            vh[i, 3 * b + k] = v[i, k]
+    return dsum
+
+
+@njit(cache=True)
+def chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, xh, vh, state):
+    """What follows sweep `it` of nlgs when it did not converge (module docstring): nothing
+    before sweep CHEB_DELAY − 1 (counted from the last restart), past CHEB_SWEEPS or at the last
+    sweep; the iterate recorded at the next two; then extrapolated, restarting on growth."""
+    j = it - int(state[1])
+    if rho <= 0.0 or j < CHEB_DELAY - 1 or it >= min(max_iter, CHEB_SWEEPS):
+        return
+    omega = chebyshev_omega(j, rho, state[0])
+    state[0] = omega
+    a = int(state[3])
+    if omega == 1.0:
+        dsum = chebyshev_record(v, cflt, nc, xh, vh, a)
+    else:
+        dsum = chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, xh, vh, a)
+        if dsum > state[2]:
+            state[1] = it + 2 - CHEB_DELAY
+    state[2] = dsum
+    state[3] = 1 - a
