@@ -252,3 +252,26 @@ def test_median_interval_resamples_the_packings():
     assert mi["lo"] == pytest.approx(0.1) and mi["hi"] == pytest.approx(0.3)
     one = cycle.median_interval([0.1, 0.3, np.nan], ["a", "a", "a"])
     assert one["value"] == pytest.approx(0.2) and math.isnan(one["lo"]) and one["n"] == 2
+
+
+def test_the_compiled_branches_are_the_numpy_integration():
+    """run_active / run_passive take a compiled RK4 (model._rk4_branches) for a Drive and a
+    scalar start; it must be `integrate` on the numpy laws to round-off (here: to the bit; numpy's
+    sin and expm1 may differ from libm's by an ulp elsewhere), for one k and for a grid of
+    candidates (catches a compiled law or RK4 step that drifts from the reference)."""
+    t = np.linspace(0.0, 0.05, 120)
+    force = model.drive(NU, FMAX)
+    for k in (3.0e3, np.linspace(-2e4, 2e4, 41), 0.0):
+        x, v = model.run_active(t, 1e-4, 0.01, M, force, 0.0, 100.0, 5000.0, k, 1e-3)
+        xr, vr = model.integrate(t, 1e-4, 0.01, lambda tt, y: (
+            model.fg_active(y, 0.0, 100.0, 5000.0, k, 1e-3) - force(tt)) / M)
+        assert np.shape(x) == np.shape(xr)
+        np.testing.assert_allclose(x, xr, rtol=1e-12, atol=1e-18)
+        np.testing.assert_allclose(v, vr, rtol=1e-12, atol=1e-15)
+    K = np.exp(np.linspace(np.log(1e4), np.log(1e9), 21))
+    x, v, _ = model.run_passive(t, 1e-3, -0.01, M, force, 1e-3, 3000.0, K, 8000.0)
+    xr, vr = model.integrate(t, 1e-3, -0.01,
+                             lambda tt, y: (model.fg_passive(y, 1e-3, 3000.0, K) - force(tt)) / M)
+    xr, vr, _ = model.jam_passive(t, xr, vr, 1e-3, 1e-3 - 5000.0 / K)
+    np.testing.assert_allclose(x, xr, rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(v, vr, rtol=1e-12, atol=1e-15)

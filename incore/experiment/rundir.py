@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from .. import __version__
 from .box import build_run
@@ -70,26 +71,57 @@ def checkpoint_interval(value=None) -> float:
     return float(value)
 
 
-def runaway(sim, walls, width: float) -> str | None:
+@njit(cache=True)
+def _unsound(q, v, radius, ng, index, normal, start, width):
+    """The first thing `runaway` reports, as (what, body, wall, value): what 0 none, 1 body has a
+    non-finite q or v, 2 wall (its row in index) moved `value` m, 3 grain `body` is beyond the
+    wall by more than its circumradius. The order runaway states: all bodies, then wall by wall."""
+    for i in range(q.shape[0]):
+        for k in range(3):
+            if not (math.isfinite(q[i, k]) and math.isfinite(v[i, k])):
+                return 1, i, -1, 0.0
+    for j in range(index.shape[0]):
+        w = index[j]
+        dx = q[w, 0] - start[j, 0]
+        dy = q[w, 1] - start[j, 1]
+        moved = math.hypot(dx, dy)
+        if moved > width:
+            return 2, -1, j, moved
+        worst, at = -np.inf, -1
+        for i in range(ng):
+            over = -((q[i, 0] - q[w, 0]) * normal[j, 0] + (q[i, 1] - q[w, 1]) * normal[j, 1]) \
+                - radius[i]
+            if over > worst:
+                worst, at = over, i
+        if worst > 0.0:
+            return 3, at, j, worst
+    return 0, -1, -1, 0.0
+
+
+def wall_arrays(walls):
+    """(index, normal, start) arrays of runaway's walls, made once per run."""
+    return (np.array([w[1] for w in walls], np.int64),
+            np.array([w[2] for w in walls], float).reshape(-1, 2),
+            np.array([w[3] for w in walls], float).reshape(-1, 2))
+
+
+def runaway(sim, walls, width: float, arrays=None) -> str | None:
     """Why the state cannot go on (non-finite, a grain beyond a wall by more than its own
     circumradius, or a wall moved more than the box's width), naming the grain; None if sound.
-    walls: [(name, body index, normal, initial position)]."""
-    ng = sim.n_grains
-    bad = ~(np.isfinite(sim.q).all(axis=1) & np.isfinite(sim.v).all(axis=1))
-    if bad.any():
-        i = int(np.argmax(bad))
-        what = f"grain {i}" if i < ng else f"wall {next(w[0] for w in walls if w[1] == i)}"
-        return f"{what} has a non-finite position or velocity"
-    for name, k, normal, start in walls:
-        moved = float(np.hypot(*(sim.q[k, :2] - start)))
-        if moved > width:
-            return f"wall {name} moved {moved:.3g} m, more than the box's width"
-        depth = (sim.q[:ng, :2] - sim.q[k, :2]) @ normal
-        over = -depth - sim.radius[:ng]
-        if over.max() > 0:
-            i = int(np.argmax(over))
-            return (f"grain {i} at ({sim.q[i, 0]:.4g}, {sim.q[i, 1]:.4g}) m has left the box "
-                    f"through wall {name}")
+    walls: [(name, body index, normal, initial position)], arrays: their wall_arrays. Checked
+    after every step, compiled (`_unsound`: numpy's version cost 0.13 ms a step, 12 % of a
+    paper-box run)."""
+    index, normal, start = arrays if arrays is not None else wall_arrays(walls)
+    what, i, j, value = _unsound(sim.q, sim.v, sim.radius, sim.n_grains, index, normal, start,
+                                 float(width))
+    if what == 1:
+        name = f"grain {i}" if i < sim.n_grains else f"wall {next(w[0] for w in walls if w[1] == i)}"
+        return f"{name} has a non-finite position or velocity"
+    if what == 2:
+        return f"wall {walls[j][0]} moved {value:.3g} m, more than the box's width"
+    if what == 3:
+        return (f"grain {i} at ({sim.q[i, 0]:.4g}, {sim.q[i, 1]:.4g}) m has left the box "
+                f"through wall {walls[j][0]}")
     return None
 
 
@@ -251,10 +283,11 @@ def execute(sample: dict, run: RunParams, out, sample_path=None, progress=None,
     walls = [(w["name"], sim.wall_index[w["name"]], np.asarray(w["normal"], float)
               / np.hypot(*w["normal"]), sim.q[sim.wall_index[w["name"]], :2].copy())
              for w in sample["walls"]]
+    arrays = wall_arrays(walls)
     while sim.steps < n_steps:
         t0 = sim.t
         sim.step()
-        why = runaway(sim, walls, float(sample["box"]["width"]))
+        why = runaway(sim, walls, float(sample["box"]["width"]), arrays)
         if why:
             kept = f"its checkpoint of step {_checkpoint_steps(ckpt)} kept" if ckpt.exists() else "no checkpoint"
             raise RunawayError(f"run {out} stopped at step {sim.steps} (t = {sim.t:.6g} s): {why}; "

@@ -45,6 +45,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 U_BOUND = 30.0        # |k Δ| ≤ this: e^{30} already makes the branch a step
 N_SUB = 4             # RK4 sub-steps per sample interval
@@ -115,16 +116,83 @@ def integrate(t, x0, v0, accel, n_sub=N_SUB):
     return np.array(xs), np.array(vs)
 
 
+class Drive:
+    """f(t) = F0 − A sin ωt, callable on t, with its parameters for the compiled branches."""
+
+    def __init__(self, F0, A, w):
+        self.F0, self.A, self.w = float(F0), float(A), float(w)
+
+    def __call__(self, t):
+        return self.F0 - self.A * np.sin(self.w * np.asarray(t))
+
+
 def drive(nu, fmax, fmin=0.0):
-    """f(t) = F0 − A sin ωt as a function of t."""
-    F0, A, w = 0.5 * (fmax + fmin), 0.5 * (fmax - fmin), 2.0 * math.pi * nu
-    return lambda t: F0 - A * np.sin(w * np.asarray(t))
+    """f(t) = F0 − A sin ωt as a function of t (a Drive)."""
+    return Drive(0.5 * (fmax + fmin), 0.5 * (fmax - fmin), 2.0 * math.pi * nu)
+
+
+ACTIVE, PASSIVE = 0, 1
+
+
+@njit(cache=True)
+def _branch_force(law, x, a, b, c, d, kk):
+    """f_g of a branch at x, as fg_active (law ACTIVE: x_j, f1, f3, Δ = a, b, c, d; kk = k) and
+    fg_passive (law PASSIVE: x_b, f3 = a, b; kk = K) compute it."""
+    if law == PASSIVE:
+        return b + kk * (a - x)
+    s = min(max(x - a, 0.0), d)
+    u = kk * d
+    if abs(u) < 1e-9:
+        return b + (c - b) * (s / d)
+    return b + (c - b) * (math.expm1(u * s / d) / math.expm1(u))
+
+
+@njit(cache=True)
+def _rk4_branches(t, x0, v0, m, F0, A, w, law, a, b, c, d, kk, n_sub):
+    """`integrate` of m ẍ = f_g(x) − f(t) for every candidate kk[j] of one branch law, compiled:
+    the same arithmetic, one candidate at a time. Returns (x, v), shape (len(t), len(kk))."""
+    n, nk = t.shape[0], kk.shape[0]
+    xs = np.empty((n, nk))
+    vs = np.empty((n, nk))
+    for j in range(nk):
+        x, v = x0, v0
+        xs[0, j], vs[0, j] = x, v
+        for i in range(1, n):
+            h = (t[i] - t[i - 1]) / n_sub
+            tt = t[i - 1]
+            for _ in range(n_sub):
+                a1 = (_branch_force(law, x, a, b, c, d, kk[j]) - (F0 - A * math.sin(w * tt))) / m
+                th = tt + h / 2
+                fh = F0 - A * math.sin(w * th)
+                a2 = (_branch_force(law, x + h / 2 * v, a, b, c, d, kk[j]) - fh) / m
+                a3 = (_branch_force(law, x + h / 2 * v + h * h / 4 * a1, a, b, c, d, kk[j])
+                      - fh) / m
+                a4 = (_branch_force(law, x + h * v + h * h / 2 * a2, a, b, c, d, kk[j])
+                      - (F0 - A * math.sin(w * (tt + h)))) / m
+                x, v = (x + h * v + h * h / 6 * (a1 + a2 + a3),
+                        v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4))
+                tt += h
+            xs[i, j], vs[i, j] = x, v
+    return xs, vs
+
+
+def _run_branch(t, x0, v0, m, force, law, a, b, c, d, kk, generic):
+    """The compiled RK4 when the drive is a Drive and the start a scalar (every use here), else
+    `integrate` on the numpy law (`generic`, the reference); k/K scalar or array, as integrate."""
+    if not (isinstance(force, Drive) and np.ndim(x0) == 0 and np.ndim(v0) == 0):
+        return integrate(t, x0, v0, generic)
+    karr = np.atleast_1d(np.asarray(kk, float))
+    xs, vs = _rk4_branches(np.asarray(t, float), float(x0), float(v0), float(m), force.F0,
+                           force.A, force.w, law, float(a), float(b), float(c), float(d),
+                           karr.ravel(), N_SUB)
+    shape = (len(t),) + np.shape(kk)
+    return xs.reshape(shape), vs.reshape(shape)
 
 
 def run_active(t, x0, v0, m, force, x_j, f1, f3, k, dx):
     """The active branch's model over the times t from (x0, v0) at t[0]; k scalar or array."""
-    return integrate(t, x0, v0,
-                     lambda tt, x: (fg_active(x, x_j, f1, f3, k, dx) - force(tt)) / m)
+    return _run_branch(t, x0, v0, m, force, ACTIVE, x_j, f1, f3, dx, k,
+                       lambda tt, x: (fg_active(x, x_j, f1, f3, k, dx) - force(tt)) / m)
 
 
 def jam_passive(t, x, v, x_b, x_2):
@@ -150,7 +218,8 @@ def jam_passive(t, x, v, x_b, x_2):
 def run_passive(t, x0, v0, m, force, x_b, f3, K, f2):
     """The passive branch's model over t from (x0, v0) at t[0], jammed at f_g = f2."""
     K = np.asarray(K, float)
-    x, v = integrate(t, x0, v0, lambda tt, x: (fg_passive(x, x_b, f3, K) - force(tt)) / m)
+    x, v = _run_branch(t, x0, v0, m, force, PASSIVE, x_b, f3, 0.0, 1.0, K,
+                       lambda tt, x: (fg_passive(x, x_b, f3, K) - force(tt)) / m)
     x_2 = x_b - (f2 - f3) / K
     return jam_passive(t, x, v, x_b, x_2)
 
@@ -305,8 +374,8 @@ def fit_period(ts, p, m, nu, fmax, fmin=0.0) -> dict:
     lo = active_leading_order(act[0], act[0][0], act[1][0], act[2][0], m, nu, fmax, fmin,
                               x_j, f1, f3, k, dx)
     out["rms_x_active_lo"] = _rms(lo - xa) / dx
-    xpn, _ = integrate(pas[0], pas[1][0], pas[2][0],
-                       lambda tt, x: (fg_passive(x, x_b, f3, f3 * kp) - force(tt)) / m)
+    xpn, _ = _run_branch(pas[0], pas[1][0], pas[2][0], m, force, PASSIVE, x_b, f3, 0.0, 1.0,
+                         f3 * kp, None)
     an = passive_analytic(pas[0], pas[0][0], pas[1][0], pas[2][0], m, nu, fmax, fmin, f3,
                           f3 * kp)
     out["rms_x_passive_analytic"] = _rms(an - xpn) / dx
