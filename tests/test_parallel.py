@@ -105,7 +105,8 @@ def test_same_bits_on_one_and_two_threads():
                              text=True, check=True, timeout=600)
         out[n] = res.stdout.split()
     assert out[1][1] == "1" and out[2][1] == "2"
-    assert int(out[1][2]) == 0 and int(out[2][2]) >= 200   # the strips did run on threads
+    # the strips did run on threads: in the last step, a phase of every sweep at least
+    assert int(out[1][2]) == 0 and int(out[2][2]) >= RunParams().min_iter
     assert out[1][0] == out[2][0]
 
 

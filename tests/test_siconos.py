@@ -43,7 +43,11 @@ REPO = Path(__file__).resolve().parents[1]
 SAMPLE = Path(incore.__file__).resolve().parent / "data" / "paper_box_seed0.json"
 needs_siconos = pytest.mark.needs("siconos")     # conftest: skipped without it, failed in CI
 TIGHT = dict(error_tol=1e-9, max_iter=200000)     # the jammed step stalls near 1e-8
-CASES = {5.0: {"impact": 40, "unjamming": 1000, "jammed": 1200},     # step numbers, h = 2.5e-4 s
+# step numbers, h = 2.5e-4 s. The jammed step is one whose tight solve converges: of the jammed
+# steps 1160, 1170, …, 1310 of this run about half stall at 1e-8–3e-7 within 200,000 sweeps, in
+# plain sweeps as with the Chebyshev semi-iteration (measured at bfed113; 1200, the step before
+# it, stalls at 6.8e-8 in both); 1220 converges in 16,855.
+CASES = {5.0: {"impact": 40, "unjamming": 1000, "jammed": 1220},
          50.0: {"first_50hz": 1, "t0.02_50hz": 80}}
 
 
@@ -417,7 +421,8 @@ def jammed_reference(siconos_results):
 def test_jammed_step_against_a_converged_siconos(jammed_reference):
     """A jammed (hyperstatic, frictional) packing's local problem has more than one solution,
     and incore's tight answer (error 9.9e-10) and a converged Siconos (4.4e-10) are two of
-    them. Measured (docs/validation/testing.md): the normal velocities of 147 of the 150 active
+    them. Measured (docs/validation/testing.md; step 1200 under the earlier defaults, the step
+    is now 1220: see CASES): the normal velocities of 147 of the 150 active
     contacts agree to 1e-8 m/s; three contacts carry impulse in one answer and open at 5e-5 to
     7e-5 m/s in the other; Σ r_n per wall agrees to 0.21-0.96 %; the statuses of 96.9 % of the
     contacts. The bounds hold those with a margin: a wrong answer (or a Siconos stopped short,

@@ -32,15 +32,13 @@ leave out the local velocities and the norms, which no one reads (solve.sweep_ra
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit, prange
 
 from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
-from .layout import (A, B, ERROR_EVERY, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
+from .layout import (A, B, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
                      ST_QDVR, ST_THREADED, UN, UT)
-from .solve import accurate, local_velocity, sweep_range
+from .solve import local_velocity, stopping_rule, sweep_range
 
 PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread: at ~20 ns a contact,
                           # 1,500 take 30 µs, against a 2-thread tbb region's 2–15 µs on a quiet
@@ -187,19 +185,9 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
             s_wrr += sums[g, 3]
             s_dvor += sums[g, 4]
             nact += int(sums[g, 5])
-        if nact == 0:
-            qdv = qdvr = mdvor = 0.0
-            converged = it >= min_iter
-        else:
-            quad_wr = math.sqrt(s_wrwr / nact)
-            mean_wrr = s_wrr / nact
-            qdv = math.sqrt(s_dvdv / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
-            qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
-            mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
-            converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
-            if converged and (error_tol > 0.0 or res_tol > 0.0):
-                converged = it % ERROR_EVERY == 0 and accurate(v, cint, cflt, nc, error_tol,
-                                                               res_tol)
+        converged, qdv, qdvr, mdvor = stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr,
+                                                    s_dvdvrr, s_wrr, s_dvor, nact, tol,
+                                                    min_iter, error_tol, res_tol)
         if not converged:
             chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, xh, vh,
                                   cheb_state)

@@ -269,6 +269,26 @@ def accurate(v, cint, cflt, nc, error_tol, res_tol):
 
 
 @njit(cache=True)
+def stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact, tol,
+                  min_iter, error_tol, res_tol):
+    """(converged, QuadDV, QuadDVR, MeanDVoR) after sweep `it` from the sweep's Quad sums (nlgs's
+    docstring; both orders): with no active contact r = 0 solves the problem and only min_iter
+    counts; else the three norms below 1, at least min_iter sweeps, and `accurate` at every
+    ERROR_EVERY-th sweep when a tolerance is set."""
+    if nact == 0:
+        return it >= min_iter, 0.0, 0.0, 0.0
+    quad_wr = math.sqrt(s_wrwr / nact)
+    mean_wrr = s_wrr / nact
+    qdv = math.sqrt(s_dvdv / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
+    qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
+    mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
+    converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
+    if converged and (error_tol > 0.0 or res_tol > 0.0):
+        converged = it % ERROR_EVERY == 0 and accurate(v, cint, cflt, nc, error_tol, res_tol)
+    return converged, qdv, qdvr, mdvor
+
+
+@njit(cache=True)
 def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, relax, stats,
          rho=0.0):
     """Nonlinear Gauss–Seidel over the contacts until converged or max_iter sweeps.
@@ -300,19 +320,9 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
         # the norms are read from sweep min_iter on: the sweeps before need none (sweep_range)
         s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep(v, invm, cint, cflt, nc, relax,
                                                               it >= min_iter - 1)
-        if nact == 0:     # nothing pushes: every contact open, r = 0 solves the problem
-            qdv = qdvr = mdvor = 0.0
-            converged = it >= min_iter
-        else:
-            quad_wr = math.sqrt(s_wrwr / nact)
-            mean_wrr = s_wrr / nact
-            qdv = math.sqrt(s_dvdv / nact) / (quad_wr * tol) if quad_wr > 0.0 else 0.0
-            qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
-            mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
-            converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
-            if converged and (error_tol > 0.0 or res_tol > 0.0):
-                converged = it % ERROR_EVERY == 0 and accurate(v, cint, cflt, nc, error_tol,
-                                                               res_tol)
+        converged, qdv, qdvr, mdvor = stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr,
+                                                    s_dvdvrr, s_wrr, s_dvor, nact, tol,
+                                                    min_iter, error_tol, res_tol)
         if not converged:
             chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, xh, vh,
                                   cheb_state)
