@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from ..mechanics.geometry import polygon_area_centroid
 from ..mechanics.layout import (A, B, NX, NY, PX, PY, RN, RT, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT,
@@ -37,8 +38,39 @@ COLUMN_DOC = {
 }
 
 
+@njit(cache=True)
+def _pressure_terms(cint, cflt, q, nc, n_grains, dt, terms):
+    """f · (x_c − x_grain) of every contact side on a grain, over the last step: the B sides'
+    terms in terms[0], the A sides' in terms[1], in contact order; returns their counts."""
+    counts = np.zeros(2, np.int64)
+    for side in range(2):
+        col = B if side == 0 else A
+        k = 0
+        for c in range(nc):
+            body = cint[c, col]
+            if body < n_grains:
+                fx = (cflt[c, NX] * cflt[c, RN] - cflt[c, NY] * cflt[c, RT]) / dt
+                fy = (cflt[c, NY] * cflt[c, RN] + cflt[c, NX] * cflt[c, RT]) / dt
+                terms[side, k] = fx * (cflt[c, PX] - q[body, 0]) + fy * (cflt[c, PY] - q[body, 1])
+                k += 1
+        counts[side] = k
+    return counts
+
+
 def mean_pressure(sim: Simulation, area: float) -> float:
-    """p = tr(σ)/2, σ = −(1/A) Σ_grains Σ_contacts f ⊗ (x_c − x_grain), over the last step."""
+    """p = tr(σ)/2, σ = −(1/A) Σ_grains Σ_contacts f ⊗ (x_c − x_grain), over the last step.
+    The terms are compiled; their sums stay numpy's (pairwise), so p has mean_pressure_numpy's
+    bits."""
+    terms = np.empty((2, sim.nc))
+    nb, na = _pressure_terms(sim.cint, sim.cflt, sim.q, sim.nc, sim.n_grains, sim.dt, terms)
+    tr = 0.0
+    tr += 1.0 * terms[0, :nb].sum()
+    tr += -1.0 * terms[1, :na].sum()
+    return float(-tr / (2.0 * area))
+
+
+def mean_pressure_numpy(sim: Simulation, area: float) -> float:
+    """mean_pressure in numpy: the reference its compiled twin is tested against, bit for bit."""
     n = sim.nc
     ci, cf = sim.cint[:n], sim.cflt[:n]
     fx = (cf[:, NX] * cf[:, RN] - cf[:, NY] * cf[:, RT]) / sim.dt

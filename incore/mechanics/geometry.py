@@ -179,18 +179,33 @@ def clipped_area(px, py, xmin, xmax, ymin, ymax):
 @njit(cache=True)
 def solid_fraction(q, voff, vbody, n_grains, xmin, xmax, ymin, ymax):
     """Area fraction of the rectangle [xmin,xmax]×[ymin,ymax] covered by grains 0..n_grains−1
-    (exact: each grain clipped to the rectangle)."""
+    (exact: each grain clipped to the rectangle). A grain wholly inside keeps its vertices
+    through the clipping, so its area is the same shoelace sum without it (the same bits)."""
+    nmax = 0
+    for i in range(n_grains):
+        nmax = max(nmax, voff[i + 1] - voff[i])
+    px = np.empty(nmax)
+    py = np.empty(nmax)
     total = 0.0
     for i in range(n_grains):
         c = np.cos(q[i, 2])
         s = np.sin(q[i, 2])
         n = voff[i + 1] - voff[i]
-        px = np.empty(n)
-        py = np.empty(n)
+        inside = True
         for k in range(n):
             bx = vbody[voff[i] + k, 0]
             by = vbody[voff[i] + k, 1]
             px[k] = q[i, 0] + c * bx - s * by
             py[k] = q[i, 1] + s * bx + c * by
-        total += clipped_area(px, py, xmin, xmax, ymin, ymax)
+            if not (px[k] - xmin >= 0.0 and xmax - px[k] >= 0.0 and py[k] - ymin >= 0.0
+                    and ymax - py[k] >= 0.0):        # clipped_area's test of each side
+                inside = False
+        if inside:
+            area = 0.0
+            for k in range(n):
+                j = (k + 1) % n
+                area += px[k] * py[j] - px[j] * py[k]
+            total += 0.5 * area
+        else:
+            total += clipped_area(px[:n], py[:n], xmin, xmax, ymin, ymax)
     return total / ((xmax - xmin) * (ymax - ymin))
