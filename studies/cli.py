@@ -417,7 +417,7 @@ def cmd_study(args):
             raise UsageError(str(e)) from None
     info = runner.run_study(st, out, jobs=jobs, scheduler=args.scheduler, quiet=args.quiet)
     info.update(jobs=jobs, scheduler=args.scheduler)
-    fin = report.finish(st, out, info)
+    fin = report.finish(st, out, info, jobs=min(jobs, os.cpu_count() or 1))   # analysis: here
     s = fin["summary"]
     print(f"wrote {out}: {info['ran']} runs made, {info['skipped']} already done, "
           f"{len(info['failed'])} failed; {fin['wall_time_s']:.1f} s; "

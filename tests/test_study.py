@@ -1,6 +1,7 @@
 """Studies: definitions and keys, the quick paper study end to end (the paper's trends), a
 study killed with SIGKILL and resumed, and a study on a real dask.distributed LocalCluster."""
 import json
+import shutil
 import os
 import signal
 import subprocess
@@ -8,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -278,6 +280,19 @@ def test_unreachable_scheduler_is_one_line(tmp_path):
     assert len(res.stderr.strip().splitlines()) == 1 and "scheduler" in res.stderr
 
 
+def test_forked_map_keeps_the_order_closures_and_errors():
+    """The analysis' map: the loop's results in its order, a closure over local data (a figure's
+    builder) usable on the forked side, and an error raised here. Catches a pool that returns
+    results as they finish, or that pickles the items (closures do not pickle)."""
+    from studies.outputs.forked import forked_map
+    scale = np.arange(5.0)
+    items = [lambda k=k: scale[k] * 2 for k in range(5)] * 3
+    assert forked_map(lambda f: f(), items, jobs=2) == [f() for f in items]
+    assert forked_map(lambda x: x + 1, [1], jobs=2) == [2]
+    with pytest.raises(ZeroDivisionError):
+        forked_map(lambda x: 1 / x, [1, 0, 2], jobs=2)
+
+
 def flaky_execute(sample, run, out, sample_path=None):
     """incore's execute, except that every 10 Hz run fails."""
     if run.nu == 10.0:
@@ -335,6 +350,17 @@ def test_two_engine_study_compares_them_on_the_same_packings(tmp_path, monkeypat
     assert set(comp["costs"]) == {"incore", "yade"}
     md = (tmp_path / "o" / "report.md").read_text()
     assert "## Engines compared" in md and "| 10 | 1.00" in md
+    # the analysis on two forked processes writes the same tables and summary as on one
+    # (catches results out of the runs' order, or a figure's or a run's result lost)
+    shutil.copytree(tmp_path / "o", tmp_path / "o2")
+    fin2 = report.finish(st, tmp_path / "o2", info, jobs=2)
+    timing = ("analysis_s", "wall_time_s", "invocations", "figures")
+    strip = lambda d: {k: v for k, v in d.items() if k not in timing}
+    assert strip(json.loads((tmp_path / "o2" / "summary.json").read_text())) == \
+        strip(json.loads((tmp_path / "o" / "summary.json").read_text()))
+    assert set(fin2["figures"]) == set(fin["figures"])
+    for f in (tmp_path / "o" / "tables").iterdir():
+        assert (tmp_path / "o2" / "tables" / f.name).read_bytes() == f.read_bytes(), f.name
     for name in ("cross_x_t", "cross_phi_t", "cross_dx_nu"):
         assert (tmp_path / "o" / "figures" / f"{name}.png").stat().st_size > 5000
 

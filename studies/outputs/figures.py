@@ -17,6 +17,7 @@ import numpy as np  # noqa: E402
 
 from ..analysis import cycle, scaling  # noqa: E402
 from . import wallmodel  # noqa: E402
+from .forked import forked_map  # noqa: E402
 from .results import in_sweep  # noqa: E402
 
 STATE_COLORS = {"jammed": "0.5", "active": "C3", "passive": "C0", "transient": "0.8",
@@ -425,18 +426,21 @@ def figure_plan(res, summ, cfg, extra=None):
     return plan + list(extra or [])
 
 
-def write_figures(res, summ, cfg, out_dir, extra=None) -> dict:
-    """Every figure as PNG and PDF in out_dir; returns {name: [paths] or 'error: ...'}."""
+def write_figures(res, summ, cfg, out_dir, extra=None, jobs: int = 1) -> dict:
+    """Every figure as PNG and PDF in out_dir, on `jobs` forked processes; returns {name: [paths]
+    or 'error: ...'}."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    done = {}
-    for name, build, size in figure_plan(res, summ, cfg, extra):
+
+    def draw(item):
+        name, build, size = item
         fig = plt.figure(figsize=size)
         try:
             build(fig)
             fig.tight_layout()
-            done[name] = [str(p) for p in _save(fig, out_dir, name)]
+            return name, [str(p) for p in _save(fig, out_dir, name)]
         except Exception as e:    # one figure that cannot be drawn must not lose the others
             plt.close(fig)
-            done[name] = f"error: {type(e).__name__}: {e}"
-    return done
+            return name, f"error: {type(e).__name__}: {e}"
+
+    return dict(forked_map(draw, figure_plan(res, summ, cfg, extra), jobs))

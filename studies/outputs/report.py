@@ -218,15 +218,16 @@ def params_note(res) -> str:
             "control volume whose right edge keeps its distance d_max from wall D.")
 
 
-def finish(study, out, run_info=None, extra_figures=None) -> dict:
+def finish(study, out, run_info=None, extra_figures=None, jobs: int = 1) -> dict:
     """Analyse the finished runs under OUT and write tables, figures, summary.json, report.md.
     The generic summary is made of the reference runs (the study kind's choice, default its
-    first engine's); the kind (outputs/kinds.py) adds its section."""
+    first engine's); the kind (outputs/kinds.py) adds its section. jobs: forked processes for
+    the runs' analysis and the figures (the same files as on one)."""
     out = Path(out)
     t0 = time.perf_counter()
     specs = study.runs()
     engines = study.all_engines()
-    res_all = results.collect(specs, out / "runs")
+    res_all = results.collect(specs, out / "runs", jobs)
     if res_all.runs.empty:
         raise RuntimeError("no finished run to analyse")
     write_tables(res_all, out)
@@ -251,7 +252,7 @@ def finish(study, out, run_info=None, extra_figures=None) -> dict:
         for name, df in sec.tables.items():
             atomic_write(out / "tables" / f"{name}.csv", lambda fh, df=df: df.to_csv(fh, index=False))
         extra_figures += sec.figures
-    figs = figures.write_figures(res, summ, study.analysis, out / "figures", extra_figures)
+    figs = figures.write_figures(res, summ, study.analysis, out / "figures", extra_figures, jobs)
     info = dict(run_info or {})
     info["analysis_s"] = time.perf_counter() - t0
     if "wall_time_s" in info:

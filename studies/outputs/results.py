@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from ..analysis import cycle, model, scaling
+from .forked import forked_map
 
 PAPER = {   # the paper's values (../shared/PAPER.md)
     "dx_max_exponent_nu": -2.0, "v_max_exponent_nu": -1.0, "dx_max_exponent_fmax": -1.0,
@@ -151,21 +152,24 @@ POINT_COLUMNS = ["dx_max", "v_max", "v_max_active", "dt_r", "compaction", "eta",
                  "f2_over_fmax", "f3_over_mg", "f1_over_mg"]
 
 
-def collect(specs, runs_dir) -> Results:
-    """Analyse every finished run of `specs` (RunSpec list) found under runs_dir."""
-    rows, pers, missing, dirs = [], [], [], {}
+def collect(specs, runs_dir, jobs: int = 1) -> Results:
+    """Analyse every finished run of `specs` (RunSpec list) found under runs_dir, on `jobs`
+    forked processes (the same tables as on one)."""
+    missing, dirs, done = [], {}, []
     for s in specs:
         d = Path(runs_dir) / s.key
         if not (d / "DONE").exists():
             missing.append(s.key)
             continue
-        run = read_run(d)
-        row, per = analyse_run(run, s.key, s.sweeps, s.label or s.engine)
-        rows.append(row)
-        pers.append(per)
         dirs[s.key] = d
-    runs = pd.DataFrame(rows)
-    periods = pd.concat(pers, ignore_index=True) if pers else pd.DataFrame()
+        done.append(s)
+
+    def one(s):
+        return analyse_run(read_run(dirs[s.key]), s.key, s.sweeps, s.label or s.engine)
+
+    analysed = forked_map(one, done, jobs)
+    runs = pd.DataFrame([row for row, _ in analysed])
+    periods = pd.concat([per for _, per in analysed], ignore_index=True) if analysed else pd.DataFrame()
     return Results(runs, periods, points_table(runs), missing, dirs,
                    labels={s.key: s.label or s.engine for s in specs})
 
