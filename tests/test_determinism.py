@@ -31,11 +31,12 @@ from incore.experiment.rundir import execute
 
 CONSTRAINTS = Path(__file__).resolve().parents[1] / "constraints.txt"
 HASH_VERSIONS = {"numpy": "2.4.6", "numba": "0.68.1", "llvmlite": "0.50.0", "scipy": "1.17.1"}
-PINNED_SHA256 = "87f68cccf7671a434914ad088195a1bb038027aa700a80b82bc0d9a3dcbf743d"
+PINNED_SHA256 = "cd6bc15446a09ad193648ba6eb9a7af78b42b2bb367b02b3c64161e2755870ce"
 RUN = dict(duration=0.2)           # 800 steps of the packaged box at the paper's defaults
-# the same run in plain sweeps, as the defaults were before the Chebyshev semi-iteration: the
-# hash pinned then (catches a change of the plain NLGS hidden behind the new default)
-PLAIN_SHA256 = "9b89112e83a0ca63134e19130ba082ff0c3ff3ce7472a8793f70bc98e42f63ea"
+# the same run in plain sweeps, as the defaults were before the Chebyshev semi-iteration
+# (catches a change of the plain NLGS hidden behind the new default); re-pinned with the default
+# when the local solve took W's inverses per step (layout INN … ISM) instead of dividing
+PLAIN_SHA256 = "cc0045294bc7ab158156fb58308a4c08b8c77e2210690af5b18626f9e5d4e5b5"
 PLAIN = dict(duration=0.2, chebyshev=0.0, min_iter=200)
 
 

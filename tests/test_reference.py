@@ -17,7 +17,7 @@ import pytest
 
 from incore.mechanics import kernels, reference, solve
 from incore.mechanics.geometry import make_grains, mass_properties, regular_polygon
-from incore.mechanics.layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, MU, NCF, NX, NY, OPEN, PX, PY,
+from incore.mechanics.layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, INN, INT, ISM, ISP, ITT, MU, NCF, NX, NY, OPEN, PX, PY,
                            RN, RT, SLIDE, STATUS, STICK, UN, UT, WALL, WNN, WNT, WTT, ST_ITER,
                            ST_CONV, ST_NACT, NSTAT)
 from incore.mechanics.system import (MAT_HWALL, MAT_VWALL, Grain, Simulation, SolverParams, Wall)
@@ -188,6 +188,18 @@ def test_local_problem_and_nlgs_agree_on_the_same_contact_list():
                                rtol=0, atol=1e-15)
     np.testing.assert_allclose(fr[:, [WNN, WNT, WTT]], fk[:, [WNN, WNT, WTT]],
                                rtol=0, atol=1e-13 * scale)
+    # the inverses the kernels' local solve multiplies by: W⁻¹ and 1/(W_nn ∓ μ W_nt), in both
+    # backends (catches a wrong entry or sign: the kernels would solve another local problem)
+    for f in (fk, fr):
+        w = np.stack([f[:, [WNN, WNT]], f[:, [WNT, WTT]]], axis=1)
+        winv = np.stack([f[:, [INN, INT]], f[:, [INT, ITT]]], axis=1)
+        assert (f[:, INN] > 0).all()
+        np.testing.assert_allclose(w @ winv, np.broadcast_to(np.eye(2), w.shape), atol=1e-9)
+        for col, s in ((ISP, 1.0), (ISM, -1.0)):
+            np.testing.assert_allclose(f[:, col] * (f[:, WNN] - s * f[:, MU] * f[:, WNT]), 1.0,
+                                       rtol=1e-12)
+    np.testing.assert_allclose(fr[:, [INN, INT, ITT, ISP, ISM]], fk[:, [INN, INT, ITT, ISP, ISM]],
+                               rtol=1e-12)
     assert sk[ST_CONV] == 1.0 and sk[ST_ITER] > 10
     np.testing.assert_array_equal(sr[[ST_ITER, ST_CONV, ST_NACT]], sk[[ST_ITER, ST_CONV, ST_NACT]])
     np.testing.assert_allclose(sr, sk, rtol=1e-8)

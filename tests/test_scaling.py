@@ -42,11 +42,12 @@ def test_small_box_preparation_is_unchanged():
     hashes to the value the code of main at c4839f3 gave (and seeds 0 and 1 of the paper's box
     gave the same bytes as there, checked once: README, "Bigger boxes"). Re-pinned once since,
     for a change of the narrow phase that moves every trajectory's bits (the corner contacts
-    and the edge-vertex feature ids, docs/performance/constant-factors.md)."""
+    and the edge-vertex feature ids, docs/performance/constant-factors.md), and again when the
+    local solve took W's inverses per step instead of dividing at every update."""
     s = prepare(1, PrepConfig(n_grains=12, width=0.2))
     s.pop("version")
     digest = hashlib.sha256(json.dumps(s, sort_keys=True).encode()).hexdigest()
-    assert digest == "10f1a4749e000f04e9ac253c0b781d6577dd0a70fb6dc4f10a1ffb3910e0aa11"
+    assert digest == "b4bf3bcf83cabe632809cd9e9de9c81a826ac3ab235349edc36690b4495540f7"
 
 
 def test_scaled_criterion_follows_height_and_grain_count():

@@ -41,7 +41,11 @@ RN, RT = 13, 14          # impulse (normal, tangential) [N·s]
 UN, UT = 15, 16          # local relative velocity after the last local solve [m/s]
 SHIFT = 17               # gap term s(g)/(θh) of the normal velocity [m/s] (kernels docstring)
 QN, QT = 18, 19          # the local problem's free term q = Hᵀ v_free + (SHIFT, 0) [m/s]
-NCF = 20
+INN, INT, ITT = 20, 21, 22   # W⁻¹ of this contact [kg] (the stick solve r = −W⁻¹b); all 0 when
+                             # det W ≤ STICK_DET·W_nn·W_tt (no stick candidate)
+ISP, ISM = 23, 24        # 1/(W_nn − μ W_nt), 1/(W_nn + μ W_nt) [kg]: the slide solves with
+                         # r_t = ∓μ r_n; 0 where that denominator is not positive (no candidate)
+NCF = 25
 
 # feature ids: polygon–polygon, face points: ref edge·8 + incident vertex (< 64); corner point
 # (polygons apart, closest beyond the reference face): CORNER_FID + ref feature·8 + incident
@@ -79,6 +83,7 @@ ORDER_SEQUENTIAL, ORDER_COLOURED = 0, 1
 # Constants of the algorithm that both backends must share to find the same contacts.
 FLIP_TOL = 1.0e-6    # m: prefer polygon A as reference unless B separates by more (stable ids)
 SLIDE_TOL = 1.0e-12  # round-off allowance of the slide test, relative to the terms of u_t
+STICK_DET = 1.0e-12  # a stick candidate only when det W > STICK_DET · W_nn W_tt
 MAX_VERTICES = 8     # feature ids (ref edge · 8 + incident vertex) need at most 8 vertices
 ERROR_EVERY = 5      # NLGS checks its error tolerance at every ERROR_EVERY-th sweep
 CHEB_DELAY = 10      # the Chebyshev semi-iteration of NLGS extrapolates from sweep CHEB_DELAY + 1 on

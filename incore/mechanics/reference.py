@@ -58,17 +58,16 @@ import math
 
 import numpy as np
 
-from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, MU, NX, NY, OPEN, P_BETA, P_DRIVEN,
+from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, INN, INT, ISM, ISP, ITT, MU, NX, NY, OPEN, P_BETA, P_DRIVEN,
                      P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX, P_SLOP, P_T,
                      P_ANDERSON, P_RTOL, P_CHEB, G0, ST_RES, ST_RES_MAX, ST_COULOMB,
-                     P_THETA, P_TOL, PX, PY, QN, QT, RN, RT, SHIFT, SLIDE, SLIDE_TOL, STATUS,
+                     P_THETA, P_TOL, PX, PY, QN, QT, RN, RT, SHIFT, SLIDE, SLIDE_TOL, STATUS, STICK_DET,
                      STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ERROR, ST_ITER, ST_MDVOR, ST_NACT,
                      ST_NC, ST_OVERLAP, ST_QDV, ST_QDVR, ERROR_EVERY, CHEB_DELAY, CHEB_SWEEPS, contact_key, split_key)
 # stage 1 (detection) lives in reference_detect.py; its functions are this backend's too
 from .reference_detect import (collide_polygons, collide_wall, detect_contacts,  # noqa: F401
                                transform_vertices)
 
-STICK_DET = 1e-12    # stick candidate only when det W > STICK_DET · W_nn W_tt (as the kernel)
 
 
 # ----------------------------------------------------------------------------- kinematics
@@ -114,6 +113,17 @@ def build_local_problem(qm, invm, cint, cflt, nc):
     w = (np.einsum("cik,ck,cjk->cij", ha, invm[a], ha)
          + np.einsum("cik,ck,cjk->cij", hb, invm[b], hb))
     cflt[:nc, WNN], cflt[:nc, WNT], cflt[:nc, WTT] = w[:, 0, 0], w[:, 0, 1], w[:, 1, 1]
+    # the inverses the kernels' sweep multiplies by (layout INN … ISM; this backend's own
+    # solve_local divides): W⁻¹ where a stick candidate exists, 1/(W_nn ∓ μ W_nt) where positive
+    wnn, wnt, wtt, mu = w[:, 0, 0], w[:, 0, 1], w[:, 1, 1], cflt[:nc, MU]
+    det = wnn * wtt - wnt * wnt
+    ok = det > STICK_DET * wnn * wtt
+    safe = np.where(ok, det, 1.0)
+    cflt[:nc, INN] = np.where(ok, wtt / safe, 0.0)
+    cflt[:nc, INT] = np.where(ok, -wnt / safe, 0.0)
+    cflt[:nc, ITT] = np.where(ok, wnn / safe, 0.0)
+    for col, den in ((ISP, wnn - mu * wnt), (ISM, wnn + mu * wnt)):
+        cflt[:nc, col] = np.where(den > 0.0, 1.0 / np.where(den > 0.0, den, 1.0), 0.0)
 
 
 def drive_force(t, fmean, famp, omega):

@@ -22,8 +22,9 @@ from numba import njit
 
 from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
 from .impulse import apply_impulse, apply_impulse_mobile, local_velocity  # noqa: F401 (re-exported)
-from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, MU, NX, NY, OPEN, PX, PY, QN, QT, RN,
-                     RT, SHIFT, SLIDE, SLIDE_TOL, ERROR_EVERY, STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ITER,
+from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, INN, INT, ISM, ISP, ITT, MU, NX, NY,
+                     OPEN, PX, PY, QN, QT, RN, RT, SHIFT, SLIDE, SLIDE_TOL, STICK_DET, ERROR_EVERY,
+                     STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ITER,
                      ST_MDVOR, ST_NACT, ST_QDV, ST_QDVR, contact_key as _contact_key)
 
 # No fastmath anywhere: reassociation (and FMA contraction) would let the host CPU's vector
@@ -68,6 +69,29 @@ def build_local_problem(qm, invm, cint, cflt, nc):
             + ma[2] * cna * cta + mb[2] * cnb * ctb
         cflt[c, WTT] = (ma[0] + mb[0]) * tx * tx + (ma[1] + mb[1]) * ty * ty \
             + ma[2] * cta * cta + mb[2] * ctb * ctb
+        inn, int_, itt, isp, ism = local_inverses(cflt[c, WNN], cflt[c, WNT], cflt[c, WTT],
+                                                  cflt[c, MU])
+        cflt[c, INN] = inn
+        cflt[c, INT] = int_
+        cflt[c, ITT] = itt
+        cflt[c, ISP] = isp
+        cflt[c, ISM] = ism
+
+
+@njit(cache=True, inline="always")
+def local_inverses(wnn, wnt, wtt, mu):
+    """What the local solve divides by, fixed for the step (layout INN … ISM): W⁻¹ (zeros when
+    det W ≤ STICK_DET·W_nn·W_tt) and 1/(W_nn − s μ W_nt) for s = +1, −1 (0 when not positive).
+    The sweep multiplies by them: a division on every update cost 15 % of it."""
+    det = wnn * wtt - wnt * wnt
+    inn = int_ = itt = 0.0
+    if det > STICK_DET * wnn * wtt:
+        inn = wtt / det
+        int_ = -wnt / det
+        itt = wnn / det
+    dp = wnn - mu * wnt
+    dm = wnn + mu * wnt
+    return inn, int_, itt, 1.0 / dp if dp > 0.0 else 0.0, 1.0 / dm if dm > 0.0 else 0.0
 
 
 @njit(cache=True, inline="always")
@@ -156,28 +180,36 @@ def free_local_velocity(v, cint, cflt, nc, h, theta, beta, slop):
         cflt[c, QT] = ut
 
 
-@njit(cache=True, inline="always")    # inlined into the sweep: a call on every update cost 18 %
+@njit(cache=True)
 def solve_local(wnn, wnt, wtt, mu, bn, bt):
     """Exact solution r of the 2D Signorini–Coulomb problem u = W r + b:
 
         0 ≤ r_n ⊥ u_n ≥ 0,   |r_t| ≤ μ r_n,   u_t ≠ 0 ⇒ r_t = −μ r_n sign(u_t).
 
-    Cases in order: open (b_n ≥ 0), stick (u = 0 inside the cone), slide in the direction the
-    stick solution leaves the cone, then the other. Returns (r_n, r_t, status)."""
+    Returns (r_n, r_t, status): solve_local_inverse with this W's local_inverses."""
+    inn, int_, itt, isp, ism = local_inverses(wnn, wnt, wtt, mu)
+    return solve_local_inverse(inn, int_, itt, isp, ism, wnn, wnt, wtt, mu, bn, bt)
+
+
+@njit(cache=True, inline="always")    # inlined into the sweep: a call on every update cost 18 %
+def solve_local_inverse(inn, int_, itt, isp, ism, wnn, wnt, wtt, mu, bn, bt):
+    """solve_local with W's inverses given (local_inverses; the sweep reads them from cflt).
+
+    Cases in order: open (b_n ≥ 0), stick (u = 0 inside the cone: r = −W⁻¹b), slide in the
+    direction the stick solution leaves the cone, then the other. Returns (r_n, r_t, status)."""
     if bn >= 0.0:
         return 0.0, 0.0, OPEN
-    det = wnn * wtt - wnt * wnt
     s = 1.0
-    if det > 1e-12 * wnn * wtt:
-        rn = (wnt * bt - wtt * bn) / det
-        rt = (wnt * bn - wnn * bt) / det
+    if inn > 0.0:
+        rn = -(inn * bn + int_ * bt)
+        rt = -(int_ * bn + itt * bt)
         if rn > 0.0 and abs(rt) <= mu * rn:
             return rn, rt, STICK
         s = 1.0 if rt < 0.0 else -1.0   # r_t = −s μ r_n
     for _ in range(2):
-        den = wnn - s * mu * wnt
-        if den > 0.0:
-            rn = -bn / den
+        iden = isp if s > 0.0 else ism   # 1/(W_nn − s μ W_nt)
+        if iden > 0.0:
+            rn = -bn * iden
             rt = -s * mu * rn
             ut = wnt * rn + wtt * rt + bt
             # on the cone's edge stick and slide coincide: allow round-off in the slip's sign
@@ -227,7 +259,8 @@ def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax, quad=True):
         bn = un - wnn * rn0 - wnt * rt0
         bt = ut - wnt * rn0 - wtt * rt0
         mu = cflt[c, MU]
-        rn, rt, st = solve_local(wnn, wnt, wtt, mu, bn + cflt[c, SHIFT], bt)
+        rn, rt, st = solve_local_inverse(cflt[c, INN], cflt[c, INT], cflt[c, ITT], cflt[c, ISP],
+                                         cflt[c, ISM], wnn, wnt, wtt, mu, bn + cflt[c, SHIFT], bt)
         if relax != 1.0:
             rn = max(0.0, rn0 + relax * (rn - rn0))
             rt = min(mu * rn, max(-mu * rn, rt0 + relax * (rt - rt0)))
