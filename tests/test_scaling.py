@@ -67,17 +67,18 @@ def test_scaled_criterion_follows_height_and_grain_count():
     assert res["stop_steps"] == 40                      # counted in steps of PREP_SOLVER.dt
     assert res["switch_force"] == pytest.approx(0.05 * res["stop_force"])
     assert res["switch_overlap"] == pytest.approx(4 * res["lid_speed"] * 5e-4)
-    # the settle sweeps at least twice per network row: 76 for 38 rows, 238 for the 119 rows of
-    # 9,500 grains; no fewer than PREP_SOLVER's (the 22 rows of 300 grains keep its 50)
-    assert (res["settle_min_iter"], res["settle_max_iter"]) == (76, PREP_SOLVER.max_iter)
+    # the settle sweeps at least once per network row, with the Chebyshev semi-iteration: 119
+    # for the 119 rows of 9,500 grains; no fewer than PREP_SOLVER's (38 and 22 rows keep its 50)
+    assert (res["settle_min_iter"], res["settle_max_iter"]) == (50, PREP_SOLVER.max_iter)
+    assert res["settle_chebyshev"] == 0.95 and PREP_SOLVER.chebyshev == 0.0
     big = PrepConfig(n_grains=9500, width=4.0)
-    assert resolve_protocol(big, square_network(big, 0)[2])["settle_min_iter"] == 238
+    assert resolve_protocol(big, square_network(big, 0)[2])["settle_min_iter"] == 119
     mid = PrepConfig(n_grains=300, width=0.7)
     assert resolve_protocol(mid, square_network(mid, 0)[2])["settle_min_iter"] == 50
     fixed = resolve_protocol(PrepConfig(n_grains=950, width=1.25, scaled=False), height)
     assert (fixed["lid_speed"], fixed["stop_force"]) == (0.05, 5.0e4)
     assert "compress_solver" not in fixed               # the fixed protocol: PREP_SOLVER throughout
-    assert "settle_min_iter" not in fixed
+    assert "settle_min_iter" not in fixed and "settle_chebyshev" not in fixed
 
 
 @pytest.fixture(scope="module")
@@ -116,15 +117,17 @@ def test_scaled_preparation_of_300_grains(sample300, rest_speed):
 
 @pytest.mark.slow     # ~15 s of CPU: one preparation that settles, one that does not
 def test_a_deep_narrow_pile_settles_with_sweeps_that_follow_its_depth(monkeypatch, rest_speed):
-    """180 grains on 3 columns × 60 rows (0.15 m): the settle sweeps 120 times a step (2 per
-    row) and the pile is at rest after well under a second; with the 50 sweeps that suit the
-    paper's 12 rows it is still sagging after the same 1 s."""
+    """180 grains on 3 columns × 60 rows (0.15 m): the settle sweeps 60 times a step (1 per row)
+    with the Chebyshev semi-iteration and the pile is at rest after well under a second (0.28 s
+    measured); with 50 plain sweeps, which suit the paper's 12 rows, it is still sagging after
+    the same 1 s (and 120 plain ones, 2 per row, brought it to rest after 0.23 s)."""
     cfg = PrepConfig(n_grains=180, width=0.15, max_settle=1.0)
     s = prepare(0, cfg)
-    assert s["prep"]["resolved"]["settle_min_iter"] == 120
+    assert s["prep"]["resolved"]["settle_min_iter"] == 60
     assert cfg.min_settle <= s["log"]["settle_time"] < 0.8
     assert rest_speed(s, 100) < 1e-4
     monkeypatch.setattr(prep_module, "SETTLE_SWEEPS_PER_ROW", 0)    # PREP_SOLVER's 50 sweeps
+    monkeypatch.setattr(prep_module, "SETTLE_CHEBYSHEV", 0.0)       # plain
     with pytest.raises(PrepError, match="did not come to rest within 1 s"):
         prepare(0, cfg)
 

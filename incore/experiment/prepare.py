@@ -30,7 +30,8 @@ Boxes with more grains than the paper's compress the loose packing with a cheape
 (`FAST_COMPRESS`: twice the step, at most 10 sweeps) until it starts to resist, then jam and
 settle with `PREP_SOLVER`; `prep.resolved` holds the fast compression's settings and `log` the
 time of the switch (`compress_precise_from`). The paper's box keeps `PREP_SOLVER` throughout.
-Their settle sweeps at least SETTLE_SWEEPS_PER_ROW times per network row (`settle_min_iter`).
+Their settle sweeps at least SETTLE_SWEEPS_PER_ROW times per network row (`settle_min_iter`), with
+the Chebyshev semi-iteration (`settle_chebyshev`).
 """
 from __future__ import annotations
 
@@ -47,7 +48,7 @@ from ..mechanics.system import (FIXED, IMPOSED, MAT_HWALL, Friction, Grain, Simu
 from .params import without_later_defaults
 from .box import box_walls, control_volume, cv_fraction, highest_point
 from .sample import SAMPLE_FORMAT, impulses_record
-from ..mechanics.layout import P_H, P_MAXIT, P_MINIT, ST_ITER, ST_OVERLAP
+from ..mechanics.layout import P_CHEB, P_H, P_MAXIT, P_MINIT, ST_ITER, ST_OVERLAP
 
 PAPER_N_GRAINS = 95        # the paper's box: 95 grains on 8 columns × 12 rows of network sites
 PAPER_COLUMNS = 8
@@ -116,11 +117,16 @@ FAST_COMPRESS = {"dt_factor": 2, "min_iter": 1, "max_iter": 10, "switch_force": 
 # The settle's sweeps follow the pile's depth. Gauss–Seidel carries the weight of the rows above
 # a contact down by about one contact per sweep, so a step of a tall pile swept too few times
 # leaves its lower contacts short of impulse and the pile keeps sagging: a narrow box 119 rows
-# deep (952 grains) was still moving at 0.02–0.1 m/s after 1.9 s with 50 sweeps, and came to rest
-# after 1.13 s with 200 (README, "Bigger boxes"). At least SETTLE_SWEEPS_PER_ROW sweeps per row of
-# the network: 24 for the paper's 12 rows and 44 for 300 grains, so below PREP_SOLVER's 50 and
-# unchanged; 76 for 950 grains (38 rows), 238 for 9,500 (119 rows).
-SETTLE_SWEEPS_PER_ROW = 2
+# deep (952 grains) was still moving at 0.02–0.1 m/s after 1.9 s with 50 plain sweeps, and came
+# to rest after 1.13 s with 200 (README, "Bigger boxes"). Boxes bigger than the paper's settle
+# with the Chebyshev semi-iteration over the sweeps (ρ SETTLE_CHEBYSHEV, chebyshev.py), which
+# carries the weight down faster, and at least SETTLE_SWEEPS_PER_ROW sweeps per row of the
+# network: 50 (PREP_SOLVER's) up to 50 rows, 119 for 9,500 grains. Measured on 9,500 grains,
+# seed 0 (docs/performance/scale.md): plain sweeps at 2 per row (238) came to rest after 0.96 s
+# of settling, the semi-iteration at 1 per row (119) after 0.98 s, at half a row (60) after
+# 2.04 s; on 950 grains (38 rows) 0.82 s plain at 76 sweeps, 0.70 s with the semi-iteration at 50.
+SETTLE_SWEEPS_PER_ROW = 1
+SETTLE_CHEBYSHEV = 0.95
 
 
 def resolve_protocol(cfg: PrepConfig, height: float, solver: SolverParams = PREP_SOLVER) -> dict:
@@ -140,6 +146,7 @@ def resolve_protocol(cfg: PrepConfig, height: float, solver: SolverParams = PREP
         rows = int(round(height / cfg.pitch))
         res["settle_min_iter"] = max(int(solver.min_iter), SETTLE_SWEEPS_PER_ROW * rows)
         res["settle_max_iter"] = max(int(solver.max_iter), res["settle_min_iter"])
+        res["settle_chebyshev"] = SETTLE_CHEBYSHEV
         dt = FAST_COMPRESS["dt_factor"] * solver.dt
         res.update(compress_solver="fast", compress_dt=dt,
                    compress_min_iter=FAST_COMPRESS["min_iter"],
@@ -156,14 +163,18 @@ def solver_record(solver: SolverParams) -> dict:
     return without_later_defaults(dataclasses.asdict(solver))
 
 
-def _use_solver(sim: Simulation, dt: float, min_iter: int, max_iter: int):
-    """Change the step and the sweeps of a running simulation; the warm-start impulses (N·s over
-    one step) are rescaled to the new step."""
+def _use_solver(sim: Simulation, dt: float, min_iter: int, max_iter: int,
+                chebyshev: float | None = None):
+    """Change the step and the sweeps (and ρ of the Chebyshev semi-iteration, when given) of a
+    running simulation; the warm-start impulses (N·s over one step) are rescaled to the new
+    step."""
     n = int(sim.wcount[0])
     sim.wr[:n] *= dt / sim.dt
     sim.par[P_H] = dt
     sim.par[P_MINIT] = min_iter
     sim.par[P_MAXIT] = max_iter
+    if chebyshev is not None:
+        sim.par[P_CHEB] = chebyshev
 
 
 def square_network(cfg: PrepConfig, seed: int) -> tuple[list[Grain], np.ndarray, float]:
@@ -250,10 +261,11 @@ def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams 
     sim.q[lid, 1] += cfg.lid_gap
     sim.v[:] = 0.0
     sim.set_gravity((0.0, -cfg.g))
-    # 3. settle to rest at the solver's step (also after a jam within the fast compression),
-    #    with sweeps that follow the depth (SETTLE_SWEEPS_PER_ROW)
+    # 3. settle to rest at the solver's step (also after a jam within the fast compression);
+    #    a bigger box with sweeps that follow the depth (SETTLE_SWEEPS_PER_ROW), accelerated
     _use_solver(sim, solver.dt, res.get("settle_min_iter", solver.min_iter),
-                res.get("settle_max_iter", solver.max_iter))
+                res.get("settle_max_iter", solver.max_iter),
+                res.get("settle_chebyshev", solver.chebyshev))
     t0 = sim.t
     rest = 0.0
     while True:
