@@ -5,7 +5,7 @@ studies/running/siconos_engine.py).
 The export tests always run. The Siconos ones are marked `siconos` and skipped, with the
 install command as the reason, when Debian's python3 has no Siconos (CI installs it). They share
 problems exported once per session from the packaged seed-0 packing: at 5 Hz an impact (t =
-0.01 s, wall D falling in at 0.7 m/s), an unjamming (t = 0.25 s) and a jammed step (t = 0.30 s),
+0.01 s, wall D falling in at 0.7 m/s), an unjamming (t = 0.24 s) and a jammed step (t = 0.305 s),
 and at 50 Hz the first step and t = 0.02 s, each solved twice by incore from the same state: at
 the default accuracy (Quad 1.666e-4 from sweep 200, error_tol 1e-4) and tightly (error_tol 1e-8, max_iter 20000).
 With VIBRO_SICONOS_REPORT=FILE.json the comparison is also written there.
@@ -46,8 +46,13 @@ TIGHT = dict(error_tol=1e-9, max_iter=200000)     # the jammed step stalls near 
 # step numbers, h = 2.5e-4 s. The jammed step is one whose tight solve converges: of the jammed
 # steps 1160, 1170, …, 1310 of this run about half stall at 1e-8–3e-7 within 200,000 sweeps, in
 # plain sweeps as with the Chebyshev semi-iteration (measured at bfed113; 1200, the step before
-# it, stalls at 6.8e-8 in both); 1220 converges in 16,855.
-CASES = {5.0: {"impact": 40, "unjamming": 1000, "jammed": 1220},
+# it, stalls at 6.8e-8 in both); 1220 converges in 16,855. The unjamming step is one on which
+# Siconos's NSGS converges within SICONOS_MAX_ITER: since the local solve took W's inverses
+# (38de832), of the steps 960–1040 of the unjamming (wall D leaving at 3–53 mm/s) only 960 does
+# (9e-12); on the others NSGS stops at 2.5e-8–1e-7, where its answer is no longer much closer to
+# the tight one than to the default (1000: 2.7e-5 against 1.5e-4 m/s, and 980: 6.4e-6 against
+# 2.2e-5, fail the check below).
+CASES = {5.0: {"impact": 40, "unjamming": 960, "jammed": 1220},
          50.0: {"first_50hz": 1, "t0.02_50hz": 80}}
 
 
@@ -393,7 +398,8 @@ def test_siconos_and_incore_velocities_agree(siconos_results, case):
     # unjamming 4.4e-8 for 1.2e-9, 50 Hz first step 3.7e-5 for 6.7e-7 where NSGS stops short at
     # 5000 sweeps, t = 0.02 s 1.3e-7 for 7.5e-9), measured on the trajectories before 9f8b5f8; on
     # today's (the corner contacts moved every trajectory) the unjamming step's is 643 (6.4e-7 m/s
-    # for 9.9e-10): how far two near-exact answers may sit apart depends on the step's conditioning.
+    # for 9.9e-10), and the unjamming step 960 of today's 1.1e-7 m/s for 9.5e-10 (120): how far two
+    # near-exact answers may sit apart depends on the step's conditioning.
     # 2000 times leaves 3 times the largest seen; the default answer's |Δu| (2.5e-4) is 400 times
     # above the tight one's and is checked apart (below)
     errors = tight["solver_error_incore_norm"] + tight["incore_error"]

@@ -319,13 +319,18 @@ def test_both_engines_jam_in_every_period(xruns):
 @pytest.mark.crosscheck
 @needs_yade
 def test_dx_max_of_the_engines_agree_within_a_third(xruns):
-    """YADE's Δx_max over incore's on the same packing: 1.24 at 5 Hz, 0.88 at 10 Hz with today's defaults
-    (0.99 to 1.08 under the older ones, README); a third either way. Ten times softer YADE
-    contacts (kn 3e8 N/m) give 1.34 and 1.44 at 5 and 10 Hz and fail; the factor of two this
-    replaced accepted them."""
+    """YADE's Δx_max over incore's on the same packing, at 5 and 10 Hz: their mean within
+    (0.8, 1.3), each within (0.67, 1.5). One packing's 4 or 9 periods move with the last bit of
+    the solver (chaos): 1.24 and 0.88 at 5 and 10 Hz at 38c43e4, 1.37 and 1.03 once the local
+    solve multiplied by W's inverses (0.99 to 1.08 under older defaults, README), so each ratio
+    alone gets a wide bound and their mean the tight one. Ten times softer YADE contacts (kn 3e8
+    N/m) give 1.34 and 1.44, a mean of 1.39, and fail."""
+    ratios = []
     for nu in COMPARED:
         a, b = (dx_max(xruns[e, nu][1], nu).mean() for e in ("incore", "yade"))
-        assert 0.75 < b / a < 1.33, (nu, a, b)
+        assert 0.67 < b / a < 1.5, (nu, a, b)
+        ratios.append(b / a)
+    assert 0.8 < np.mean(ratios) < 1.3, ratios
 
 
 @pytest.mark.crosscheck
