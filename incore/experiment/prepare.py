@@ -122,9 +122,10 @@ FAST_COMPRESS = {"dt_factor": 2, "min_iter": 1, "max_iter": 10, "switch_force": 
 # with the Chebyshev semi-iteration over the sweeps (ρ SETTLE_CHEBYSHEV, chebyshev.py), which
 # carries the weight down faster, and at least SETTLE_SWEEPS_PER_ROW sweeps per row of the
 # network: 50 (PREP_SOLVER's) up to 50 rows, 119 for 9,500 grains. Measured on 9,500 grains,
-# seed 0 (docs/performance/scale.md): plain sweeps at 2 per row (238) came to rest after 0.96 s
-# of settling, the semi-iteration at 1 per row (119) after 0.98 s, at half a row (60) after
-# 2.04 s; on 950 grains (38 rows) 0.82 s plain at 76 sweeps, 0.70 s with the semi-iteration at 50.
+# seed 0 (docs/performance/preparation.md): plain sweeps at 2 per row (238) came to rest after
+# 0.96 s of settling, the semi-iteration at 1 per row (119) after 0.98 s and, under the local
+# solve's later last bits, 1.45 s, at half a row (60) after 2.04 s; on 950 grains (38 rows) 0.82 s
+# plain at 76 sweeps, 0.70 s with the semi-iteration at 50.
 SETTLE_SWEEPS_PER_ROW = 1
 SETTLE_CHEBYSHEV = 0.95
 
