@@ -5,7 +5,7 @@
 Steps the run with the defaults from t = 0 to T1; at every step whose t lies in [T0, T1) and is a
 multiple of EVERY steps it repeats the step's first stages (prediction, detection, W blocks,
 v_free, q, warm start) on the live state, keeps cint, cflt (RN, RT = the warm start), v (v_free +
-M⁻¹Hᵀ r_warm) and wall D's x-velocity, restores the state and takes the real step. The stored
+M⁻¹Hᵀ r_warm), the predicted positions qm and wall D's x-velocity, restores the state and takes the real step. The stored
 problem is exactly the one the real step's nlgs starts from.
 """
 import json
@@ -46,7 +46,7 @@ def main(sample_path, t0, t1, every, out):
             vd = float(sim.v[d, 0])
             nc = pre_nlgs(sim)
             probs.append(dict(nc=nc, cint=sim.cint[:nc].copy(), cflt=sim.cflt[:nc].copy(),
-                              v=sim.v.copy(), t=t, vd=vd, step=k))
+                              v=sim.v.copy(), qm=sim.qm.copy(), t=t, vd=vd, step=k))
             sim.q[:] = q
             sim.v[:] = v
             sim.par[L.P_T] = t
