@@ -17,6 +17,12 @@ x_{s−2} nothing moves, and nlgs returns a sweep's answer, never an extrapolate
 
 Measured (docs/performance/chebyshev.md): ρ = 0.95 reaches in 80 sweeps what 200 plain sweeps
 reach on the paper box, in 100 on the 950-grain box; ρ ≥ 0.97 diverges there.
+
+The pass after a sweep reads and writes compact arrays only, never the contacts' rows (cflt: 200
+bytes a contact, which in a big box stream from beyond L2 at every sweep): `hat` holds the
+current iterate, which the sweep starts from and overwrites with its answer x̂_s (besides cflt's
+RN, RT), and which the pass then overwrites with x_s. A contact's row is read only where the
+clipping moves its bodies. The arithmetic and its order are a pass over the rows': the same bits.
 """
 from __future__ import annotations
 
@@ -28,14 +34,22 @@ from .layout import CHEB_DELAY, CHEB_SWEEPS, MU, RN, RT
 
 
 @njit(cache=True)
-def chebyshev_buffers(nc, nb, rho):
-    """(xh, vh, state) for nlgs: the last two iterates, xh (nc, 4) per contact and vh (nb, 6) per
-    body (empty when ρ = 0), two slots side by side (columns 2k, 2k+1 and 3k … 3k+2 of slot k),
-    and state = [ω, the sweep the sequence counts from, the last sweep's change, the slot of
+def chebyshev_buffers(nc, nb, cflt, rho):
+    """(hat, xh, mu, vh, state) for nlgs, all empty when ρ = 0: hat (nc, 2) the current iterate
+    (r_n, r_t) per contact, from cflt's warm start (solve.sweep_range reads and writes it); xh
+    (nc, 4) the last two iterates, two slots side by side (columns 2k, 2k+1 of slot k); mu (nc,)
+    the friction coefficients; vh (nb, 6) the bodies' velocities of both slots (columns 3k …
+    3k+2); state = [ω, the sweep the sequence counts from, the last sweep's change, the slot of
     x_{s−1} (the other holds x_{s−2})]."""
     n, m = (nc, nb) if rho > 0.0 else (0, 0)
     state = np.array([1.0, 0.0, np.inf, 0.0])
-    return np.zeros((n, 4)), np.zeros((m, 6)), state
+    hat = np.empty((n, 2))
+    mu = np.empty(n)
+    for c in range(n):
+        hat[c, 0] = cflt[c, RN]
+        hat[c, 1] = cflt[c, RT]
+        mu[c] = cflt[c, MU]
+    return hat, np.zeros((n, 4)), mu, np.zeros((m, 6)), state
 
 
 @njit(cache=True)
@@ -51,14 +65,14 @@ def chebyshev_omega(it, rho, omega):
 
 
 @njit(cache=True)
-def chebyshev_record(v, cflt, nc, xh, vh, a):
-    """The sweep's answer (RN, RT) and the velocities into slot 1 − a, over x_{s−2} (slot a holds
+def chebyshev_record(v, hat, nc, xh, vh, a):
+    """The sweep's answer (hat) and the velocities into slot 1 − a, over x_{s−2} (slot a holds
     x_{s−1}); returns Σ|x̂_s − x_{s−1}|² (the sweep's change of the impulses, the restart test)."""
     b = 1 - a
     dsum = 0.0
     for c in range(nc):
-        hn = cflt[c, RN]
-        ht = cflt[c, RT]
+        hn = hat[c, 0]
+        ht = hat[c, 1]
         dn = hn - xh[c, 2 * a]
         dt = ht - xh[c, 2 * a + 1]
         dsum += dn * dn + dt * dt
@@ -72,13 +86,14 @@ def chebyshev_record(v, cflt, nc, xh, vh, a):
 
 
 @njit(cache=True)
-def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, xh, vh, a):
+def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, hat, xh, mu, vh, a):
     """After a sweep: x_s = ω (x̂_s − x_{s−2}) + x_{s−2} over the impulses (x̂_s the sweep's
-    answer, in RN, RT; x_{s−2} in slot 1 − a, x_{s−1} in slot a), each clipped back into its
+    answer, in hat; x_{s−2} in slot 1 − a, x_{s−1} in slot a), each clipped back into its
     cone (r_n ≥ 0, |r_t| ≤ μ r_n), and the bodies' velocities moved to match (v = v_free + M⁻¹Hᵀ
     x, linear in x: the same combination of v̂_s and v_{s−2}, plus M⁻¹Hᵀ of what the clipping
-    removed); x_s and its velocities then take slot 1 − a. Returns Σ|x̂_s − x_{s−1}|², as
-    chebyshev_record.
+    removed, which alone reads a contact's row); x_s then takes hat, where the next sweep starts
+    from (cflt's RN, RT keep x̂_s), and with its velocities slot 1 − a. Returns Σ|x̂_s − x_{s−1}|²,
+    as chebyshev_record.
 
     The fixed point is NLGS's: where x̂_s = x_{s−1} = x_{s−2} nothing moves."""
     b = 1 - a
@@ -89,15 +104,14 @@ def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, xh, vh, a):
             p = vh[i, 3 * b + k]
             v[i, k] = omega * (v[i, k] - p) + p
     for c in range(nc):
-        hn = cflt[c, RN]
-        ht = cflt[c, RT]
+        hn = hat[c, 0]
+        ht = hat[c, 1]
         pn = xh[c, 2 * b]
         pt = xh[c, 2 * b + 1]
         xn = omega * (hn - pn) + pn
         xt = omega * (ht - pt) + pt
-        mu = cflt[c, MU]
         rn = xn if xn > 0.0 else 0.0
-        lim = mu * rn
+        lim = mu[c] * rn
         rt = min(lim, max(-lim, xt))
         if rn != xn or rt != xt:
             apply_impulse(v, invm, cint, cflt, c, rn - xn, rt - xt)
@@ -106,8 +120,8 @@ def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, xh, vh, a):
         dsum += dn * dn + dt * dt
         xh[c, 2 * b] = rn
         xh[c, 2 * b + 1] = rt
-        cflt[c, RN] = rn
-        cflt[c, RT] = rt
+        hat[c, 0] = rn
+        hat[c, 1] = rt
     for i in range(nb):
         for k in range(3):
             vh[i, 3 * b + k] = v[i, k]
@@ -115,7 +129,7 @@ def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, xh, vh, a):
 
 
 @njit(cache=True)
-def chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, xh, vh, state):
+def chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh, mu, vh, state):
     """What follows sweep `it` of nlgs when it did not converge (module docstring): nothing
     before sweep CHEB_DELAY − 1 (counted from the last restart), past CHEB_SWEEPS or at the last
     sweep; the iterate recorded at the next two; then extrapolated, restarting on growth."""
@@ -126,9 +140,9 @@ def chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, xh, vh, st
     state[0] = omega
     a = int(state[3])
     if omega == 1.0:
-        dsum = chebyshev_record(v, cflt, nc, xh, vh, a)
+        dsum = chebyshev_record(v, hat, nc, xh, vh, a)
     else:
-        dsum = chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, xh, vh, a)
+        dsum = chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, hat, xh, mu, vh, a)
         if dsum > state[2]:
             state[1] = it + 2 - CHEB_DELAY
     state[2] = dsum

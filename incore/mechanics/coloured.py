@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit, prange
 
 from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
-from .layout import (A, B, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
+from .layout import (A, B, GRAIN, RN, RT, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
                      ST_QDVR, ST_THREADED, UN, UT)
 from .solve import local_velocity, stopping_rule, sweep_range
 
@@ -93,11 +93,11 @@ def strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff):
 
 
 @njit(cache=True)
-def _sweep_group(v, invm, cint, cflt, perm, lo, hi, relax, sums, g, quad):
-    """One Gauss–Seidel pass over contacts perm[lo:hi] (solve.sweep_range), its Quad sums
-    into sums[g]."""
+def _sweep_group(v, invm, cint, cflt, perm, lo, hi, relax, sums, g, quad, hat):
+    """One Gauss–Seidel pass over contacts perm[lo:hi] (solve.sweep_range, with its quad and
+    hat), its Quad sums into sums[g]."""
     s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, cint, cflt, perm, lo, hi,
-                                                                relax, quad)
+                                                                relax, quad, hat)
     sums[g, 0] = s_dvdv
     sums[g, 1] = s_wrwr
     sums[g, 2] = s_dvdvrr
@@ -107,15 +107,16 @@ def _sweep_group(v, invm, cint, cflt, perm, lo, hi, relax, sums, g, quad):
 
 
 @njit(cache=True, parallel=True)
-def _phase_threads(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, quad):
-    """Groups g0, g0 + step, … (n of them) at the same time: they share no mobile body."""
+def _phase_threads(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, quad, hat):
+    """Groups g0, g0 + step, … (n of them) at the same time: they share no mobile body (nor
+    a contact: each writes its own rows of hat)."""
     for k in prange(n):
         g = g0 + k * step
-        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g, quad)
+        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g, quad, hat)
 
 
 @njit(cache=True)
-def _phase(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, threads, quad):
+def _phase(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, threads, quad, hat):
     """The same groups as _phase_threads, in one thread unless it pays (module docstring);
     returns 1 when they ran on threads."""
     size = 0
@@ -125,11 +126,11 @@ def _phase(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, threads, q
         size += m
         busy += 1 if m > 0 else 0
     if threads and busy > 1 and size >= PAR_MIN_CONTACTS:
-        _phase_threads(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, quad)
+        _phase_threads(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, quad, hat)
         return 1
     for k in range(n):
         g = g0 + k * step
-        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g, quad)
+        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g, quad, hat)
     return 0
 
 
@@ -145,7 +146,12 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff)
     sums = np.zeros((2 * nstrip, NSUM))
     threads = nthreads > 1
-    xh, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], rho)
+    hat, xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho)
+    if rho <= 0.0:            # plain sweeps keep hat too: one compiled sweep for both
+        hat = np.empty((nc, 2))
+        for c in range(nc):
+            hat[c, 0] = cflt[c, RN]
+            hat[c, 1] = cflt[c, RT]
     for c in range(nc):
         un, ut = local_velocity(v, cint, cflt, c)
         cflt[c, UN] = un
@@ -163,13 +169,13 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
         it += 1
         quad = it >= min_iter - 1         # the norms are read from sweep min_iter on
         threaded += _phase(v, invm, cint, cflt, perm, goff, 0, 1, nstrip, relax, sums, threads,
-                           quad)
+                           quad, hat)
         threaded += _phase(v, invm, cint, cflt, perm, goff, nstrip, 2, n_even, relax, sums,
-                           threads, quad)
+                           threads, quad, hat)
         threaded += _phase(v, invm, cint, cflt, perm, goff, nstrip + 1, 2, n_odd, relax, sums,
-                           threads, quad)
+                           threads, quad, hat)
         g = 2 * nstrip - 1
-        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g, quad)
+        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g, quad, hat)
         s_dvdv = 0.0
         s_wrwr = 0.0
         s_dvdvrr = 0.0
@@ -189,7 +195,7 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
                                                     s_dvdvrr, s_wrr, s_dvor, nact, tol,
                                                     min_iter, error_tol, res_tol)
         if not converged:
-            chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, xh, vh,
+            chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh, mu, vh,
                                   cheb_state)
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0

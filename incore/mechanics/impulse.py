@@ -3,6 +3,7 @@
     local_velocity         u = H v, the contact's relative velocity (normal, tangential)
     apply_impulse          v += M⁻¹ Hᵀ Δr, an impulse change pushed into its two bodies
     apply_impulse_mobile   the same, leaving a fixed wall's row unwritten (the coloured order)
+    contact_reactions      Σ of the impulses on each body (the wall forces)
 
 Body velocities carry Σ M⁻¹ Hᵀ r, so a contact's u is read in O(1) and every impulse change is
 pushed back: the whole of NLGS's bookkeeping (solve.py, coloured.py, chebyshev.py).
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 from numba import njit
 
-from .layout import A, B, CNA, CNB, CTA, CTB, NX, NY
+from .layout import A, B, CNA, CNB, CTA, CTB, NX, NY, RN, RT
 
 
 @njit(cache=True)
@@ -63,3 +64,18 @@ def apply_impulse_mobile(v, invm, cint, cflt, c, drn, drt):
     v[b, 0] += invm[b, 0] * px
     v[b, 1] += invm[b, 1] * py
     v[b, 2] += invm[b, 2] * (cflt[c, CNB] * drn + cflt[c, CTB] * drt)
+
+
+@njit(cache=True)
+def contact_reactions(cint, cflt, nc, react):
+    """react[i] = Σ of the contact impulses (x, y) on body i over the step [N·s]."""
+    react[:, :] = 0.0
+    for c in range(nc):
+        nx = cflt[c, NX]
+        ny = cflt[c, NY]
+        px = nx * cflt[c, RN] - ny * cflt[c, RT]
+        py = ny * cflt[c, RN] + nx * cflt[c, RT]
+        react[cint[c, B], 0] += px
+        react[cint[c, B], 1] += py
+        react[cint[c, A], 0] -= px
+        react[cint[c, A], 1] -= py

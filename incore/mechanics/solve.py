@@ -5,13 +5,13 @@
     warm_start           last step's impulses on the same (pair, feature), added to v
     nlgs                 nonlinear Gauss–Seidel: solve_local on each contact in turn, until 'Quad'
                          (with chebyshev.py's semi-iteration between sweeps when ρ > 0)
-    contact_reactions    Σ of the impulses on each body (wall forces)
     store_impulses       (pair, feature) → r, for the next step's warm start
     natural_map_error    the residual of the solution, independent of NLGS's stopping rule
     velocity_residual    the same residual per contact in velocity units, the size-free measure
 
 Body velocities carry Σ M⁻¹ Hᵀ r, so a contact's u is read from them in O(1) (local_velocity)
-and each impulse change is pushed back (apply_impulse): both in impulse.py.
+and each impulse change is pushed back (apply_impulse): both in impulse.py, with the sum of the
+impulses on each body (contact_reactions, the wall forces).
 """
 from __future__ import annotations
 
@@ -21,10 +21,11 @@ import numpy as np
 from numba import njit
 
 from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
-from .impulse import apply_impulse, apply_impulse_mobile, local_velocity  # noqa: F401 (re-exported)
+from .impulse import (apply_impulse, apply_impulse_mobile, contact_reactions,  # noqa: F401
+                      local_velocity)                       # (re-exported)
 from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, INN, INT, ISM, ISP, ITT, MU, NX, NY,
                      OPEN, PX, PY, QN, QT, RN, RT, SHIFT, SLIDE, SLIDE_TOL, STICK_DET, ERROR_EVERY,
-                     STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ITER,
+                     STATUS, STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ITER,
                      ST_MDVOR, ST_NACT, ST_QDV, ST_QDVR, contact_key as _contact_key)
 
 # No fastmath anywhere: reassociation (and FMA contraction) would let the host CPU's vector
@@ -221,14 +222,14 @@ def solve_local_inverse(inn, int_, itt, isp, ism, wnn, wnt, wtt, mu, bn, bt):
 
 
 @njit(cache=True)
-def sweep(v, invm, cint, cflt, nc, relax, quad=True):
+def sweep(v, invm, cint, cflt, nc, relax, quad=True, hat=None):
     """One NLGS sweep in contact order (nlgs's, and accel.anderson_nlgs's); returns the Quad sums
-    (Σ|ΔV|², Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active count); quad: as sweep_range."""
-    return sweep_range(v, invm, cint, cflt, None, 0, nc, relax, quad)
+    (Σ|ΔV|², Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active count); quad, hat: as sweep_range."""
+    return sweep_range(v, invm, cint, cflt, None, 0, nc, relax, quad, hat)
 
 
 @njit(cache=True)
-def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax, quad=True):
+def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax, quad=True, hat=None):
     """The NLGS update of contacts lo … hi−1 in turn (perm None), or of perm[lo:hi] (the coloured
     order's groups): each local problem from the current v, solve_local, the impulse change
     pushed into v; returns the Quad sums over the active contacts, as sweep.
@@ -238,7 +239,12 @@ def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax, quad=True):
     The sweep after one without them has wrong sums (its ΔV starts from stale UN, UT): a sweep
     whose norms are read must follow one with quad True.
 
-    One loop for both: numba compiles the perm-is-None case apart and prunes the branch."""
+    hat (nc, 2): the Chebyshev semi-iteration's current iterate (chebyshev.chebyshev_buffers),
+    which each update starts from instead of cflt's RN, RT and overwrites with its answer, so
+    that the pass between sweeps never reads the contacts' rows; None: cflt's alone.
+
+    One loop for all: numba compiles the perm-is-None and hat-is-None cases apart and prunes the
+    branches."""
     s_dvdv = 0.0
     s_wrwr = 0.0
     s_dvdvrr = 0.0
@@ -253,8 +259,12 @@ def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax, quad=True):
         wnn = cflt[c, WNN]
         wnt = cflt[c, WNT]
         wtt = cflt[c, WTT]
-        rn0 = cflt[c, RN]
-        rt0 = cflt[c, RT]
+        if hat is None:
+            rn0 = cflt[c, RN]
+            rt0 = cflt[c, RT]
+        else:
+            rn0 = hat[c, 0]
+            rt0 = hat[c, 1]
         un, ut = local_velocity(v, cint, cflt, c)
         bn = un - wnn * rn0 - wnt * rt0
         bt = ut - wnt * rn0 - wtt * rt0
@@ -270,7 +280,10 @@ def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax, quad=True):
             apply_impulse_mobile(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
         cflt[c, RN] = rn
         cflt[c, RT] = rt
-        cint[c, 3] = st
+        cint[c, STATUS] = st
+        if hat is not None:
+            hat[c, 0] = rn
+            hat[c, 1] = rt
         if not quad:
             continue
         wrn = wnn * rn + wnt * rt
@@ -341,7 +354,7 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
         un, ut = local_velocity(v, cint, cflt, c)
         cflt[c, UN] = un
         cflt[c, UT] = ut
-    xh, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], rho)
+    hat, xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho)
     it = 0
     converged = nc == 0
     qdv = 0.0
@@ -351,13 +364,15 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
     while not converged and it < max_iter:
         it += 1
         # the norms are read from sweep min_iter on: the sweeps before need none (sweep_range)
-        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep(v, invm, cint, cflt, nc, relax,
-                                                              it >= min_iter - 1)
+        quad = it >= min_iter - 1
+        sums = (sweep(v, invm, cint, cflt, nc, relax, quad, hat) if rho > 0.0 else
+                sweep(v, invm, cint, cflt, nc, relax, quad))      # plain: cflt's impulses alone
+        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sums
         converged, qdv, qdvr, mdvor = stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr,
                                                     s_dvdvrr, s_wrr, s_dvor, nact, tol,
                                                     min_iter, error_tol, res_tol)
         if not converged:
-            chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, xh, vh,
+            chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh, mu, vh,
                                   cheb_state)
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0
@@ -366,21 +381,6 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
     stats[ST_MDVOR] = mdvor
     stats[ST_NACT] = nact
     return converged
-
-
-@njit(cache=True)
-def contact_reactions(cint, cflt, nc, react):
-    """react[i] = Σ of the contact impulses (x, y) on body i over the step [N·s]."""
-    react[:, :] = 0.0
-    for c in range(nc):
-        nx = cflt[c, NX]
-        ny = cflt[c, NY]
-        px = nx * cflt[c, RN] - ny * cflt[c, RT]
-        py = ny * cflt[c, RN] + nx * cflt[c, RT]
-        react[cint[c, B], 0] += px
-        react[cint[c, B], 1] += py
-        react[cint[c, A], 0] -= px
-        react[cint[c, A], 1] -= py
 
 
 @njit(cache=True)
