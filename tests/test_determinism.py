@@ -97,6 +97,25 @@ def test_plain_sweeps_keep_their_hash(tmp_path):
     assert got == PLAIN_SHA256, f"timeseries.csv of {PLAIN} hashes to {got}"
 
 
+# The coloured order (2 strips), with the semi-iteration and in plain sweeps: pinned at 3254f55,
+# before its sweeps kept a compact copy of the iterate for the Chebyshev pass (d5eae2b), and the
+# same after (catches a change of the order's arithmetic that the sequential hashes cannot see)
+COLOURED_SHA256 = {
+    0.95: "11d8f6f70d9b6d8ac32224b56f889f2bcca37acfc2277b1a0d3dae861621d390",
+    0.0: "288f864c922c303e7b806cd93e9044d51116ec8f578295e6a5449cac2f202184"}
+
+
+@pytest.mark.parametrize("rho", sorted(COLOURED_SHA256))
+def test_the_coloured_order_keeps_its_hash(tmp_path, rho):
+    sample = json.loads(resources.files("incore").joinpath("data/paper_box_seed0.json").read_text())
+    kw = dict(duration=0.2, nlgs_order="coloured", chebyshev=rho)
+    if rho == 0.0:
+        kw["min_iter"] = 200
+    execute(sample, RunParams(**kw), tmp_path / "coloured")
+    got = sha256(tmp_path / "coloured" / "timeseries.csv")
+    assert got == COLOURED_SHA256[rho], f"timeseries.csv of {kw} hashes to {got}"
+
+
 FRESH = """
 import json, sys
 from importlib import resources

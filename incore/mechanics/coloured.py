@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit, prange
 
 from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
-from .layout import (A, B, GRAIN, RN, RT, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
+from .layout import (A, B, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
                      ST_QDVR, ST_THREADED, UN, UT)
 from .solve import local_velocity, stopping_rule, sweep_range
 
@@ -146,12 +146,8 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff)
     sums = np.zeros((2 * nstrip, NSUM))
     threads = nthreads > 1
-    hat, xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho)
-    if rho <= 0.0:            # plain sweeps keep hat too: one compiled sweep for both
-        hat = np.empty((nc, 2))
-        for c in range(nc):
-            hat[c, 0] = cflt[c, RN]
-            hat[c, 1] = cflt[c, RT]
+    # plain sweeps keep hat too: one compiled sweep for both
+    hat, xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho, True)
     for c in range(nc):
         un, ut = local_velocity(v, cint, cflt, c)
         cflt[c, UN] = un

@@ -291,7 +291,7 @@ def residual_rms(v, cint, cflt, nc):
 
 
 def chebyshev_omegas(rho, n):
-    """ω_s for s = 0 … n of Wang's Chebyshev semi-iteration (as solve.chebyshev_omega): 1 up
+    """ω_s for s = 0 … n of Wang's Chebyshev semi-iteration (as chebyshev.chebyshev_omega): 1 up
     to CHEB_DELAY, 2/(2 − ρ²) at the next sweep, then 4/(4 − ρ² ω_{s−1})."""
     out = [1.0] * (n + 1)
     for s in range(CHEB_DELAY + 1, n + 1):

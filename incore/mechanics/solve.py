@@ -239,9 +239,9 @@ def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax, quad=True, hat=None):
     The sweep after one without them has wrong sums (its ΔV starts from stale UN, UT): a sweep
     whose norms are read must follow one with quad True.
 
-    hat (nc, 2): the Chebyshev semi-iteration's current iterate (chebyshev.chebyshev_buffers),
-    which each update starts from instead of cflt's RN, RT and overwrites with its answer, so
-    that the pass between sweeps never reads the contacts' rows; None: cflt's alone.
+    hat (nc, 2): a compact copy of the iterate (chebyshev.chebyshev_buffers: the Chebyshev
+    pass reads and moves it, not the contacts' rows), which each update starts from instead of
+    cflt's RN, RT and overwrites with its answer besides them; None: cflt's alone.
 
     One loop for all: numba compiles the perm-is-None and hat-is-None cases apart and prunes the
     branches."""
