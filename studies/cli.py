@@ -27,7 +27,7 @@ from incore.experiment.rundir import (RunDirError, RunawayError, check_out, chec
 
 from .bench import add_bench_options
 from .running import samples
-from .running.progress import prep_reporter
+from .running.progress import note_compiling, prep_reporter
 from .views.snapshots import OutputError, SnapshotError
 
 VIEW_ERRORS = (SnapshotError, OutputError)   # bad run dir or output: one line, exit 2
@@ -328,6 +328,7 @@ def cmd_prepare(args):
     try:
         cfg = PrepConfig(n_grains=args.n_grains, width=width,
                          max_compress_time=args.max_compress_time, max_settle=args.max_settle)
+        note_compiling()
         sample = validate_sample(prepare(args.seed, cfg, progress=prep_reporter()))   # what run takes
     except (ValueError, PrepError) as e:
         raise UsageError(str(e)) from None
@@ -365,6 +366,8 @@ def cmd_run(args):
             check_parent(out)
     except RunDirError as e:
         raise UsageError(str(e)) from None
+    if args.engine != "yade" or sample is None:      # incore runs, or prepares the packing
+        note_compiling(args.quiet)
     if sample is None:
         try:
             sample = prepared_sample(run.seed, quiet=args.quiet)
@@ -432,6 +435,7 @@ def cmd_bench(args):
     from .bench import bench, solver_overrides
     try:   # SampleError is a ValueError
         sample = load_sample(args.sample) if args.sample else None
+        note_compiling()
         res = bench(sample=sample, duration=args.duration, threads=args.threads,
                     tile=tuple(args.tile), **solver_overrides(vars(args)))
     except ValueError as e:

@@ -237,3 +237,38 @@ def test_preparation_in_a_log_prints_its_phases(tmp_path, capsys, monkeypatch):
     assert phases[0] == "compress" and phases[-1] == "settle"
     assert phases == sorted(phases)                 # every compression line before the settle
     assert "contacts=" in lines[-1] and captured.out.startswith("wrote ")
+
+
+def test_compiled_on_disk_sees_numba_write_its_cache(tmp_path, monkeypatch):
+    """kernels.compiled_on_disk reads numba's cache index (internals): False for a cached
+    function not compiled yet, True once its first call has written the cache. Catches numba
+    moving those internals (then it would say True, or raise, before the first call)."""
+    import numba
+    from incore.mechanics import kernels
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
+    src = tmp_path / "fresh_kernel.py"
+    src.write_text("from numba import njit\n\n@njit(cache=True)\ndef twice(x):\n    return 2 * x\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import fresh_kernel
+    assert not kernels.compiled_on_disk(fresh_kernel.twice)
+    assert fresh_kernel.twice(3) == 6
+    assert kernels.compiled_on_disk(fresh_kernel.twice)
+
+
+@pytest.mark.parametrize("tty, cached, quiet, shown", [(True, False, False, True),
+                                                       (True, True, False, False),
+                                                       (True, False, True, False),
+                                                       (False, False, False, False)])
+def test_note_compiling_only_on_a_terminal_before_a_compile(capsys, monkeypatch, tty, cached,
+                                                            quiet, shown):
+    """The one line before a first step that compiles: on a terminal only, not with --quiet,
+    not when numba's cache holds the step."""
+    import sys
+    from incore.mechanics import kernels
+    monkeypatch.setattr(kernels, "compiled_on_disk", lambda dispatcher=None: cached)
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: tty)
+    prog.note_compiling(quiet)
+    err = capsys.readouterr().err
+    assert ("compiling the solver's kernels" in err) == shown
+    assert err.count("\n") == (1 if shown else 0)

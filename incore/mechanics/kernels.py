@@ -203,6 +203,17 @@ def _sources_digest(modules) -> str:
     return h.hexdigest()
 
 
+def compiled_on_disk(dispatcher=None) -> bool:
+    """Whether numba's on-disk cache holds compiled code of `dispatcher` (default: the step) for
+    today's sources, so that a new process loads it at once instead of compiling the step and
+    its stages (about 20 s of CPU); the CLI says so before a first step would compile."""
+    d = step if dispatcher is None else dispatcher
+    try:
+        return bool(d._cache._cache_file._load_index())     # numba internals, as below
+    except (AttributeError, OSError):
+        return True         # a cache we cannot read: nothing to announce
+
+
 def _drop_stale_cache(dispatcher, modules, digest=None):
     """numba's on-disk cache of a function is keyed on its own file alone, but `step` inlines
     the stages of detect.py (and closest.py) and solve.py, and every kernel freezes the constants of layout.py:

@@ -6,6 +6,7 @@
                                         progress.json, incore.experiment.rundir) into the bar
     run_bar(n_steps, quiet)             `vibro run`'s bar: (callback, close)
     prep_reporter()                     `vibro prepare`'s progress callback (no known end)
+    note_compiling(quiet)               a terminal's line before a first step that will compile
 
 A study's bar moves while its runs go: every POLL_EVERY wall seconds the runner reads each
 unfinished run's progress.json and counts fraction × the run's weight; a finished (or failed)
@@ -180,3 +181,16 @@ def prep_reporter():
             print(f"prepare [{now - t0:.0f} s]: {text(phase, t, info)}", file=sys.stderr,
                   flush=True)
     return line
+
+
+def note_compiling(quiet: bool = False) -> None:
+    """One line on a terminal's stderr when the solver's kernels are not in numba's on-disk
+    cache (a new install, or an edit of incore/): the first step then compiles for about 20 s
+    before any bar can move, and a silent wait that long looks like a hang. Not in a log, whose
+    lines carry their times (and where an error stays the one line it is)."""
+    if quiet or not sys.stderr.isatty():
+        return
+    from incore.mechanics.kernels import compiled_on_disk
+    if not compiled_on_disk():
+        print("compiling the solver's kernels first (once after an install or an edit of "
+              "incore/: about 20 s)", file=sys.stderr, flush=True)
