@@ -36,9 +36,20 @@ from incore.mechanics.problem import jacobian
 
 
 def load(path):
+    """(invm, problems) of a cpg_capture.py file; a problem's qm (the predicted positions) when
+    the capture has it."""
     z = np.load(path)
     return z["invm"], [dict(cint=z[f"cint_{i}"], cflt=z[f"cflt_{i}"], v=z[f"v_{i}"],
-                            t=float(z[f"t_{i}"])) for i in range(int(z["n"]))]
+                            t=float(z[f"t_{i}"]),
+                            **({"qm": z[f"qm_{i}"]} if f"qm_{i}" in z else {}))
+                       for i in range(int(z["n"]))]
+
+
+def summary(rows, max_sweeps):
+    """The last line of a table of (sweeps, corrections) per problem."""
+    r = np.array(rows)
+    print(f"median sweeps {np.median(r[:, 0]):.0f}, corrections {np.median(r[:, 1]):.0f}, "
+          f"reached {np.mean(r[:, 0] < max_sweeps):.2f} of {len(r)}")
 
 
 class Problem:
@@ -164,9 +175,7 @@ def main(argv=None):
         rows.append((sw, corr))
         print(f"{i:4d} t={probs[i]['t']:.4f} nc={pr.nc}: sweeps {sw:5d} corrections {corr:4d} "
               f"e_rms {rms:.1e} max {emax:.1e} m/s", flush=True)
-    r = np.array(rows)
-    print(f"median sweeps {np.median(r[:, 0]):.0f}, corrections {np.median(r[:, 1]):.0f}, "
-          f"reached {np.mean(r[:, 0] < a.max_sweeps):.2f} of {len(r)}")
+    summary(rows, a.max_sweeps)
 
 
 if __name__ == "__main__":

@@ -27,15 +27,9 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from incore.mechanics import layout as L
-from newton_proto import Problem
+from newton_proto import Problem, load, summary
 
 PITCH = 0.05      # grain spacing of the prepared packings [m]
-
-
-def load(path):
-    z = np.load(path)
-    return z["invm"], [dict(cint=z[f"cint_{i}"], cflt=z[f"cflt_{i}"], v=z[f"v_{i}"],
-                            qm=z[f"qm_{i}"], t=float(z[f"t_{i}"])) for i in range(int(z["n"]))]
 
 
 class TwoLevel(Problem):
@@ -169,9 +163,7 @@ def main(argv=None):
         rows.append((sw, corr))
         print(f"{i:4d} t={probs[i]['t']:.4f} nc={pr.nc} coarse dofs {pr.ncoarse}: sweeps {sw:5d} "
               f"corrections {corr:4d} e_rms {rms:.1e} max {emax:.1e} m/s", flush=True)
-    r = np.array(rows)
-    print(f"median sweeps {np.median(r[:, 0]):.0f}, corrections {np.median(r[:, 1]):.0f}, "
-          f"reached {np.mean(r[:, 0] < a.max_sweeps):.2f} of {len(r)}")
+    summary(rows, a.max_sweeps)
 
 
 if __name__ == "__main__":
