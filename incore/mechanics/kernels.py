@@ -246,7 +246,7 @@ def _drop_stale_cache(dispatcher, modules, digest=None):
 for _mod, _deps in ((closest, ()), (detect, (closest, layout)), (impulse, (layout,)),
                     (chebyshev, (impulse, layout)), (solve, (impulse, chebyshev, layout)),
                     (coloured, (solve, impulse, chebyshev, layout)),
-                    (accel, (solve, impulse, chebyshev, layout)),
+                    (accel, (solve, impulse, layout)),
                     (sys.modules[__name__], (accel, closest, detect, impulse, chebyshev, solve,
                                              coloured, layout))):
     _digest = _sources_digest((_mod,) + _deps)
