@@ -62,6 +62,7 @@ class Problem:
         self.minv = invm.ravel()
         self.free = np.flatnonzero(self.minv > 0)
         self.vfree = self.v0.ravel() - self.minv * (self.H.T @ self.r(self.cflt0))
+        self.linear = Exact()
         self.reset()
 
     @staticmethod
@@ -110,11 +111,50 @@ class Problem:
         K = (sp.diags(1.0 / self.minv[f]) + Hn.T @ sp.diags(ia * stick) @ Hn
              + Ht.T @ sp.diags(ia * stick) @ Ht + D.T @ sp.diags(ia * slide) @ Hn)
         b = -(Hn.T @ (ia * stick * un) + Ht.T @ (ia * stick * ut)) - D.T @ (ia * slide * un)
-        dv = spl.splu(K.tocsc()).solve(b)
+        dv = self.linear.solve(K.tocsc(), b)
         dun, dut = Hn @ dv, Ht @ dv
         drn = np.where(stick | slide, -(un + dun) * ia, 0.0)
         drt = np.where(stick, -(ut + dut) * ia, np.where(slide, sg * cf[:, L.MU] * drn, 0.0))
         return rn, rt, drn, drt
+
+
+class Exact:
+    """K Δv = b by a new sparse LU each time."""
+    def __init__(self):
+        self.factors = self.solves = 0
+
+    def solve(self, K, b):
+        self.factors += 1
+        self.solves += 1
+        return spl.splu(K).solve(b)
+
+
+class Reused(Exact):
+    """K Δv = b by GMRES preconditioned with the LU of an earlier K (the first correction's, or
+    an earlier problem's: K is over the bodies' dofs, whatever the contacts), refactorized when
+    GMRES needs more than `refactor` preconditioned products to reach `rtol`."""
+    def __init__(self, rtol, refactor):
+        super().__init__()
+        self.rtol, self.refactor, self.lu = rtol, refactor, None
+
+    def solve(self, K, b):
+        if self.lu is None:
+            self.lu = spl.splu(K)
+            self.factors += 1
+            self.solves += 1
+            return self.lu.solve(b)
+        n = [0]
+
+        def prec(x):
+            n[0] += 1
+            return self.lu.solve(x)
+        x, info = spl.gmres(K, b, M=spl.LinearOperator(K.shape, prec), rtol=self.rtol,
+                            atol=0.0, restart=self.refactor, maxiter=1)
+        self.solves += n[0]
+        if info != 0:           # not reached within `refactor` products: a new factor
+            self.lu = None
+            return self.solve(K, b)
+        return x
 
 
 def run(pr, mode, tol, k, eps, max_sweeps, max_corr):
@@ -163,17 +203,30 @@ def main(argv=None):
     ap.add_argument("--max-sweeps", type=int, default=4000)
     ap.add_argument("--max-corr", type=int, default=1000)
     ap.add_argument("--gtol", type=float, default=1e-7, help="deadband half-width [m]")
+    ap.add_argument("--reuse", choices=("none", "problem", "run"), default="none",
+                    help="the corrections' factor: new each time (none), the first correction's "
+                         "for a problem's others (problem), carried on to the next problems (run); "
+                         "with a reused factor the correction is GMRES preconditioned by it")
+    ap.add_argument("--rtol", type=float, default=1e-3, help="GMRES's relative residual")
+    ap.add_argument("--refactor", type=int, default=20,
+                    help="a new factor when GMRES needs more products than this")
     a = ap.parse_args(argv)
     invm, probs = load(a.problems)
     idx = range(len(probs)) if a.which == "all" else [int(i) for i in a.which.split(",")]
     rows = []
+    linear = Reused(a.rtol, a.refactor) if a.reuse != "none" else Exact()
     for i in idx:
         p = deadband(probs[i], a.gtol) if a.mode == "deadband" else probs[i]
         pr = Problem(invm, p)
+        if a.reuse == "problem":
+            linear = Reused(a.rtol, a.refactor)
+        f0, s0 = linear.factors, linear.solves
+        pr.linear = linear
         mode = "nlgs" if a.mode == "deadband" else a.mode
         sw, corr, rms, emax = run(pr, mode, a.tol, a.sweeps, a.eps, a.max_sweeps, a.max_corr)
         rows.append((sw, corr))
         print(f"{i:4d} t={probs[i]['t']:.4f} nc={pr.nc}: sweeps {sw:5d} corrections {corr:4d} "
+              f"factors {linear.factors - f0:3d} solves {linear.solves - s0:4d} "
               f"e_rms {rms:.1e} max {emax:.1e} m/s", flush=True)
     summary(rows, a.max_sweeps)
 

@@ -5,6 +5,8 @@ answer, checked against a plain one.
   * the warm start finds last step's impulses whatever the memory's order, with contacts gone
     and contacts new, as the reference backend's dictionary does;
   * the coloured order's threads leave fixed walls' velocities unwritten;
+  * NLGS, which sweeps a compact table and iterate, leaves in the contacts' rows what sweeps on
+    the rows themselves leave;
   * the broad phase's grid stays small with a grain flung far, and a position that is not a
     number stops the step with a clear error;
   * numba's cache is dropped when the sources a kernel inlines change, whatever their times.
@@ -15,7 +17,7 @@ import pytest
 from incore.experiment.box import build_run
 from incore.experiment.params import RunParams
 from incore.mechanics import detect, kernels, layout as L, reference, solve
-from studies.bench import STAGES, staged_step
+from studies.bench import STAGES, local_problem, staged_step
 
 
 @pytest.mark.parametrize("order", ["sequential", "coloured"])
@@ -89,6 +91,70 @@ def test_impulse_memory_is_sorted_and_round_trips(paper_sample):
     sim.step()
     other.step()
     np.testing.assert_array_equal(sim.q, other.q)
+
+
+def _row_sweep(v, invm, cint, cflt, nc):
+    """One NLGS sweep in plain Python on the contacts' rows alone, with its local velocities:
+    the update as it was written before the sweep table (the same operations in the same order,
+    so the same bits as the compiled sweep)."""
+    for c in range(nc):
+        a, b = cint[c, L.A], cint[c, L.B]
+        f = cflt[c]
+        nx, ny = f[L.NX], f[L.NY]
+        dvx, dvy = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1]
+        un = nx * dvx + ny * dvy + f[L.CNB] * v[b, 2] - f[L.CNA] * v[a, 2]
+        ut = -ny * dvx + nx * dvy + f[L.CTB] * v[b, 2] - f[L.CTA] * v[a, 2]
+        rn0, rt0 = f[L.RN], f[L.RT]
+        bn = un - f[L.WNN] * rn0 - f[L.WNT] * rt0
+        bt = ut - f[L.WNT] * rn0 - f[L.WTT] * rt0
+        rn, rt, st = solve.solve_local_inverse(f[L.INN], f[L.INT], f[L.ITT], f[L.ISP], f[L.ISM],
+                                               f[L.WNN], f[L.WNT], f[L.WTT], f[L.MU],
+                                               bn + f[L.SHIFT], bt)
+        drn, drt = rn - rn0, rt - rt0
+        px, py = nx * drn - ny * drt, ny * drn + nx * drt
+        v[a, 0] -= invm[a, 0] * px
+        v[a, 1] -= invm[a, 1] * py
+        v[a, 2] -= invm[a, 2] * (f[L.CNA] * drn + f[L.CTA] * drt)
+        v[b, 0] += invm[b, 0] * px
+        v[b, 1] += invm[b, 1] * py
+        v[b, 2] += invm[b, 2] * (f[L.CNB] * drn + f[L.CTB] * drt)
+        f[L.RN], f[L.RT] = rn, rt
+        cint[c, L.STATUS] = st
+        f[L.UN] = f[L.WNN] * rn + f[L.WNT] * rt + bn
+        f[L.UT] = f[L.WNT] * rn + f[L.WTT] * rt + bt
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.95])
+def test_nlgs_leaves_in_the_rows_what_sweeps_on_the_rows_leave(paper_sample, rho):
+    """nlgs sweeps a compact table of the contacts' fields and a compact iterate (r, u) and
+    writes the iterate back into the rows at the end. Twelve of its sweeps (Quad sums every
+    sweep; with ρ the semi-iteration's passes from sweep 3 on) against twelve plain-Python
+    sweeps on the rows themselves with the same passes between: the same rows, statuses and
+    velocities bit for bit. Fails if the write-back misses RN, RT, UN or UT, if a table column
+    is not the row's, or if a sweep starts from anything but the last iterate."""
+    from incore.mechanics import chebyshev
+    sim = build_run(paper_sample, RunParams())
+    for _ in range(5):
+        sim.step()
+    _, cint, cflt, nc, v0 = local_problem(sim)
+    cflt[:nc, L.RN] = 1e-3 / cflt[:nc, L.WNN] * (cflt[:nc, L.GAP] < 0)    # a warm start
+    va, ca, fa = v0.copy(), cint.copy(), cflt.copy()
+    stats = np.zeros(L.NSTAT)
+    solve.nlgs(va, sim.invm, ca, fa, nc, 1e-300, 1, 12, 0.0, 0.0, 1.0, stats, rho)
+    assert stats[L.ST_ITER] == 12
+    vb, cb, fb = v0.copy(), cint.copy(), cflt.copy()
+    xh, mu, vh, state = chebyshev.chebyshev_buffers(nc, vb.shape[0], fb, rho)
+    for it in range(1, 13):
+        _row_sweep(vb, sim.invm, cb, fb, nc)
+        if it < 12:
+            hat = np.ascontiguousarray(fb[:nc, [L.RN, L.RT]])
+            chebyshev.chebyshev_after_sweep(vb, sim.invm, cb, fb, nc, it, rho, 12, hat, xh, mu,
+                                            vh, state)
+            fb[:nc, L.RN], fb[:nc, L.RT] = hat[:, 0], hat[:, 1]
+    assert np.any(fa[:nc, L.RN] != cflt[:nc, L.RN])                    # it moved
+    np.testing.assert_array_equal(va, vb)
+    np.testing.assert_array_equal(fa[:nc], fb[:nc])
+    np.testing.assert_array_equal(ca[:nc], cb[:nc])
 
 
 def test_coloured_sweep_leaves_fixed_walls_unwritten(paper_sample):

@@ -37,9 +37,9 @@ import math
 import numpy as np
 from numba import njit
 
-from .layout import (ERROR_EVERY, MU, RN, RT, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV, ST_QDVR,
-                     UN, UT)
-from .solve import accurate, apply_impulse, local_velocity, sweep
+from .layout import ERROR_EVERY, MU, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV, ST_QDVR
+from .solve import (accurate, apply_impulse, iterate_buffers, store_iterate, sweep_range,
+                    sweep_table)
 
 REG = 1.0e-10        # Tikhonov term of the normal equations, relative to their mean diagonal
 
@@ -100,12 +100,11 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
     rhs = np.zeros(m)         # ΔF_pᵀ f of the current f, kept up to date column by column
     gamma = np.empty(m)
     dots = np.empty(m + 1)
+    tab = sweep_table(cflt, nc)
+    hat, uh = iterate_buffers(v, cint, cflt, nc)     # the sweeps' iterate, not cflt's rows
     for c in range(nc):
-        un, ut = local_velocity(v, cint, cflt, c)
-        cflt[c, UN] = un
-        cflt[c, UT] = ut
-        x[2 * c] = cflt[c, RN]
-        x[2 * c + 1] = cflt[c, RT]
+        x[2 * c] = hat[c, 0]
+        x[2 * c + 1] = hat[c, 1]
     k = 0                     # secant pairs held (ring slots 0..k−1, or all m once full)
     head = 0                  # next slot to write
     have_old = False
@@ -118,7 +117,8 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
     nact = 0
     while not converged and it < max_iter:
         it += 1
-        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep(v, invm, cint, cflt, nc, relax)
+        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, cint, tab, None, 0,
+                                                                    nc, relax, True, hat, uh)
         if nact == 0:
             qdv = qdvr = mdvor = 0.0
             converged = it >= min_iter
@@ -129,8 +129,10 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
             qdvr = math.sqrt(s_dvdvrr / nact) / (mean_wrr * tol) if mean_wrr > 0.0 else 0.0
             mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
             if error_tol > 0.0 or res_tol > 0.0:   # the error alone decides (module docstring)
-                converged = (it >= min_iter and it % ERROR_EVERY == 0
-                             and accurate(v, cint, cflt, nc, error_tol, res_tol))
+                converged = it >= min_iter and it % ERROR_EVERY == 0
+                if converged:
+                    store_iterate(cflt, nc, hat, uh[:0])
+                    converged = accurate(v, cint, cflt, nc, error_tol, res_tol)
             else:
                 converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
         if converged or it >= max_iter:
@@ -143,8 +145,8 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
             dots[p] = 0.0
         fn = 0.0
         for c in range(nc):
-            g[2 * c] = cflt[c, RN]
-            g[2 * c + 1] = cflt[c, RT]
+            g[2 * c] = hat[c, 0]
+            g[2 * c + 1] = hat[c, 1]
         for i in range(n2):
             gi = g[i]
             fi = gi - x[i]
@@ -183,8 +185,8 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
                 rn = max(0.0, rn)
                 rt = min(mu * rn, max(-mu * rn, rt))
                 apply_impulse(v, invm, cint, cflt, c, rn - g[2 * c], rt - g[2 * c + 1])
-                cflt[c, RN] = rn
-                cflt[c, RT] = rt
+                hat[c, 0] = rn
+                hat[c, 1] = rt
                 x[2 * c] = rn
                 x[2 * c + 1] = rt
         else:
@@ -193,6 +195,7 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
                 head = 0
             for i in range(n2):
                 x[i] = g[i]
+    store_iterate(cflt, nc, hat, uh)
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0
     stats[ST_QDV] = qdv

@@ -20,10 +20,9 @@ reach on the paper box, in 100 on the 950-grain box; ρ ≥ 0.97 diverges there.
 
 The pass after a sweep works on compact arrays, not on the contacts' rows (cflt: 200 bytes a
 contact, which in a big box stream from beyond L2 at every sweep): `hat` holds the current
-iterate, which the sweep starts from and overwrites with its answer x̂_s (besides cflt's RN, RT),
-and which the pass then overwrites with x_s; the pass reads a contact's row only where the
-clipping moves its bodies. The arithmetic and its order are those of a pass over the rows: the
-same bits.
+iterate, which the sweep starts from and overwrites with its answer x̂_s, and which the pass
+then overwrites with x_s; the pass reads a contact's row only where the clipping moves its
+bodies. The arithmetic and its order are those of a pass over the rows: the same bits.
 """
 from __future__ import annotations
 
@@ -31,29 +30,23 @@ import numpy as np
 from numba import njit
 
 from .impulse import apply_impulse
-from .layout import CHEB_DELAY, CHEB_SWEEPS, MU, RN, RT
+from .layout import CHEB_DELAY, CHEB_SWEEPS, MU
 
 
 @njit(cache=True)
-def chebyshev_buffers(nc, nb, cflt, rho, keep_hat=False):
-    """(hat, xh, mu, vh, state) for nlgs: hat (nc, 2) the current iterate (r_n, r_t) per contact,
-    from cflt's warm start (solve.sweep_range reads and writes it); xh (nc, 4) the last two
-    iterates, two slots side by side (columns 2k, 2k+1 of slot k); mu (nc,) the friction
-    coefficients; vh (nb, 6) the bodies' velocities of both slots (columns 3k … 3k+2); all four
-    empty unless ρ > 0 (hat kept with keep_hat: the coloured order's sweeps always take one);
-    state = [ω, the sweep the sequence counts from, the last sweep's change, the slot of x_{s−1}
-    (the other holds x_{s−2})]."""
+def chebyshev_buffers(nc, nb, cflt, rho):
+    """(xh, mu, vh, state) for nlgs: xh (nc, 4) the last two iterates, two slots side by side
+    (columns 2k, 2k+1 of slot k); mu (nc,) the friction coefficients; vh (nb, 6) the bodies'
+    velocities of both slots (columns 3k … 3k+2); all three empty unless ρ > 0; state = [ω, the
+    sweep the sequence counts from, the last sweep's change, the slot of x_{s−1} (the other
+    holds x_{s−2})]. The current iterate is the sweeps' hat (impulse.iterate_buffers)."""
     on = rho > 0.0
     n, m = (nc, nb) if on else (0, 0)
     state = np.array([1.0, 0.0, np.inf, 0.0])
-    hat = np.empty((nc if on or keep_hat else 0, 2))
-    for c in range(hat.shape[0]):
-        hat[c, 0] = cflt[c, RN]
-        hat[c, 1] = cflt[c, RT]
     mu = np.empty(n)
     for c in range(n):
         mu[c] = cflt[c, MU]
-    return hat, np.zeros((n, 4)), mu, np.zeros((m, 6)), state
+    return np.zeros((n, 4)), mu, np.zeros((m, 6)), state
 
 
 @njit(cache=True)
@@ -96,7 +89,7 @@ def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, hat, xh, mu, vh, a):
     cone (r_n ≥ 0, |r_t| ≤ μ r_n), and the bodies' velocities moved to match (v = v_free + M⁻¹Hᵀ
     x, linear in x: the same combination of v̂_s and v_{s−2}, plus M⁻¹Hᵀ of what the clipping
     removed, which alone reads a contact's row); x_s then takes hat, where the next sweep starts
-    from (cflt's RN, RT keep x̂_s), and with its velocities slot 1 − a. Returns Σ|x̂_s − x_{s−1}|²,
+    from, and with its velocities slot 1 − a. Returns Σ|x̂_s − x_{s−1}|²,
     as chebyshev_record.
 
     The fixed point is NLGS's: where x̂_s = x_{s−1} = x_{s−2} nothing moves."""
@@ -138,7 +131,7 @@ def chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh, m
     before sweep CHEB_DELAY − 1 (counted from the last restart), past CHEB_SWEEPS or at the last
     sweep; the iterate recorded at the next two; then extrapolated, restarting on growth."""
     j = it - int(state[1])
-    # never after the last sweep: nlgs then returns a sweep's answer, cflt's RN, RT matching v
+    # never after the last sweep: nlgs then returns a sweep's answer (hat), matching v
     if not rho > 0.0 or j < CHEB_DELAY - 1 or it >= min(max_iter, CHEB_SWEEPS):
         return
     omega = chebyshev_omega(j, rho, state[0])

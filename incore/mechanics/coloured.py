@@ -37,8 +37,8 @@ from numba import njit, prange
 
 from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
 from .layout import (A, B, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
-                     ST_QDVR, ST_THREADED, UN, UT)
-from .solve import local_velocity, stopping_rule, sweep_range
+                     ST_QDVR, ST_THREADED)
+from .solve import iterate_buffers, stopping_rule, store_iterate, sweep_range, sweep_table
 
 PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread: at ~20 ns a contact,
                           # 1,500 take 30 µs, against a 2-thread tbb region's 2–15 µs on a quiet
@@ -93,11 +93,11 @@ def strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff):
 
 
 @njit(cache=True)
-def _sweep_group(v, invm, cint, cflt, perm, lo, hi, relax, sums, g, quad, hat):
-    """One Gauss–Seidel pass over contacts perm[lo:hi] (solve.sweep_range, with its quad and
-    hat), its Quad sums into sums[g]."""
-    s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, cint, cflt, perm, lo, hi,
-                                                                relax, quad, hat)
+def _sweep_group(v, invm, cint, tab, perm, lo, hi, relax, sums, g, quad, hat, uh):
+    """One Gauss–Seidel pass over contacts perm[lo:hi] (solve.sweep_range, with its table, quad
+    and iterate), its Quad sums into sums[g]."""
+    s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, cint, tab, perm, lo, hi,
+                                                                relax, quad, hat, uh)
     sums[g, 0] = s_dvdv
     sums[g, 1] = s_wrwr
     sums[g, 2] = s_dvdvrr
@@ -107,16 +107,16 @@ def _sweep_group(v, invm, cint, cflt, perm, lo, hi, relax, sums, g, quad, hat):
 
 
 @njit(cache=True, parallel=True)
-def _phase_threads(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, quad, hat):
+def _phase_threads(v, invm, cint, tab, perm, goff, g0, step, n, relax, sums, quad, hat, uh):
     """Groups g0, g0 + step, … (n of them) at the same time: they share no mobile body (nor
-    a contact: each writes its own rows of hat)."""
+    a contact: each writes its own rows of hat and uh)."""
     for k in prange(n):
         g = g0 + k * step
-        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g, quad, hat)
+        _sweep_group(v, invm, cint, tab, perm, goff[g], goff[g + 1], relax, sums, g, quad, hat, uh)
 
 
 @njit(cache=True)
-def _phase(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, threads, quad, hat):
+def _phase(v, invm, cint, tab, perm, goff, g0, step, n, relax, sums, threads, quad, hat, uh):
     """The same groups as _phase_threads, in one thread unless it pays (module docstring);
     returns 1 when they ran on threads."""
     size = 0
@@ -126,11 +126,11 @@ def _phase(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, threads, q
         size += m
         busy += 1 if m > 0 else 0
     if threads and busy > 1 and size >= PAR_MIN_CONTACTS:
-        _phase_threads(v, invm, cint, cflt, perm, goff, g0, step, n, relax, sums, quad, hat)
+        _phase_threads(v, invm, cint, tab, perm, goff, g0, step, n, relax, sums, quad, hat, uh)
         return 1
     for k in range(n):
         g = g0 + k * step
-        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g, quad, hat)
+        _sweep_group(v, invm, cint, tab, perm, goff[g], goff[g + 1], relax, sums, g, quad, hat, uh)
     return 0
 
 
@@ -146,12 +146,9 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff)
     sums = np.zeros((2 * nstrip, NSUM))
     threads = nthreads > 1
-    # plain sweeps keep hat too: one compiled sweep for both
-    hat, xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho, True)
-    for c in range(nc):
-        un, ut = local_velocity(v, cint, cflt, c)
-        cflt[c, UN] = un
-        cflt[c, UT] = ut
+    tab = sweep_table(cflt, nc)
+    hat, uh = iterate_buffers(v, cint, cflt, nc)
+    xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho)
     it = 0
     converged = nc == 0
     qdv = 0.0
@@ -164,14 +161,14 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     while not converged and it < max_iter:
         it += 1
         quad = it >= min_iter - 1         # the norms are read from sweep min_iter on
-        threaded += _phase(v, invm, cint, cflt, perm, goff, 0, 1, nstrip, relax, sums, threads,
-                           quad, hat)
-        threaded += _phase(v, invm, cint, cflt, perm, goff, nstrip, 2, n_even, relax, sums,
-                           threads, quad, hat)
-        threaded += _phase(v, invm, cint, cflt, perm, goff, nstrip + 1, 2, n_odd, relax, sums,
-                           threads, quad, hat)
+        threaded += _phase(v, invm, cint, tab, perm, goff, 0, 1, nstrip, relax, sums, threads,
+                           quad, hat, uh)
+        threaded += _phase(v, invm, cint, tab, perm, goff, nstrip, 2, n_even, relax, sums,
+                           threads, quad, hat, uh)
+        threaded += _phase(v, invm, cint, tab, perm, goff, nstrip + 1, 2, n_odd, relax, sums,
+                           threads, quad, hat, uh)
         g = 2 * nstrip - 1
-        _sweep_group(v, invm, cint, cflt, perm, goff[g], goff[g + 1], relax, sums, g, quad, hat)
+        _sweep_group(v, invm, cint, tab, perm, goff[g], goff[g + 1], relax, sums, g, quad, hat, uh)
         s_dvdv = 0.0
         s_wrwr = 0.0
         s_dvdvrr = 0.0
@@ -189,10 +186,11 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
             nact += int(sums[g, 5])
         converged, qdv, qdvr, mdvor = stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr,
                                                     s_dvdvrr, s_wrr, s_dvor, nact, tol,
-                                                    min_iter, error_tol, res_tol)
+                                                    min_iter, error_tol, res_tol, hat)
         if not converged:
             chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh, mu, vh,
                                   cheb_state)
+    store_iterate(cflt, nc, hat, uh)
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0
     stats[ST_QDV] = qdv

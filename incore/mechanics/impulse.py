@@ -2,7 +2,10 @@
 
     local_velocity         u = H v, the contact's relative velocity (normal, tangential)
     apply_impulse          v += M⁻¹ Hᵀ Δr, an impulse change pushed into its two bodies
-    apply_impulse_mobile   the same, leaving a fixed wall's row unwritten (the coloured order)
+    apply_impulse_mobile   the same, leaving a fixed wall's row unwritten
+    sweep_table            the fields of cflt the NLGS update reads, compact (16 a contact)
+    relative_velocity, push_impulse the two maps on a contact's fields (the sweep's, from the table)
+    iterate_buffers, store_iterate  the iterate (r, u per contact) the sweeps move, and back
     contact_reactions      Σ of the impulses on each body (the wall forces)
 
 Body velocities carry Σ M⁻¹ Hᵀ r, so a contact's u is read in O(1) and every impulse change is
@@ -10,60 +13,117 @@ pushed back: the whole of NLGS's bookkeeping (solve.py, coloured.py, chebyshev.p
 """
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
-from .layout import A, B, CNA, CNB, CTA, CTB, NX, NY, RN, RT
+from .layout import (A, B, CNA, CNB, CTA, CTB, INN, INT, ISM, ISP, ITT, MU, NTAB, NX, NY, RN, RT,
+                     SHIFT, T_CNA, T_CNB, T_CTA, T_CTB, T_INN, T_INT, T_ISM, T_ISP, T_ITT, T_MU,
+                     T_NX, T_NY, T_SHIFT, T_WNN, T_WNT, T_WTT, UN, UT, WNN, WNT, WTT)
+
+
+@njit(cache=True, inline="always")
+def relative_velocity(v, a, b, nx, ny, cna, cta, cnb, ctb):
+    """(u_n, u_t) = H v of a contact between bodies a and b with normal (nx, ny) and lever-arm
+    cross products cna … ctb: the one formula, whether the contact is read from its row of cflt
+    (local_velocity) or of the sweep table (solve.sweep_range)."""
+    dvx = v[b, 0] - v[a, 0]
+    dvy = v[b, 1] - v[a, 1]
+    un = nx * dvx + ny * dvy + cnb * v[b, 2] - cna * v[a, 2]
+    ut = -ny * dvx + nx * dvy + ctb * v[b, 2] - cta * v[a, 2]
+    return un, ut
+
+
+@njit(cache=True, inline="always")
+def push_impulse(v, invm, a, b, nx, ny, cna, cta, cnb, ctb, drn, drt, skip_fixed_a):
+    """v += M⁻¹ Hᵀ Δr for the contact of relative_velocity (+Δr on b, −Δr on a); skip_fixed_a:
+    leave a's row unwritten when a cannot move (a fixed wall: its M⁻¹ is 0, so the update would
+    write back its own value, ±0 added)."""
+    px = nx * drn - ny * drt
+    py = ny * drn + nx * drt
+    if not skip_fixed_a or invm[a, 0] + invm[a, 1] + invm[a, 2] > 0.0:
+        v[a, 0] -= invm[a, 0] * px
+        v[a, 1] -= invm[a, 1] * py
+        v[a, 2] -= invm[a, 2] * (cna * drn + cta * drt)
+    v[b, 0] += invm[b, 0] * px
+    v[b, 1] += invm[b, 1] * py
+    v[b, 2] += invm[b, 2] * (cnb * drn + ctb * drt)
 
 
 @njit(cache=True)
 def local_velocity(v, cint, cflt, c):
     """(u_n, u_t) of contact c from the body velocities."""
-    a = cint[c, A]
-    b = cint[c, B]
-    nx = cflt[c, NX]
-    ny = cflt[c, NY]
-    dvx = v[b, 0] - v[a, 0]
-    dvy = v[b, 1] - v[a, 1]
-    un = nx * dvx + ny * dvy + cflt[c, CNB] * v[b, 2] - cflt[c, CNA] * v[a, 2]
-    ut = -ny * dvx + nx * dvy + cflt[c, CTB] * v[b, 2] - cflt[c, CTA] * v[a, 2]
-    return un, ut
+    return relative_velocity(v, cint[c, A], cint[c, B], cflt[c, NX], cflt[c, NY], cflt[c, CNA],
+                             cflt[c, CTA], cflt[c, CNB], cflt[c, CTB])
 
 
 @njit(cache=True)
 def apply_impulse(v, invm, cint, cflt, c, drn, drt):
     """v += M⁻¹ Hᵀ Δr for contact c (impulse +Δr on B, −Δr on A)."""
-    a = cint[c, A]
-    b = cint[c, B]
-    nx = cflt[c, NX]
-    ny = cflt[c, NY]
-    px = nx * drn - ny * drt
-    py = ny * drn + nx * drt
-    v[a, 0] -= invm[a, 0] * px
-    v[a, 1] -= invm[a, 1] * py
-    v[a, 2] -= invm[a, 2] * (cflt[c, CNA] * drn + cflt[c, CTA] * drt)
-    v[b, 0] += invm[b, 0] * px
-    v[b, 1] += invm[b, 1] * py
-    v[b, 2] += invm[b, 2] * (cflt[c, CNB] * drn + cflt[c, CTB] * drt)
+    push_impulse(v, invm, cint[c, A], cint[c, B], cflt[c, NX], cflt[c, NY], cflt[c, CNA],
+                 cflt[c, CTA], cflt[c, CNB], cflt[c, CTB], drn, drt, False)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def apply_impulse_mobile(v, invm, cint, cflt, c, drn, drt):
-    """apply_impulse, leaving A's v alone when A cannot move (a fixed wall: its M⁻¹ is 0, so the
-    update would write back its own value, ±0 added). B is a grain (a wall is always A). The
-    coloured order's threads use this: no two of them write a fixed wall's row at once."""
-    a = cint[c, A]
-    b = cint[c, B]
-    nx = cflt[c, NX]
-    ny = cflt[c, NY]
-    px = nx * drn - ny * drt
-    py = ny * drn + nx * drt
-    if invm[a, 0] + invm[a, 1] + invm[a, 2] > 0.0:
-        v[a, 0] -= invm[a, 0] * px
-        v[a, 1] -= invm[a, 1] * py
-        v[a, 2] -= invm[a, 2] * (cflt[c, CNA] * drn + cflt[c, CTA] * drt)
-    v[b, 0] += invm[b, 0] * px
-    v[b, 1] += invm[b, 1] * py
-    v[b, 2] += invm[b, 2] * (cflt[c, CNB] * drn + cflt[c, CTB] * drt)
+    """apply_impulse, leaving A's row unwritten when A cannot move (B is a grain, a wall is
+    always A)."""
+    push_impulse(v, invm, cint[c, A], cint[c, B], cflt[c, NX], cflt[c, NY], cflt[c, CNA],
+                 cflt[c, CTA], cflt[c, CNB], cflt[c, CTB], drn, drt, True)
+
+
+@njit(cache=True)
+def sweep_table(cflt, nc):
+    """The sweep table: per contact, the NLGS update's fields of its cflt row (layout's T_
+    columns, 16 = two cache lines a row against cflt's 25), copied once per solve. The sweeps
+    read it instead of cflt: in a big box the rows stream from beyond L2 at every sweep."""
+    tab = np.empty((nc, NTAB))
+    for c in range(nc):
+        tab[c, T_NX] = cflt[c, NX]
+        tab[c, T_NY] = cflt[c, NY]
+        tab[c, T_CNA] = cflt[c, CNA]
+        tab[c, T_CTA] = cflt[c, CTA]
+        tab[c, T_CNB] = cflt[c, CNB]
+        tab[c, T_CTB] = cflt[c, CTB]
+        tab[c, T_WNN] = cflt[c, WNN]
+        tab[c, T_WNT] = cflt[c, WNT]
+        tab[c, T_WTT] = cflt[c, WTT]
+        tab[c, T_MU] = cflt[c, MU]
+        tab[c, T_SHIFT] = cflt[c, SHIFT]
+        tab[c, T_INN] = cflt[c, INN]
+        tab[c, T_INT] = cflt[c, INT]
+        tab[c, T_ITT] = cflt[c, ITT]
+        tab[c, T_ISP] = cflt[c, ISP]
+        tab[c, T_ISM] = cflt[c, ISM]
+    return tab
+
+
+@njit(cache=True)
+def iterate_buffers(v, cint, cflt, nc):
+    """(hat, uh): the iterate r = (r_n, r_t) per contact from cflt's RN, RT (the warm start), and
+    its local velocities u = H v now (what the first sweep's ΔV counts from): the sweeps read
+    and write these, not cflt, until store_iterate."""
+    hat = np.empty((nc, 2))
+    uh = np.empty((nc, 2))
+    for c in range(nc):
+        hat[c, 0] = cflt[c, RN]
+        hat[c, 1] = cflt[c, RT]
+        un, ut = local_velocity(v, cint, cflt, c)
+        uh[c, 0] = un
+        uh[c, 1] = ut
+    return hat, uh
+
+
+@njit(cache=True)
+def store_iterate(cflt, nc, hat, uh):
+    """The iterate and its local velocities back into cflt's RN, RT (and UN, UT unless uh is
+    empty): before anything that reads the rows (the accuracy check, the step after NLGS)."""
+    for c in range(nc):
+        cflt[c, RN] = hat[c, 0]
+        cflt[c, RT] = hat[c, 1]
+    if uh.shape[0] == nc:
+        for c in range(nc):
+            cflt[c, UN] = uh[c, 0]
+            cflt[c, UT] = uh[c, 1]
 
 
 @njit(cache=True)

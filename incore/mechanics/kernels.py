@@ -53,7 +53,7 @@ import numpy as np
 from numba import njit
 from numba.core.registry import CPUDispatcher as Dispatcher
 
-from . import accel, chebyshev, closest, coloured, detect, impulse, layout, solve
+from . import accel, chebyshev, closest, coloured, detect, impulse, layout, residual, solve
 from .accel import anderson_nlgs
 from .coloured import nlgs_coloured
 from .detect import detect_contacts, detect_contacts_threaded, transform_vertices
@@ -244,11 +244,12 @@ def _drop_stale_cache(dispatcher, modules, digest=None):
 
 
 for _mod, _deps in ((closest, ()), (detect, (closest, layout)), (impulse, (layout,)),
-                    (chebyshev, (impulse, layout)), (solve, (impulse, chebyshev, layout)),
-                    (coloured, (solve, impulse, chebyshev, layout)),
-                    (accel, (solve, impulse, layout)),
-                    (sys.modules[__name__], (accel, closest, detect, impulse, chebyshev, solve,
-                                             coloured, layout))):
+                    (residual, (impulse, layout)), (chebyshev, (impulse, layout)),
+                    (solve, (impulse, residual, chebyshev, layout)),
+                    (coloured, (solve, impulse, residual, chebyshev, layout)),
+                    (accel, (solve, impulse, residual, layout)),
+                    (sys.modules[__name__], (accel, closest, detect, impulse, residual, chebyshev,
+                                             solve, coloured, layout))):
     _digest = _sources_digest((_mod,) + _deps)
     for _f in list(vars(_mod).values()):
         if isinstance(_f, Dispatcher) and _f.__module__ == _mod.__name__:

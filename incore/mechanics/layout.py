@@ -47,6 +47,12 @@ ISP, ISM = 23, 24        # 1/(W_nn − μ W_nt), 1/(W_nn + μ W_nt) [kg]: the sl
                          # r_t = ∓μ r_n; 0 where that denominator is not positive (no candidate)
 NCF = 25
 
+# sweep-table columns (impulse.sweep_table: the fields of a cflt row that the NLGS update reads,
+# copied once per solve, 16 a row: two cache lines, against cflt's 25 = 200 bytes)
+(T_NX, T_NY, T_CNA, T_CTA, T_CNB, T_CTB, T_WNN, T_WNT, T_WTT, T_MU, T_SHIFT, T_INN, T_INT, T_ITT,
+ T_ISP, T_ISM) = range(16)
+NTAB = 16
+
 # feature ids: polygon–polygon, face points: ref edge·8 + incident vertex (< 64); corner point
 # (polygons apart, closest beyond the reference face): CORNER_FID + ref feature·8 + incident
 # feature; polygon–wall: vertex
@@ -56,9 +62,9 @@ CORNER_SEP = 0.1         # polygons apart by more than CORNER_SEP·margin, corne
                          # point at the closest points (detect.collide_polygons)
 
 # step statistics returned by the step kernel, one float array; ST_ERROR is the natural-map
-# residual of the step's local problem (solve.natural_map_error), independent of the stopping rule;
+# residual of the step's local problem (residual.natural_map_error), independent of the stopping rule;
 # ST_THREADED: phases of the coloured order's sweeps that ran on threads (0 in the sequential one);
-# ST_RES: the size-free accuracy measure, e_rms / (G0 h) (solve.velocity_residual: the RMS over
+# ST_RES: the size-free accuracy measure, e_rms / (G0 h) (residual.velocity_residual: the RMS over
 # the closed contacts of the natural-map residual in velocity units, over the velocity standard
 # gravity gives in one step); ST_RES_MAX: the largest residual velocity of any contact [m/s];
 # ST_COULOMB: the largest Coulomb excess (|r_t| − μ r_n)/r_n of a closed contact

@@ -119,7 +119,7 @@ def local_problem(sim) -> LocalProblem:
 
 def natural_map_error(W, q, mu, r, norm=None):
     """Siconos's fc2d residual of (W, q, μ; r) with W: ‖r − proj_K(r − w̃)‖ / norm, w = W r + q,
-    w̃ = (w_n + μ|w_t|, w_t); norm = ‖q‖ + 1 by default (as solve.natural_map_error)."""
+    w̃ = (w_n + μ|w_t|, w_t); norm = ‖q‖ + 1 by default (as residual.natural_map_error)."""
     w = W @ r + q
     rn, rt, wn, wt = r[0::2], r[1::2], w[0::2], w[1::2]
     xn = rn - (wn + mu * np.abs(wt))
@@ -134,7 +134,7 @@ def natural_map_error(W, q, mu, r, norm=None):
 
 
 def residual_velocities(W, q, mu, r) -> np.ndarray:
-    """e_c [m/s] of every contact (solve.velocity_residual) from the assembled problem: the
+    """e_c [m/s] of every contact (residual.velocity_residual) from the assembled problem: the
     natural-map residual with ρ_c = 1/W_nn of the contact, over ρ_c."""
     from .reference import residual_velocities as per_contact
     w = (W @ r + q).reshape(-1, 2)

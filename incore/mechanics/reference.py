@@ -236,7 +236,7 @@ def free_local_velocity(v, cint, cflt, nc, h, theta, beta, slop):
 def natural_map_error(v, cint, cflt, nc):
     """Siconos's fc2d error of the solution r with w = W r + q = Hᵀ v + (SHIFT, 0):
     ‖r − proj_K(r − (w_n + μ|w_t|, w_t))‖ / (‖q‖ + 1), K the Coulomb cones (as
-    solve.natural_map_error, vectorised: the projection by the cone's normal and polar parts)."""
+    residual.natural_map_error, vectorised: the projection by the cone's normal and polar parts)."""
     if nc == 0:
         return 0.0
     r = cflt[:nc, [RN, RT]]
@@ -261,7 +261,7 @@ def project_cone(x, mu):
 
 
 def residual_velocities(r, w, mu, wnn):
-    """e_c of solve.velocity_residual from r (nc, 2) [N·s], w = W r + q (nc, 2) [m/s], μ and
+    """e_c of residual.velocity_residual from r (nc, 2) [N·s], w = W r + q (nc, 2) [m/s], μ and
     W_nn per contact: ‖s − proj_K(s − w̃)‖, s = W_nn r, w̃ = (w_n + μ|w_t|, w_t)."""
     s = r * wnn[:, None]
     proj = project_cone(s - np.column_stack([w[:, 0] + mu * np.abs(w[:, 1]), w[:, 1]]), mu)
@@ -269,7 +269,7 @@ def residual_velocities(r, w, mu, wnn):
 
 
 def velocity_residual(v, cint, cflt, nc):
-    """(Σ e_c², max e_c, closed contacts, largest Coulomb excess), as solve.velocity_residual."""
+    """(Σ e_c², max e_c, closed contacts, largest Coulomb excess), as residual.velocity_residual."""
     if nc == 0:
         return 0.0, 0.0, 0, 0.0
     r = cflt[:nc, [RN, RT]]

@@ -6,8 +6,7 @@
     nlgs                 nonlinear Gauss–Seidel: solve_local on each contact in turn, until 'Quad'
                          (with chebyshev.py's semi-iteration between sweeps when ρ > 0)
     store_impulses       (pair, feature) → r, for the next step's warm start
-    natural_map_error    the residual of the solution, independent of NLGS's stopping rule
-    velocity_residual    the same residual per contact in velocity units, the size-free measure
+    (residual.py: natural_map_error and velocity_residual, the residual of the solution)
 
 Body velocities carry Σ M⁻¹ Hᵀ r, so a contact's u is read from them in O(1) (local_velocity)
 and each impulse change is pushed back (apply_impulse): both in impulse.py, with the sum of the
@@ -21,11 +20,16 @@ import numpy as np
 from numba import njit
 
 from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
+from .residual import (accurate, natural_map_error, residual_rms,  # noqa: F401 (re-exported)
+                       velocity_residual)
 from .impulse import (apply_impulse, apply_impulse_mobile, contact_reactions,  # noqa: F401
-                      local_velocity)                       # (re-exported)
+                      iterate_buffers, local_velocity,      # (re-exported)
+                      push_impulse, relative_velocity, store_iterate, sweep_table)
 from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, INN, INT, ISM, ISP, ITT, MU, NX, NY,
                      OPEN, PX, PY, QN, QT, RN, RT, SHIFT, SLIDE, SLIDE_TOL, STICK_DET, ERROR_EVERY,
-                     STATUS, STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ITER,
+                     STATUS, STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ITER, T_CNA, T_CNB,
+                     T_CTA, T_CTB, T_INN, T_INT, T_ISM, T_ISP, T_ITT, T_MU, T_NX, T_NY,
+                     T_SHIFT, T_WNN, T_WNT, T_WTT,
                      ST_MDVOR, ST_NACT, ST_QDV, ST_QDVR, contact_key as _contact_key)
 
 # No fastmath anywhere: reassociation (and FMA contraction) would let the host CPU's vector
@@ -222,29 +226,39 @@ def solve_local_inverse(inn, int_, itt, isp, ism, wnn, wnt, wtt, mu, bn, bt):
 
 
 @njit(cache=True)
-def sweep(v, invm, cint, cflt, nc, relax, quad=True, hat=None):
-    """One NLGS sweep in contact order (nlgs's, and accel.anderson_nlgs's); returns the Quad sums
-    (Σ|ΔV|², Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active count); quad, hat: as sweep_range."""
-    return sweep_range(v, invm, cint, cflt, None, 0, nc, relax, quad, hat)
+def sweep(v, invm, cint, cflt, nc, relax, quad=True):
+    """One NLGS sweep in contact order on cflt's rows (scripts and tests; the solvers keep a
+    sweep table and the iterate across sweeps); the Quad sums as sweep_range, ΔV from UN, UT."""
+    hat = np.empty((nc, 2))
+    uh = np.empty((nc, 2))
+    for c in range(nc):
+        hat[c, 0] = cflt[c, RN]
+        hat[c, 1] = cflt[c, RT]
+        uh[c, 0] = cflt[c, UN]
+        uh[c, 1] = cflt[c, UT]
+    sums = sweep_range(v, invm, cint, sweep_table(cflt, nc), None, 0, nc, relax, quad, hat, uh)
+    store_iterate(cflt, nc, hat, uh)
+    return sums
 
 
 @njit(cache=True)
-def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax, quad=True, hat=None):
+def sweep_range(v, invm, cint, tab, perm, lo, hi, relax, quad, hat, uh):
     """The NLGS update of contacts lo … hi−1 in turn (perm None), or of perm[lo:hi] (the coloured
     order's groups): each local problem from the current v, solve_local, the impulse change
-    pushed into v; returns the Quad sums over the active contacts, as sweep.
+    pushed into v; returns the Quad sums (Σ|ΔV|², Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active
+    count) over the active contacts.
 
-    quad False: the impulses and v alone, no local velocities (UN, UT) and no sums (zeros
-    returned), for the sweeps whose norms nobody reads; a fifth fewer instructions an update.
-    The sweep after one without them has wrong sums (its ΔV starts from stale UN, UT): a sweep
-    whose norms are read must follow one with quad True.
+    The contacts' fields come from the sweep table tab (impulse.sweep_table), the iterate from
+    hat (nc, 2), which each update starts from and overwrites with its answer, and the local
+    velocities after the last update from uh (nc, 2); a status goes to cint's STATUS. cflt is
+    not read: impulse.store_iterate writes hat and uh back into it.
 
-    hat (nc, 2): a compact copy of the iterate (chebyshev.chebyshev_buffers: the Chebyshev
-    pass reads and moves it, not the contacts' rows), which each update starts from instead of
-    cflt's RN, RT and overwrites with its answer besides them; None: cflt's alone.
+    quad False: the impulses and v alone, no local velocities and no sums (zeros returned), for
+    the sweeps whose norms nobody reads; a fifth fewer instructions an update. The sweep after
+    one without them has wrong sums (its ΔV starts from stale uh): a sweep whose norms are read
+    must follow one with quad True.
 
-    One loop for all: numba compiles the perm-is-None and hat-is-None cases apart and prunes the
-    branches."""
+    One loop for all: numba compiles the perm-is-None case apart and prunes the branches."""
     s_dvdv = 0.0
     s_wrwr = 0.0
     s_dvdvrr = 0.0
@@ -252,48 +266,51 @@ def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax, quad=True, hat=None):
     s_dvor = 0.0
     nact = 0
     for p in range(lo, hi):
+        # an unsigned index: no negative-index wraparound on each of the ~20 reads (8-12 % at 950)
         if perm is None:
-            c = p
+            c = np.uint64(p)
         else:
-            c = perm[p]
-        wnn = cflt[c, WNN]
-        wnt = cflt[c, WNT]
-        wtt = cflt[c, WTT]
-        if hat is None:
-            rn0 = cflt[c, RN]
-            rt0 = cflt[c, RT]
-        else:
-            rn0 = hat[c, 0]
-            rt0 = hat[c, 1]
-        un, ut = local_velocity(v, cint, cflt, c)
+            c = np.uint64(perm[p])
+        # every field read before v is written: the compiler cannot know that v and tab differ
+        a = cint[c, A]
+        b = cint[c, B]
+        nx = tab[c, T_NX]
+        ny = tab[c, T_NY]
+        cna = tab[c, T_CNA]
+        cta = tab[c, T_CTA]
+        cnb = tab[c, T_CNB]
+        ctb = tab[c, T_CTB]
+        wnn = tab[c, T_WNN]
+        wnt = tab[c, T_WNT]
+        wtt = tab[c, T_WTT]
+        rn0 = hat[c, 0]
+        rt0 = hat[c, 1]
+        un, ut = relative_velocity(v, a, b, nx, ny, cna, cta, cnb, ctb)
         bn = un - wnn * rn0 - wnt * rt0
         bt = ut - wnt * rn0 - wtt * rt0
-        mu = cflt[c, MU]
-        rn, rt, st = solve_local_inverse(cflt[c, INN], cflt[c, INT], cflt[c, ITT], cflt[c, ISP],
-                                         cflt[c, ISM], wnn, wnt, wtt, mu, bn + cflt[c, SHIFT], bt)
+        mu = tab[c, T_MU]
+        rn, rt, st = solve_local_inverse(tab[c, T_INN], tab[c, T_INT], tab[c, T_ITT],
+                                         tab[c, T_ISP], tab[c, T_ISM], wnn, wnt, wtt, mu,
+                                         bn + tab[c, T_SHIFT], bt)
         if relax != 1.0:
             rn = max(0.0, rn0 + relax * (rn - rn0))
             rt = min(mu * rn, max(-mu * rn, rt0 + relax * (rt - rt0)))
-        if perm is None:
-            apply_impulse(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
-        else:       # the coloured order, maybe on threads: no writes to fixed walls (1-2 % slower)
-            apply_impulse_mobile(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
-        cflt[c, RN] = rn
-        cflt[c, RT] = rt
+        # the coloured order, maybe on threads: no writes to fixed walls (1-2 % slower)
+        push_impulse(v, invm, a, b, nx, ny, cna, cta, cnb, ctb, rn - rn0, rt - rt0,
+                     perm is not None)
         cint[c, STATUS] = st
-        if hat is not None:
-            hat[c, 0] = rn
-            hat[c, 1] = rt
+        hat[c, 0] = rn
+        hat[c, 1] = rt
         if not quad:
             continue
         wrn = wnn * rn + wnt * rt
         wrt = wnt * rn + wtt * rt
         un = wrn + bn
         ut = wrt + bt
-        dvn = un - cflt[c, UN]
-        dvt = ut - cflt[c, UT]
-        cflt[c, UN] = un
-        cflt[c, UT] = ut
+        dvn = un - uh[c, 0]
+        dvt = ut - uh[c, 1]
+        uh[c, 0] = un
+        uh[c, 1] = ut
         if rn > 0.0:
             nact += 1
             dv2 = dvn * dvn + dvt * dvt
@@ -306,21 +323,13 @@ def sweep_range(v, invm, cint, cflt, perm, lo, hi, relax, quad=True, hat=None):
 
 
 @njit(cache=True)
-def accurate(v, cint, cflt, nc, error_tol, res_tol):
-    """The accuracy part of every NLGS stopping rule: natural_map_error ≤ error_tol and
-    residual_rms ≤ res_tol [m/s], each only when its tolerance is positive."""
-    if error_tol > 0.0 and natural_map_error(v, cint, cflt, nc) > error_tol:
-        return False
-    return not (res_tol > 0.0 and residual_rms(v, cint, cflt, nc) > res_tol)
-
-
-@njit(cache=True)
 def stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact, tol,
-                  min_iter, error_tol, res_tol):
+                  min_iter, error_tol, res_tol, hat):
     """(converged, QuadDV, QuadDVR, MeanDVoR) after sweep `it` from the sweep's Quad sums (nlgs's
     docstring; both orders): with no active contact r = 0 solves the problem and only min_iter
     counts; else the three norms below 1, at least min_iter sweeps, and `accurate` at every
-    ERROR_EVERY-th sweep when a tolerance is set."""
+    ERROR_EVERY-th sweep when a tolerance is set (on the iterate hat, written into cflt's RN,
+    RT first)."""
     if nact == 0:
         return it >= min_iter, 0.0, 0.0, 0.0
     quad_wr = math.sqrt(s_wrwr / nact)
@@ -330,7 +339,10 @@ def stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor
     mdvor = abs(s_dvor) / (s_wrr * tol) if s_wrr > 0.0 else 0.0
     converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
     if converged and (error_tol > 0.0 or res_tol > 0.0):
-        converged = it % ERROR_EVERY == 0 and accurate(v, cint, cflt, nc, error_tol, res_tol)
+        converged = it % ERROR_EVERY == 0
+        if converged:
+            store_iterate(cflt, nc, hat, hat[:0])
+            converged = accurate(v, cint, cflt, nc, error_tol, res_tol)
     return converged, qdv, qdvr, mdvor
 
 
@@ -350,11 +362,9 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
     contact) and pushes its impulse change back; the gap term SHIFT comes from
     free_local_velocity. Writes iterations, convergence and the three norms into stats; returns
     True when converged."""
-    for c in range(nc):
-        un, ut = local_velocity(v, cint, cflt, c)
-        cflt[c, UN] = un
-        cflt[c, UT] = ut
-    hat, xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho)
+    tab = sweep_table(cflt, nc)
+    hat, uh = iterate_buffers(v, cint, cflt, nc)
+    xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho)
     it = 0
     converged = nc == 0
     qdv = 0.0
@@ -365,15 +375,15 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
         it += 1
         # the norms are read from sweep min_iter on: the sweeps before need none (sweep_range)
         quad = it >= min_iter - 1
-        sums = (sweep(v, invm, cint, cflt, nc, relax, quad, hat) if rho > 0.0 else
-                sweep(v, invm, cint, cflt, nc, relax, quad))      # plain: cflt's impulses alone
-        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sums
+        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, cint, tab, None, 0,
+                                                                    nc, relax, quad, hat, uh)
         converged, qdv, qdvr, mdvor = stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr,
                                                     s_dvdvrr, s_wrr, s_dvor, nact, tol,
-                                                    min_iter, error_tol, res_tol)
+                                                    min_iter, error_tol, res_tol, hat)
         if not converged:
             chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh, mu, vh,
                                   cheb_state)
+    store_iterate(cflt, nc, hat, uh)
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0
     stats[ST_QDV] = qdv
@@ -392,103 +402,3 @@ def store_impulses(cint, cflt, nc, nb, wkeys, wr):
         wr[c, 0] = cflt[c, RN]
         wr[c, 1] = cflt[c, RT]
     return nc
-
-
-@njit(cache=True)
-def natural_map_error(v, cint, cflt, nc):
-    """Residual of the step's 2D frictional contact problem, as Siconos's fc2d error defines it
-    (De Saxcé's modified velocity, natural map with ρ = 1; Acary & Brogliato 2008, A.13):
-
-        w  = W r + q = Hᵀ v + (SHIFT, 0)       from the final body velocities, O(contacts)
-        w̃  = (w_n + μ |w_t|, w_t)             the modified velocity
-        error = ‖r − proj_K(r − w̃)‖ / (‖q‖ + 1),   K = {|r_t| ≤ μ r_n} per contact,
-
-    with r [N·s] and w [m/s] mixed as Siconos mixes them (ρ = 1 in SI). Zero exactly when every
-    contact satisfies Signorini–Coulomb; needs no W and reads no NLGS state but r and v."""
-    err2 = 0.0
-    q2 = 0.0
-    for c in range(nc):
-        mu = cflt[c, MU]
-        rn = cflt[c, RN]
-        rt = cflt[c, RT]
-        un, ut = local_velocity(v, cint, cflt, c)
-        wn = un + cflt[c, SHIFT]
-        xn = rn - (wn + mu * abs(ut))
-        xt = rt - ut
-        at = abs(xt)
-        if mu * at <= -xn:            # in the polar cone: projects to the apex
-            pn = 0.0
-            pt = 0.0
-        elif at > mu * xn:            # outside K: onto its edge
-            pn = (mu * at + xn) / (mu * mu + 1.0)
-            pt = mu * pn * (1.0 if xt > 0.0 else (-1.0 if xt < 0.0 else 0.0))
-        else:                         # inside K
-            pn = xn
-            pt = xt
-        dn = rn - pn
-        dt = rt - pt
-        err2 += dn * dn + dt * dt
-        q2 += cflt[c, QN] * cflt[c, QN] + cflt[c, QT] * cflt[c, QT]
-    return math.sqrt(err2) / (math.sqrt(q2) + 1.0)
-
-
-@njit(cache=True)
-def velocity_residual(v, cint, cflt, nc, e):
-    """Per contact, the natural-map residual of Signorini–Coulomb in velocity units,
-
-        e_c = ‖s_c − proj_K(s_c − w̃_c)‖ [m/s],   s_c = W_nn r_c,   w̃ = (w_n + μ|w_t|, w_t),
-
-    i.e. Siconos's fc2d residual with the contact's own ρ_c = 1/W_nn, divided by ρ_c (proj_K is
-    positively homogeneous): zero exactly when the contact satisfies its law, about |w| for a
-    closed sticking contact, about r_n W_nn for one that carries force while it opens. Writes
-    e[c] when e has room; returns (Σ e_c², max e_c, closed contacts (r_n > 0), the largest
-    Coulomb excess (|r_t| − μ r_n)/r_n over them).
-
-    The step's measure is e_rms = √(Σ e_c² / closed): an open contact that is open adds nothing
-    and is not counted, and copies of a packing side by side have the measure of one (unlike
-    natural_map_error, whose ‖q‖ + 1 grows with the box and with every open contact's gap term)."""
-    s2 = 0.0
-    emax = 0.0
-    nclosed = 0
-    cex = 0.0
-    store = e.shape[0] >= nc
-    for c in range(nc):
-        mu = cflt[c, MU]
-        wnn = cflt[c, WNN]
-        rn = cflt[c, RN]
-        rt = cflt[c, RT]
-        sn = wnn * rn
-        st = wnn * rt
-        un, ut = local_velocity(v, cint, cflt, c)
-        wn = un + cflt[c, SHIFT]
-        xn = sn - (wn + mu * abs(ut))
-        xt = st - ut
-        at = abs(xt)
-        if mu * at <= -xn:
-            pn = 0.0
-            pt = 0.0
-        elif at > mu * xn:
-            pn = (mu * at + xn) / (mu * mu + 1.0)
-            pt = mu * pn * (1.0 if xt > 0.0 else (-1.0 if xt < 0.0 else 0.0))
-        else:
-            pn = xn
-            pt = xt
-        dn = sn - pn
-        dt = st - pt
-        ec = math.sqrt(dn * dn + dt * dt)
-        if store:
-            e[c] = ec
-        s2 += ec * ec
-        if ec > emax:
-            emax = ec
-        if rn > 0.0:
-            nclosed += 1
-            cex = max(cex, (abs(rt) - mu * rn) / rn)
-    return s2, emax, nclosed, cex
-
-
-@njit(cache=True)
-def residual_rms(v, cint, cflt, nc):
-    """e_rms of velocity_residual [m/s]: √(Σ e_c² / closed contacts), 0 with none closed."""
-    s2, emax, nclosed, cex = velocity_residual(v, cint, cflt, nc, np.empty(0))
-    return math.sqrt(s2 / nclosed) if nclosed > 0 else 0.0

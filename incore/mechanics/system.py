@@ -43,7 +43,7 @@ class SolverParams:
     slop: float = 0.0           # m, overlaps below this get no correction velocity
     error_tol: float = 1.0e-4   # NLGS also needs natural-map error ≤ this (0: Quad alone)
     res_tol: float = 0.0        # and the accuracy measure e_rms/(G0 h) ≤ this (0: no bound;
-                                # solve.velocity_residual, layout.ST_RES)
+                                # residual.velocity_residual, layout.ST_RES)
     relax: float = 1.0          # NLGS relaxation ω: r ← proj_K(r + ω (r_local − r)), in (0, 2)
     nlgs_order: str = "sequential"   # sweep order: "sequential" (detection order) or "coloured"
                                      # (strips side by side, on numba's threads: coloured.py)

@@ -1,0 +1,127 @@
+"""The residual of a local problem's solution, whatever solved it (the stopping rules' accuracy
+check, the step's statistics, the tests):
+
+    natural_map_error    Siconos's fc2d error of the whole problem, over ‖q‖ + 1
+    velocity_residual    per contact, the natural-map residual in velocity units [m/s]: the
+                         size-free accuracy measure (docs/method/accuracy.md)
+    residual_rms         its RMS over the closed contacts
+    accurate             the accuracy part of every NLGS stopping rule
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .impulse import local_velocity
+from .layout import MU, QN, QT, RN, RT, SHIFT, WNN
+
+
+@njit(cache=True)
+def accurate(v, cint, cflt, nc, error_tol, res_tol):
+    """The accuracy part of every NLGS stopping rule: natural_map_error ≤ error_tol and
+    residual_rms ≤ res_tol [m/s], each only when its tolerance is positive."""
+    if error_tol > 0.0 and natural_map_error(v, cint, cflt, nc) > error_tol:
+        return False
+    return not (res_tol > 0.0 and residual_rms(v, cint, cflt, nc) > res_tol)
+
+
+@njit(cache=True)
+def natural_map_error(v, cint, cflt, nc):
+    """Residual of the step's 2D frictional contact problem, as Siconos's fc2d error defines it
+    (De Saxcé's modified velocity, natural map with ρ = 1; Acary & Brogliato 2008, A.13):
+
+        w  = W r + q = Hᵀ v + (SHIFT, 0)       from the final body velocities, O(contacts)
+        w̃  = (w_n + μ |w_t|, w_t)             the modified velocity
+        error = ‖r − proj_K(r − w̃)‖ / (‖q‖ + 1),   K = {|r_t| ≤ μ r_n} per contact,
+
+    with r [N·s] and w [m/s] mixed as Siconos mixes them (ρ = 1 in SI). Zero exactly when every
+    contact satisfies Signorini–Coulomb; needs no W and reads no NLGS state but r and v."""
+    err2 = 0.0
+    q2 = 0.0
+    for c in range(nc):
+        mu = cflt[c, MU]
+        rn = cflt[c, RN]
+        rt = cflt[c, RT]
+        un, ut = local_velocity(v, cint, cflt, c)
+        wn = un + cflt[c, SHIFT]
+        xn = rn - (wn + mu * abs(ut))
+        xt = rt - ut
+        at = abs(xt)
+        if mu * at <= -xn:            # in the polar cone: projects to the apex
+            pn = 0.0
+            pt = 0.0
+        elif at > mu * xn:            # outside K: onto its edge
+            pn = (mu * at + xn) / (mu * mu + 1.0)
+            pt = mu * pn * (1.0 if xt > 0.0 else (-1.0 if xt < 0.0 else 0.0))
+        else:                         # inside K
+            pn = xn
+            pt = xt
+        dn = rn - pn
+        dt = rt - pt
+        err2 += dn * dn + dt * dt
+        q2 += cflt[c, QN] * cflt[c, QN] + cflt[c, QT] * cflt[c, QT]
+    return math.sqrt(err2) / (math.sqrt(q2) + 1.0)
+
+
+@njit(cache=True)
+def velocity_residual(v, cint, cflt, nc, e):
+    """Per contact, the natural-map residual of Signorini–Coulomb in velocity units,
+
+        e_c = ‖s_c − proj_K(s_c − w̃_c)‖ [m/s],   s_c = W_nn r_c,   w̃ = (w_n + μ|w_t|, w_t),
+
+    i.e. Siconos's fc2d residual with the contact's own ρ_c = 1/W_nn, divided by ρ_c (proj_K is
+    positively homogeneous): zero exactly when the contact satisfies its law, about |w| for a
+    closed sticking contact, about r_n W_nn for one that carries force while it opens. Writes
+    e[c] when e has room; returns (Σ e_c², max e_c, closed contacts (r_n > 0), the largest
+    Coulomb excess (|r_t| − μ r_n)/r_n over them).
+
+    The step's measure is e_rms = √(Σ e_c² / closed): an open contact that is open adds nothing
+    and is not counted, and copies of a packing side by side have the measure of one (unlike
+    natural_map_error, whose ‖q‖ + 1 grows with the box and with every open contact's gap term)."""
+    s2 = 0.0
+    emax = 0.0
+    nclosed = 0
+    cex = 0.0
+    store = e.shape[0] >= nc
+    for c in range(nc):
+        mu = cflt[c, MU]
+        wnn = cflt[c, WNN]
+        rn = cflt[c, RN]
+        rt = cflt[c, RT]
+        sn = wnn * rn
+        st = wnn * rt
+        un, ut = local_velocity(v, cint, cflt, c)
+        wn = un + cflt[c, SHIFT]
+        xn = sn - (wn + mu * abs(ut))
+        xt = st - ut
+        at = abs(xt)
+        if mu * at <= -xn:
+            pn = 0.0
+            pt = 0.0
+        elif at > mu * xn:
+            pn = (mu * at + xn) / (mu * mu + 1.0)
+            pt = mu * pn * (1.0 if xt > 0.0 else (-1.0 if xt < 0.0 else 0.0))
+        else:
+            pn = xn
+            pt = xt
+        dn = sn - pn
+        dt = st - pt
+        ec = math.sqrt(dn * dn + dt * dt)
+        if store:
+            e[c] = ec
+        s2 += ec * ec
+        if ec > emax:
+            emax = ec
+        if rn > 0.0:
+            nclosed += 1
+            cex = max(cex, (abs(rt) - mu * rn) / rn)
+    return s2, emax, nclosed, cex
+
+
+@njit(cache=True)
+def residual_rms(v, cint, cflt, nc):
+    """e_rms of velocity_residual [m/s]: √(Σ e_c² / closed contacts), 0 with none closed."""
+    s2, emax, nclosed, cex = velocity_residual(v, cint, cflt, nc, np.empty(0))
+    return math.sqrt(s2 / nclosed) if nclosed > 0 else 0.0
