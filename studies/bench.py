@@ -30,7 +30,7 @@ from incore.experiment.box import build_run
 from incore.experiment.params import RunParams
 from incore.experiment.sample import validate_sample
 from incore.experiment.tile import tile_sample
-from incore.mechanics.layout import (ST_CONV, ST_COULOMB, ST_ERROR, ST_ITER, ST_NC, ST_RES,
+from incore.mechanics.layout import (ST_CONV, ST_COULOMB, ST_ERROR, ST_ITER, ST_NACT, ST_NC, ST_RES,
                                      ST_RES_MAX, ST_THREADED)
 
 # The step's stages as `stages` reports them: detection (prediction, world vertices, broad and
@@ -227,6 +227,7 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
     n = run.n_steps
     t_ns = np.zeros(n)
     nc = np.zeros(n)
+    nact = np.zeros(n)
     it = np.zeros(n)
     conv = np.zeros(n)
     err = np.zeros(n)
@@ -238,6 +239,7 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         st = sim.step()
         t_ns[k] = time.perf_counter_ns() - t0
         nc[k], it[k], conv[k], err[k] = st[ST_NC], st[ST_ITER], st[ST_CONV], st[ST_ERROR]
+        nact[k] = st[ST_NACT]
         threaded[k] = st[ST_THREADED]
         res[k] = st[ST_RES], st[ST_RES_MAX], st[ST_COULOMB]
     cpu_s = time.process_time() - cpu0
@@ -264,6 +266,9 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
         "threaded_phases_per_sweep": float(threaded.sum() / max(it.sum(), 1.0)),
         "contacts": float(nc.mean()),
         "contacts_max": int(nc.max()),
+        # the share of them that carry force (r_n > 0): an open one costs a branch of the local
+        # solve, a closed one all of it, so boxes compare per contact only at similar shares
+        "closed_fraction": float(nact.sum() / max(nc.sum(), 1.0)),
         "ns_per_contact_sweep": float(t_ns.sum() / max(updates.sum(), 1.0)),
         "ns_per_contact_sweep_median": float(np.median(t_ns[updates > 0] / updates[updates > 0])),
         "nlgs_ns_per_contact_sweep": nlgs_ns,

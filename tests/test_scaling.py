@@ -203,6 +203,9 @@ def test_bench_on_a_given_sample(capsys):
                 "converged_fraction", "first_step_s"):
         assert key in res
     assert res["contacts"] > 1.5 * 950              # a jammed packing: ~2 contacts per grain
+    # about half of them carry force (the rest are the margin's near-contacts): a share that is
+    # 0, 1 or above 1 (a count divided by the wrong one) fails
+    assert 0.3 < res["closed_fraction"] < 0.85
     assert res["ms_per_step"] > 0
 
 
