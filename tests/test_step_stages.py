@@ -6,7 +6,7 @@ answer, checked against a plain one.
     and contacts new, as the reference backend's dictionary does;
   * the coloured order's threads leave fixed walls' velocities unwritten;
   * NLGS, which sweeps a compact table and iterate, leaves in the contacts' rows what sweeps on
-    the rows themselves leave;
+    the rows themselves leave, and checks its accuracy on its current iterate;
   * the broad phase's grid stays small with a grain flung far, and a position that is not a
     number stops the step with a clear error;
   * numba's cache is dropped when the sources a kernel inlines change, whatever their times.
@@ -124,37 +124,73 @@ def _row_sweep(v, invm, cint, cflt, nc):
         f[L.UT] = f[L.WNT] * rn + f[L.WTT] * rt + bt
 
 
-@pytest.mark.parametrize("rho", [0.0, 0.95])
-def test_nlgs_leaves_in_the_rows_what_sweeps_on_the_rows_leave(paper_sample, rho):
-    """nlgs sweeps a compact table of the contacts' fields and a compact iterate (r, u) and
-    writes the iterate back into the rows at the end. Twelve of its sweeps (Quad sums every
-    sweep; with ρ the semi-iteration's passes from sweep 3 on) against twelve plain-Python
-    sweeps on the rows themselves with the same passes between: the same rows, statuses and
-    velocities bit for bit. Fails if the write-back misses RN, RT, UN or UT, if a table column
-    is not the row's, or if a sweep starts from anything but the last iterate."""
-    from incore.mechanics import chebyshev
+def _problem(paper_sample):
+    """A local problem of the paper box after 5 steps, with a warm start: (invm, cint, cflt, nc,
+    v_free)."""
     sim = build_run(paper_sample, RunParams())
     for _ in range(5):
         sim.step()
     _, cint, cflt, nc, v0 = local_problem(sim)
-    cflt[:nc, L.RN] = 1e-3 / cflt[:nc, L.WNN] * (cflt[:nc, L.GAP] < 0)    # a warm start
+    cflt[:nc, L.RN] = 1e-3 / cflt[:nc, L.WNN] * (cflt[:nc, L.GAP] < 0)
+    return sim.invm, cint, cflt, nc, v0
+
+
+def _row_nlgs(invm, cint, cflt, nc, v, rho, sweeps, max_iter):
+    """`sweeps` plain-Python sweeps on the rows with the semi-iteration's pass after each but the
+    last (as nlgs with max_iter has them); yields (sweep, v, cint, cflt) after each."""
+    from incore.mechanics import chebyshev
+    xh, mu, vh, state = chebyshev.chebyshev_buffers(nc, v.shape[0], cflt, rho)
+    for it in range(1, sweeps + 1):
+        _row_sweep(v, invm, cint, cflt, nc)
+        yield it, v, cint, cflt
+        if it < sweeps:
+            hat = np.ascontiguousarray(cflt[:nc, [L.RN, L.RT]])
+            chebyshev.chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh,
+                                            mu, vh, state)
+            cflt[:nc, L.RN], cflt[:nc, L.RT] = hat[:, 0], hat[:, 1]
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.95])
+def test_nlgs_leaves_in_the_rows_what_sweeps_on_the_rows_leave(paper_sample, rho):
+    """nlgs sweeps a compact table of the contacts' fields and a compact iterate (r, u) and
+    writes the iterate back into the rows at the end. Sixteen of its sweeps (Quad sums every
+    sweep; with ρ the iterate recorded after sweeps 9 and 10 and extrapolated after 11–15)
+    against sixteen plain-Python sweeps on the rows themselves with the same passes between:
+    the same rows, statuses and velocities bit for bit. Fails if the write-back misses RN, RT,
+    UN or UT, if a table column is not the row's, or if a sweep starts from anything but the
+    last iterate."""
+    invm, cint, cflt, nc, v0 = _problem(paper_sample)
     va, ca, fa = v0.copy(), cint.copy(), cflt.copy()
     stats = np.zeros(L.NSTAT)
-    solve.nlgs(va, sim.invm, ca, fa, nc, 1e-300, 1, 12, 0.0, 0.0, 1.0, stats, rho)
-    assert stats[L.ST_ITER] == 12
-    vb, cb, fb = v0.copy(), cint.copy(), cflt.copy()
-    xh, mu, vh, state = chebyshev.chebyshev_buffers(nc, vb.shape[0], fb, rho)
-    for it in range(1, 13):
-        _row_sweep(vb, sim.invm, cb, fb, nc)
-        if it < 12:
-            hat = np.ascontiguousarray(fb[:nc, [L.RN, L.RT]])
-            chebyshev.chebyshev_after_sweep(vb, sim.invm, cb, fb, nc, it, rho, 12, hat, xh, mu,
-                                            vh, state)
-            fb[:nc, L.RN], fb[:nc, L.RT] = hat[:, 0], hat[:, 1]
+    solve.nlgs(va, invm, ca, fa, nc, 1e-300, 1, 16, 0.0, 0.0, 1.0, stats, rho)
+    assert stats[L.ST_ITER] == 16
+    for _, vb, cb, fb in _row_nlgs(invm, cint.copy(), cflt.copy(), nc, v0.copy(), rho, 16, 16):
+        pass
     assert np.any(fa[:nc, L.RN] != cflt[:nc, L.RN])                    # it moved
     np.testing.assert_array_equal(va, vb)
     np.testing.assert_array_equal(fa[:nc], fb[:nc])
     np.testing.assert_array_equal(ca[:nc], cb[:nc])
+
+
+def test_nlgs_checks_its_accuracy_on_the_iterate_it_has(paper_sample):
+    """The accuracy check reads the rows, into which nlgs writes its iterate just before: with
+    error_tol set between the plain-Python sweeps' errors after sweeps 15 and 20, nlgs (Quad
+    always met, checks every ERROR_EVERY sweeps from min_iter 8, the Quad sums from sweep 7
+    only) stops after exactly 20 sweeps with the rows of those sweeps. A check that read the
+    warm start still in the rows would not stop there."""
+    invm, cint, cflt, nc, v0 = _problem(paper_sample)
+    err = {}
+    for it, vb, cb, fb in _row_nlgs(invm, cint.copy(), cflt.copy(), nc, v0.copy(), 0.95, 20, 40):
+        if it % L.ERROR_EVERY == 0:
+            err[it] = solve.natural_map_error(vb, cb, fb, nc)
+    etol = err[20] * (1.0 + 1e-9)
+    assert err[10] > etol and err[15] > etol                          # it must go to 20
+    va, ca, fa = v0.copy(), cint.copy(), cflt.copy()
+    stats = np.zeros(L.NSTAT)
+    assert solve.nlgs(va, invm, ca, fa, nc, 1e300, 8, 40, etol, 0.0, 1.0, stats, 0.95)
+    assert stats[L.ST_ITER] == 20
+    np.testing.assert_array_equal(va, vb)
+    np.testing.assert_array_equal(fa[:nc], fb[:nc])
 
 
 def test_coloured_sweep_leaves_fixed_walls_unwritten(paper_sample):

@@ -4,8 +4,8 @@
                   the warm-start key codec: the only thing the two backends share
     geometry.py   polygons: area, centroid, inertia, the paper's grain mix, exact clipped areas
     detect.py     stage 1 of the step: vertices at q_m, broad phase, narrow phase (numba)
-    solve.py      stages 2–4: local problem and its free term q, warm start, NLGS, the
-                  natural-map error, reactions, impulse memory (numba)
+    solve.py      stages 2–4: local problem and its free term q, warm start, NLGS, impulse
+                  memory (numba); residual.py: the natural-map error and the accuracy measure
     kernels.py    the step itself, calling the stages in order (numba)
     reference.py  the same step in plain numpy and Python, written apart, to test the kernels
                   (its detection stage in reference_detect.py)

@@ -8,9 +8,9 @@
     store_impulses       (pair, feature) → r, for the next step's warm start
     (residual.py: natural_map_error and velocity_residual, the residual of the solution)
 
-Body velocities carry Σ M⁻¹ Hᵀ r, so a contact's u is read from them in O(1) (local_velocity)
-and each impulse change is pushed back (apply_impulse): both in impulse.py, with the sum of the
-impulses on each body (contact_reactions, the wall forces).
+Body velocities carry Σ M⁻¹ Hᵀ r, so a contact's u is read from them in O(1) and each impulse
+change is pushed back (relative_velocity, push_impulse: both in impulse.py, with the sweep table
+the sweeps read them from and the sum of the impulses on each body, contact_reactions).
 """
 from __future__ import annotations
 
@@ -198,7 +198,7 @@ def solve_local(wnn, wnt, wtt, mu, bn, bt):
 
 @njit(cache=True, inline="always")    # inlined into the sweep: a call on every update cost 18 %
 def solve_local_inverse(inn, int_, itt, isp, ism, wnn, wnt, wtt, mu, bn, bt):
-    """solve_local with W's inverses given (local_inverses; the sweep reads them from cflt).
+    """solve_local with W's inverses given (local_inverses; the sweep reads them from its table).
 
     Cases in order: open (b_n ≥ 0), stick (u = 0 inside the cone: r = −W⁻¹b), slide in the
     direction the stick solution leaves the cone, then the other. Returns (r_n, r_t, status)."""
