@@ -11,7 +11,7 @@ of solve.sweep_range without the Quad sums (quad=False), on the paper box's loca
 
 A second question on the same loop: does the scatter into a fixed wall's velocity row (±0 added,
 read back by the next contact on that wall) chain the wall contacts, which come one after the
-other in the contact order? Variant `no fixed-wall writes` uses solve.apply_impulse_mobile.
+other in the contact order? Variant `no fixed-wall writes` uses apply_impulse's skip_fixed_a.
 """
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ from numba import njit
 from incore.experiment.box import build_run
 from incore.experiment.params import RunParams
 from incore.mechanics import layout as L
-from incore.mechanics.solve import apply_impulse, apply_impulse_mobile, local_velocity
+from incore.mechanics.solve import apply_impulse, local_velocity
 from studies.bench import local_problem
 
 
@@ -73,7 +73,7 @@ def sweeps(v, invm, cint, cflt, idet, nc, n, use_inv, mobile):
             rn, rt, st = _solve(wnn, wnt, wtt, idet[c], cflt[c, L.MU], bn + cflt[c, L.SHIFT], bt,
                                 use_inv)
             if mobile:
-                apply_impulse_mobile(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
+                apply_impulse(v, invm, cint, cflt, c, rn - rn0, rt - rt0, True)
             else:
                 apply_impulse(v, invm, cint, cflt, c, rn - rn0, rt - rt0)
             cflt[c, L.RN] = rn

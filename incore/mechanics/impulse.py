@@ -2,7 +2,6 @@
 
     local_velocity         u = H v, the contact's relative velocity (normal, tangential)
     apply_impulse          v += M⁻¹ Hᵀ Δr, an impulse change pushed into its two bodies
-    apply_impulse_mobile   the same, leaving a fixed wall's row unwritten
     sweep_table            the fields of cflt the NLGS update reads, compact (16 a contact)
     relative_velocity, push_impulse the two maps on a contact's fields (the sweep's, from the table)
     iterate_buffers, store_iterate  the iterate (r, u per contact) the sweeps move, and back
@@ -57,18 +56,11 @@ def local_velocity(v, cint, cflt, c):
 
 
 @njit(cache=True)
-def apply_impulse(v, invm, cint, cflt, c, drn, drt):
-    """v += M⁻¹ Hᵀ Δr for contact c (impulse +Δr on B, −Δr on A)."""
+def apply_impulse(v, invm, cint, cflt, c, drn, drt, skip_fixed_a=False):
+    """v += M⁻¹ Hᵀ Δr for contact c (impulse +Δr on B, −Δr on A); skip_fixed_a: as push_impulse
+    (B is a grain, a wall is always A)."""
     push_impulse(v, invm, cint[c, A], cint[c, B], cflt[c, NX], cflt[c, NY], cflt[c, CNA],
-                 cflt[c, CTA], cflt[c, CNB], cflt[c, CTB], drn, drt, False)
-
-
-@njit(cache=True)
-def apply_impulse_mobile(v, invm, cint, cflt, c, drn, drt):
-    """apply_impulse, leaving A's row unwritten when A cannot move (B is a grain, a wall is
-    always A)."""
-    push_impulse(v, invm, cint[c, A], cint[c, B], cflt[c, NX], cflt[c, NY], cflt[c, CNA],
-                 cflt[c, CTA], cflt[c, CNB], cflt[c, CTB], drn, drt, True)
+                 cflt[c, CTA], cflt[c, CNB], cflt[c, CTB], drn, drt, skip_fixed_a)
 
 
 @njit(cache=True)

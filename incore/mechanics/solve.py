@@ -22,7 +22,7 @@ from numba import njit
 from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
 from .residual import (accurate, natural_map_error, residual_rms,  # noqa: F401 (re-exported)
                        velocity_residual)
-from .impulse import (apply_impulse, apply_impulse_mobile, contact_reactions,  # noqa: F401
+from .impulse import (apply_impulse, contact_reactions,  # noqa: F401
                       iterate_buffers, local_velocity,      # (re-exported)
                       push_impulse, relative_velocity, store_iterate, sweep_table)
 from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, INN, INT, ISM, ISP, ITT, MU, NX, NY,
