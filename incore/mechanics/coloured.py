@@ -7,8 +7,8 @@ when they share no body that moves. This order groups the contacts so that they 
     strips     the box cut along x into K strips of equal width over the grain centres; every
                mobile body (some invm > 0: grains, wall D) belongs to the strip of its centre,
                clamped to [0, K−1]; fixed walls belong to none: an update would add M⁻¹ Hᵀ Δr = 0
-               to their v, and the sweep leaves it unwritten (impulse.push_impulse's skip_fixed_a), so no
-               two threads ever write the same row
+               to their v, and the sweep leaves it unwritten (impulse.push_impulse's
+               skip_fixed_a), so no two threads ever write the same row
     groups     internal s       both mobile bodies in strip s (or only one body mobile)
                interface s      bodies in strips s and s + 1
                leftover         bodies further apart (strips narrower than a contact's reach)

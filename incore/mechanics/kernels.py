@@ -216,7 +216,8 @@ def compiled_on_disk(dispatcher=None) -> bool:
 
 def _drop_stale_cache(dispatcher, modules, digest=None):
     """numba's on-disk cache of a function is keyed on its own file alone, but `step` inlines
-    the stages of detect.py (and closest.py), solve.py (and impulse.py, residual.py, chebyshev.py), and every kernel freezes the constants of layout.py:
+    the stages of detect.py (and closest.py), solve.py (and impulse.py, residual.py,
+    chebyshev.py), and every kernel freezes the constants of layout.py:
     after an edit there, a cached kernel would keep running the old code (seen: `step` kept the
     fastmath callees after they were recompiled without). So each cache index gets a stamp
     beside it, the SHA-256 of the sources it was compiled from (its module and the modules it
