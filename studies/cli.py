@@ -155,9 +155,10 @@ def build_parser() -> Parser:
                         "same share of H at every size). For 95 grains in 0.4 m this is the "
                         "paper's protocol exactly; a bigger box compresses its loose packing at twice the "
                         "step and at most 10 sweeps until it starts to resist, then jams and settles "
-                        "with the paper box's solver, the settle with at least 2 sweeps a step per "
-                        "network row (a tall pile's weight reaches the floor about a contact per "
-                        "sweep). sample.json records the resolved values "
+                        "with the paper box's solver, the settle with the Chebyshev semi-iteration "
+                        "(ρ 0.95) and at least one sweep a step per network row (a tall pile's "
+                        "weight reaches the floor about a contact per sweep). sample.json records "
+                        "the resolved values "
                         "(prep.resolved). A packing that does not jam or come to rest in time: "
                         "one line on stderr, exit 2, nothing written.")
     pp.add_argument("--seed", type=count, default=0, help="random seed of the grains (0)")
