@@ -38,6 +38,7 @@ from numba import njit, prange
 from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
 from .layout import (A, B, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
                      ST_QDVR, ST_THREADED)
+from .impulse import table_bodies
 from .solve import iterate_buffers, stopping_rule, store_iterate, sweep_range, sweep_table
 
 PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread: at ~20 ns a contact,
@@ -93,11 +94,11 @@ def strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff):
 
 
 @njit(cache=True)
-def _sweep_group(v, invm, cint, tab, perm, lo, hi, relax, sums, g, quad, hat, uh):
-    """One Gauss–Seidel pass over contacts perm[lo:hi] (solve.sweep_range, with its table, quad
-    and iterate), its Quad sums into sums[g]."""
-    s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, cint, tab, perm, lo, hi,
-                                                                relax, quad, hat, uh)
+def _sweep_group(v, invm, cint, tab, ab, perm, lo, hi, relax, sums, g, quad, hat, uh):
+    """One Gauss–Seidel pass over contacts perm[lo:hi] (solve.sweep_range, with its table and
+    bodies in perm's order, quad and iterate), its Quad sums into sums[g]."""
+    s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, cint, tab, ab, perm, lo,
+                                                                hi, relax, quad, hat, uh)
     sums[g, 0] = s_dvdv
     sums[g, 1] = s_wrwr
     sums[g, 2] = s_dvdvrr
@@ -107,16 +108,17 @@ def _sweep_group(v, invm, cint, tab, perm, lo, hi, relax, sums, g, quad, hat, uh
 
 
 @njit(cache=True, parallel=True)
-def _phase_threads(v, invm, cint, tab, perm, goff, g0, step, n, relax, sums, quad, hat, uh):
+def _phase_threads(v, invm, cint, tab, ab, perm, goff, g0, step, n, relax, sums, quad, hat, uh):
     """Groups g0, g0 + step, … (n of them) at the same time: they share no mobile body (nor
     a contact: each writes its own rows of hat and uh)."""
     for k in prange(n):
         g = g0 + k * step
-        _sweep_group(v, invm, cint, tab, perm, goff[g], goff[g + 1], relax, sums, g, quad, hat, uh)
+        _sweep_group(v, invm, cint, tab, ab, perm, goff[g], goff[g + 1], relax, sums, g, quad,
+                     hat, uh)
 
 
 @njit(cache=True)
-def _phase(v, invm, cint, tab, perm, goff, g0, step, n, relax, sums, threads, quad, hat, uh):
+def _phase(v, invm, cint, tab, ab, perm, goff, g0, step, n, relax, sums, threads, quad, hat, uh):
     """The same groups as _phase_threads, in one thread unless it pays (module docstring);
     returns 1 when they ran on threads."""
     size = 0
@@ -126,11 +128,12 @@ def _phase(v, invm, cint, tab, perm, goff, g0, step, n, relax, sums, threads, qu
         size += m
         busy += 1 if m > 0 else 0
     if threads and busy > 1 and size >= PAR_MIN_CONTACTS:
-        _phase_threads(v, invm, cint, tab, perm, goff, g0, step, n, relax, sums, quad, hat, uh)
+        _phase_threads(v, invm, cint, tab, ab, perm, goff, g0, step, n, relax, sums, quad, hat, uh)
         return 1
     for k in range(n):
         g = g0 + k * step
-        _sweep_group(v, invm, cint, tab, perm, goff[g], goff[g + 1], relax, sums, g, quad, hat, uh)
+        _sweep_group(v, invm, cint, tab, ab, perm, goff[g], goff[g + 1], relax, sums, g, quad,
+                     hat, uh)
     return 0
 
 
@@ -146,7 +149,8 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff)
     sums = np.zeros((2 * nstrip, NSUM))
     threads = nthreads > 1
-    tab = sweep_table(cflt, nc)
+    tab = sweep_table(cflt, nc, perm)     # rows in perm's order: each group reads its own rows
+    ab = table_bodies(cint, perm)
     hat, uh = iterate_buffers(v, cint, cflt, nc)
     xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho)
     it = 0
@@ -161,14 +165,15 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     while not converged and it < max_iter:
         it += 1
         quad = it >= min_iter - 1         # the norms are read from sweep min_iter on
-        threaded += _phase(v, invm, cint, tab, perm, goff, 0, 1, nstrip, relax, sums, threads,
+        threaded += _phase(v, invm, cint, tab, ab, perm, goff, 0, 1, nstrip, relax, sums, threads,
                            quad, hat, uh)
-        threaded += _phase(v, invm, cint, tab, perm, goff, nstrip, 2, n_even, relax, sums,
+        threaded += _phase(v, invm, cint, tab, ab, perm, goff, nstrip, 2, n_even, relax, sums,
                            threads, quad, hat, uh)
-        threaded += _phase(v, invm, cint, tab, perm, goff, nstrip + 1, 2, n_odd, relax, sums,
+        threaded += _phase(v, invm, cint, tab, ab, perm, goff, nstrip + 1, 2, n_odd, relax, sums,
                            threads, quad, hat, uh)
         g = 2 * nstrip - 1
-        _sweep_group(v, invm, cint, tab, perm, goff[g], goff[g + 1], relax, sums, g, quad, hat, uh)
+        _sweep_group(v, invm, cint, tab, ab, perm, goff[g], goff[g + 1], relax, sums, g, quad,
+                     hat, uh)
         s_dvdv = 0.0
         s_wrwr = 0.0
         s_dvdvrr = 0.0

@@ -3,6 +3,7 @@
     local_velocity         u = H v, the contact's relative velocity (normal, tangential)
     apply_impulse          v += M⁻¹ Hᵀ Δr, an impulse change pushed into its two bodies
     sweep_table            the fields of cflt the NLGS update reads, compact (16 a contact)
+    table_bodies           the bodies of its rows, when they are in another order than cint's
     relative_velocity, push_impulse the two maps on a contact's fields (the sweep's, from the table)
     iterate_buffers, store_iterate  the iterate (r, u per contact) the sweeps move, and back
     contact_reactions      Σ of the impulses on each body (the wall forces)
@@ -64,29 +65,46 @@ def apply_impulse(v, invm, cint, cflt, c, drn, drt, skip_fixed_a=False):
 
 
 @njit(cache=True)
-def sweep_table(cflt, nc):
+def sweep_table(cflt, nc, perm=None):
     """The sweep table: per contact, the NLGS update's fields of its cflt row (layout's T_
-    columns, 16 = two cache lines a row against cflt's 25), copied once per solve. The sweeps
-    read it instead of cflt: in a big box the rows stream from beyond L2 at every sweep."""
+    columns, 16 = two cache lines a row against cflt's 25), copied once per solve, in contact
+    order, or row p for contact perm[p] (the coloured order: its sweeps then read the table
+    front to back). The sweeps read it instead of cflt: in a big box the rows stream from
+    beyond L2 at every sweep."""
     tab = np.empty((nc, NTAB))
-    for c in range(nc):
-        tab[c, T_NX] = cflt[c, NX]
-        tab[c, T_NY] = cflt[c, NY]
-        tab[c, T_CNA] = cflt[c, CNA]
-        tab[c, T_CTA] = cflt[c, CTA]
-        tab[c, T_CNB] = cflt[c, CNB]
-        tab[c, T_CTB] = cflt[c, CTB]
-        tab[c, T_WNN] = cflt[c, WNN]
-        tab[c, T_WNT] = cflt[c, WNT]
-        tab[c, T_WTT] = cflt[c, WTT]
-        tab[c, T_MU] = cflt[c, MU]
-        tab[c, T_SHIFT] = cflt[c, SHIFT]
-        tab[c, T_INN] = cflt[c, INN]
-        tab[c, T_INT] = cflt[c, INT]
-        tab[c, T_ITT] = cflt[c, ITT]
-        tab[c, T_ISP] = cflt[c, ISP]
-        tab[c, T_ISM] = cflt[c, ISM]
+    for p in range(nc):
+        if perm is None:
+            c = p
+        else:
+            c = perm[p]
+        tab[p, T_NX] = cflt[c, NX]
+        tab[p, T_NY] = cflt[c, NY]
+        tab[p, T_CNA] = cflt[c, CNA]
+        tab[p, T_CTA] = cflt[c, CTA]
+        tab[p, T_CNB] = cflt[c, CNB]
+        tab[p, T_CTB] = cflt[c, CTB]
+        tab[p, T_WNN] = cflt[c, WNN]
+        tab[p, T_WNT] = cflt[c, WNT]
+        tab[p, T_WTT] = cflt[c, WTT]
+        tab[p, T_MU] = cflt[c, MU]
+        tab[p, T_SHIFT] = cflt[c, SHIFT]
+        tab[p, T_INN] = cflt[c, INN]
+        tab[p, T_INT] = cflt[c, INT]
+        tab[p, T_ITT] = cflt[c, ITT]
+        tab[p, T_ISP] = cflt[c, ISP]
+        tab[p, T_ISM] = cflt[c, ISM]
     return tab
+
+
+@njit(cache=True)
+def table_bodies(cint, perm):
+    """The bodies (A, B) of the sweep table's rows in the order perm (sweep_table's): row p is
+    contact perm[p]'s. In contact order the sweeps read them from cint itself."""
+    ab = np.empty((perm.shape[0], 2), np.int64)
+    for p in range(perm.shape[0]):
+        ab[p, 0] = cint[perm[p], A]
+        ab[p, 1] = cint[perm[p], B]
+    return ab
 
 
 @njit(cache=True)

@@ -236,22 +236,27 @@ def sweep(v, invm, cint, cflt, nc, relax, quad=True):
         hat[c, 1] = cflt[c, RT]
         uh[c, 0] = cflt[c, UN]
         uh[c, 1] = cflt[c, UT]
-    sums = sweep_range(v, invm, cint, sweep_table(cflt, nc), None, 0, nc, relax, quad, hat, uh)
+    sums = sweep_range(v, invm, cint, sweep_table(cflt, nc), cint, None, 0, nc, relax, quad,
+                       hat, uh)
     store_iterate(cflt, nc, hat, uh)
     return sums
 
 
 @njit(cache=True)
-def sweep_range(v, invm, cint, tab, perm, lo, hi, relax, quad, hat, uh):
+def sweep_range(v, invm, cint, tab, ab, perm, lo, hi, relax, quad, hat, uh):
     """The NLGS update of contacts lo … hi−1 in turn (perm None), or of perm[lo:hi] (the coloured
     order's groups): each local problem from the current v, solve_local, the impulse change
     pushed into v; returns the Quad sums (Σ|ΔV|², Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active
     count) over the active contacts.
 
-    The contacts' fields come from the sweep table tab (impulse.sweep_table), the iterate from
-    hat (nc, 2), which each update starts from and overwrites with its answer, and the local
-    velocities after the last update from uh (nc, 2); a status goes to cint's STATUS. cflt is
-    not read: impulse.store_iterate writes hat and uh back into it.
+    The contacts' fields come from the sweep table tab (impulse.sweep_table) and their bodies
+    from ab, both read at row p for the p-th update: in contact order with perm None (ab is
+    cint itself), in perm's order otherwise (sweep_table's and table_bodies' perm: the sweep
+    then reads them front to back, 10–15 % faster than through perm at 950 and 9,500 grains).
+    The iterate comes from hat (nc, 2), which each update starts from and overwrites with its
+    answer, and the local velocities after the last update from uh (nc, 2), both at the
+    contact's own row; a status goes to cint's STATUS. cflt is not read: impulse.store_iterate
+    writes hat and uh back into it.
 
     quad False: the impulses and v alone, no local velocities and no sums (zeros returned), for
     the sweeps whose norms nobody reads; a fifth fewer instructions an update. The sweep after
@@ -266,32 +271,33 @@ def sweep_range(v, invm, cint, tab, perm, lo, hi, relax, quad, hat, uh):
     s_dvor = 0.0
     nact = 0
     for p in range(lo, hi):
-        # an unsigned index: no negative-index wraparound on each of the ~20 reads (8-12 % at 950)
+        # unsigned indices: no negative-index wraparound on each of the ~20 reads (8-12 % at 950)
+        q = np.uint64(p)                  # the row of tab and ab
         if perm is None:
-            c = np.uint64(p)
+            c = q                         # the contact's row of hat, uh and cint
         else:
             c = np.uint64(perm[p])
         # every field read before v is written: the compiler cannot know that v and tab differ
-        a = cint[c, A]
-        b = cint[c, B]
-        nx = tab[c, T_NX]
-        ny = tab[c, T_NY]
-        cna = tab[c, T_CNA]
-        cta = tab[c, T_CTA]
-        cnb = tab[c, T_CNB]
-        ctb = tab[c, T_CTB]
-        wnn = tab[c, T_WNN]
-        wnt = tab[c, T_WNT]
-        wtt = tab[c, T_WTT]
+        a = ab[q, A]
+        b = ab[q, B]
+        nx = tab[q, T_NX]
+        ny = tab[q, T_NY]
+        cna = tab[q, T_CNA]
+        cta = tab[q, T_CTA]
+        cnb = tab[q, T_CNB]
+        ctb = tab[q, T_CTB]
+        wnn = tab[q, T_WNN]
+        wnt = tab[q, T_WNT]
+        wtt = tab[q, T_WTT]
         rn0 = hat[c, 0]
         rt0 = hat[c, 1]
         un, ut = relative_velocity(v, a, b, nx, ny, cna, cta, cnb, ctb)
         bn = un - wnn * rn0 - wnt * rt0
         bt = ut - wnt * rn0 - wtt * rt0
-        mu = tab[c, T_MU]
-        rn, rt, st = solve_local_inverse(tab[c, T_INN], tab[c, T_INT], tab[c, T_ITT],
-                                         tab[c, T_ISP], tab[c, T_ISM], wnn, wnt, wtt, mu,
-                                         bn + tab[c, T_SHIFT], bt)
+        mu = tab[q, T_MU]
+        rn, rt, st = solve_local_inverse(tab[q, T_INN], tab[q, T_INT], tab[q, T_ITT],
+                                         tab[q, T_ISP], tab[q, T_ISM], wnn, wnt, wtt, mu,
+                                         bn + tab[q, T_SHIFT], bt)
         if relax != 1.0:
             rn = max(0.0, rn0 + relax * (rn - rn0))
             rt = min(mu * rn, max(-mu * rn, rt0 + relax * (rt - rt0)))
@@ -375,8 +381,8 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
         it += 1
         # the norms are read from sweep min_iter on: the sweeps before need none (sweep_range)
         quad = it >= min_iter - 1
-        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, cint, tab, None, 0,
-                                                                    nc, relax, quad, hat, uh)
+        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, cint, tab, cint, None,
+                                                                    0, nc, relax, quad, hat, uh)
         converged, qdv, qdvr, mdvor = stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr,
                                                     s_dvdvrr, s_wrr, s_dvor, nact, tol,
                                                     min_iter, error_tol, res_tol, hat)
