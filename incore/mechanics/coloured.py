@@ -36,9 +36,9 @@ import numpy as np
 from numba import njit, prange
 
 from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
+from .impulse import table_bodies
 from .layout import (A, B, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
                      ST_QDVR, ST_THREADED)
-from .impulse import table_bodies
 from .solve import iterate_buffers, stopping_rule, store_iterate, sweep_range, sweep_table
 
 PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread: at ~20 ns a contact,

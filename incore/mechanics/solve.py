@@ -252,7 +252,8 @@ def sweep_range(v, invm, cint, tab, ab, perm, lo, hi, relax, quad, hat, uh):
     The contacts' fields come from the sweep table tab (impulse.sweep_table) and their bodies
     from ab, both read at row p for the p-th update: in contact order with perm None (ab is
     cint itself), in perm's order otherwise (sweep_table's and table_bodies' perm: the sweep
-    then reads them front to back, 10–15 % faster than through perm at 950 and 9,500 grains).
+    then reads them front to back: 9–16 % faster on one thread than through perm, at 950 and
+    9,500 grains).
     The iterate comes from hat (nc, 2), which each update starts from and overwrites with its
     answer, and the local velocities after the last update from uh (nc, 2), both at the
     contact's own row; a status goes to cint's STATUS. cflt is not read: impulse.store_iterate
