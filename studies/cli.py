@@ -159,8 +159,9 @@ def build_parser() -> Parser:
                         "(ρ 0.95) and at least one sweep a step per network row (a tall pile's "
                         "weight reaches the floor about a contact per sweep). sample.json records "
                         "the resolved values "
-                        "(prep.resolved). A packing that does not jam or come to rest in time: "
-                        "one line on stderr, exit 2, nothing written.")
+                        "(prep.resolved). A packing that does not jam or come to rest in time, or "
+                        "whose lid goes past the jam (an overlap over a tenth of the pitch): one "
+                        "line on stderr, exit 2, nothing written.")
     pp.add_argument("--seed", type=count, default=0, help="random seed of the grains (0)")
     pp.add_argument("--n-grains", type=count, default=PrepConfig.n_grains, help="number of grains (95)")
     pp.add_argument("--width", type=finite("pos"), default=None,

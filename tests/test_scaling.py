@@ -132,6 +132,21 @@ def test_a_deep_narrow_pile_settles_with_sweeps_that_follow_its_depth(monkeypatc
         prepare(0, cfg)
 
 
+def test_a_compression_past_the_jam_stops_there():
+    """A stop force no packing reaches (1e12 N on 12 grains): the lid, whose speed is imposed,
+    goes on into the jammed grains, and the overlap guard (a tenth of the pitch) stops the
+    preparation within about 0.1 s of the jam, in one line, instead of compressing for the
+    20-s time limit. Fails if the guard is gone (the time-limit error instead) or fires on a
+    preparation that jams (the other preparation tests)."""
+    cfg = PrepConfig(n_grains=12, width=0.2, scaled=False, stop_force=1e12)
+    with pytest.raises(PrepError, match="went past the jam") as err:
+        prepare(1, cfg)
+    msg = str(err.value)
+    assert "\n" not in msg
+    t = float(msg.split("at t = ")[1].split(" s")[0])
+    assert t < 0.5 * cfg.max_compress_time
+
+
 @pytest.mark.parametrize("flag, message", [("--max-compress-time", "did not jam"),
                                            ("--max-settle", "did not come to rest")])
 def test_preparation_failure_is_one_line_exit_2_nothing_written(tmp_path, capsys, flag, message):

@@ -6,7 +6,8 @@ rest; finally the lid is placed exactly `lid_gap` above the highest grain (the s
 the top slightly).
 
 Jamming stop criterion (sustained, not a single spike): the lid's contact force stays above
-the stop force for `stop_steps` consecutive steps.
+the stop force for `stop_steps` consecutive steps. An overlap of more than MAX_OVERLAP_PITCH of
+the pitch while compressing means the lid went past the jam: PrepError.
 
 The protocol scales with the box (`scaled`, the default): `lid_speed`, `stop_force` and
 `max_compress_time` are the paper box's values (95 grains, 8 × 12 network sites, lid from 0.60 m
@@ -129,6 +130,16 @@ FAST_COMPRESS = {"dt_factor": 2, "min_iter": 1, "max_iter": 10, "switch_force": 
 SETTLE_SWEEPS_PER_ROW = 1
 SETTLE_CHEBYSHEV = 0.95
 
+# The compression stops on the lid force, and past the jam that force measures the sweeps as
+# much as the packing: jammed rigid grains under a lid of imposed speed have no solution, so
+# the impulses grow with the sweeps, and a 9,500-grain compression whose force happened to dip
+# below the stop force now and then went 20 cm past the jam, with overlaps of 9 mm and grains
+# flung at 34 m/s in the settle (docs/performance/preparation.md). The preparations measured
+# overlap at most 0.19 mm (95 grains, seeds 0–6), 0.22 (380, 0–2), 0.51 (950, 0–2) and 1.2
+# (9,500, 0) while compressing: an overlap of a tenth of the pitch means the lid is past the
+# jam, and the preparation stops there (PrepError) instead of settling a crushed packing.
+MAX_OVERLAP_PITCH = 0.1
+
 
 def resolve_protocol(cfg: PrepConfig, height: float, solver: SolverParams = PREP_SOLVER) -> dict:
     """The compression's lid speed, stop force, sustain, time limit and solver for a network
@@ -245,6 +256,12 @@ def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams 
             units = 1
             log["compress_precise_from"] = sim.t
             log["compress_fast_steps"] = sim.steps
+        if sim.stats[ST_OVERLAP] > MAX_OVERLAP_PITCH * cfg.pitch:
+            raise PrepError(f"the compression went past the jam: an overlap of "
+                            f"{1e3 * sim.stats[ST_OVERLAP]:.3g} mm (over {MAX_OVERLAP_PITCH:g} "
+                            f"of the {cfg.pitch:g}-m pitch) at t = {sim.t:.3f} s, lid at "
+                            f"{sim.q[sim.wall_index['lid'], 1]:.3f} m, the lid force not above "
+                            f"{res['stop_force']:.3g} N for {res['stop_steps']} steps in a row")
         if sim.steps % 200 == 0:
             report("compress", sim.t, {"lid_y": sim.q[sim.wall_index["lid"], 1], "f_lid": f_lid,
                                        "contacts": sim.nc, "sweeps": sim.stats[ST_ITER]})
