@@ -51,7 +51,7 @@ NCF = 25
 # copied once per solve, 16 a row: two cache lines, against cflt's 25 = 200 bytes)
 (T_NX, T_NY, T_CNA, T_CTA, T_CNB, T_CTB, T_WNN, T_WNT, T_WTT, T_MU, T_SHIFT, T_INN, T_INT, T_ITT,
  T_ISP, T_ISM) = range(16)
-NTAB = 16
+NTAB = T_ISM + 1
 
 # feature ids: polygon–polygon, face points: ref edge·8 + incident vertex (< 64); corner point
 # (polygons apart, closest beyond the reference face): CORNER_FID + ref feature·8 + incident

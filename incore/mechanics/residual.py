@@ -1,6 +1,7 @@
 """The residual of a local problem's solution, whatever solved it (the stopping rules' accuracy
 check, the step's statistics, the tests):
 
+    natural_map_residual one contact's natural-map residual (the projection onto its cone)
     natural_map_error    Siconos's fc2d error of the whole problem, over ‖q‖ + 1
     velocity_residual    per contact, the natural-map residual in velocity units [m/s]: the
                          size-free accuracy measure (docs/method/accuracy.md)
@@ -16,6 +17,26 @@ from numba import njit
 
 from .impulse import local_velocity
 from .layout import MU, QN, QT, RN, RT, SHIFT, WNN
+
+
+@njit(cache=True, inline="always")
+def natural_map_residual(sn, st, wn, wt, mu):
+    """One contact's s − proj_K(s − w̃), w̃ = (w_n + μ|w_t|, w_t), K = {|s_t| ≤ μ s_n}: the
+    natural map of De Saxcé's modified velocity, for s the impulse (natural_map_error) or the
+    impulse in velocity units (velocity_residual)."""
+    xn = sn - (wn + mu * abs(wt))
+    xt = st - wt
+    at = abs(xt)
+    if mu * at <= -xn:            # in the polar cone: projects to the apex
+        pn = 0.0
+        pt = 0.0
+    elif at > mu * xn:            # outside K: onto its edge
+        pn = (mu * at + xn) / (mu * mu + 1.0)
+        pt = mu * pn * (1.0 if xt > 0.0 else (-1.0 if xt < 0.0 else 0.0))
+    else:                         # inside K
+        pn = xn
+        pt = xt
+    return sn - pn, st - pt
 
 
 @njit(cache=True)
@@ -45,21 +66,7 @@ def natural_map_error(v, cint, cflt, nc):
         rn = cflt[c, RN]
         rt = cflt[c, RT]
         un, ut = local_velocity(v, cint, cflt, c)
-        wn = un + cflt[c, SHIFT]
-        xn = rn - (wn + mu * abs(ut))
-        xt = rt - ut
-        at = abs(xt)
-        if mu * at <= -xn:            # in the polar cone: projects to the apex
-            pn = 0.0
-            pt = 0.0
-        elif at > mu * xn:            # outside K: onto its edge
-            pn = (mu * at + xn) / (mu * mu + 1.0)
-            pt = mu * pn * (1.0 if xt > 0.0 else (-1.0 if xt < 0.0 else 0.0))
-        else:                         # inside K
-            pn = xn
-            pt = xt
-        dn = rn - pn
-        dt = rt - pt
+        dn, dt = natural_map_residual(rn, rt, un + cflt[c, SHIFT], ut, mu)
         err2 += dn * dn + dt * dt
         q2 += cflt[c, QN] * cflt[c, QN] + cflt[c, QT] * cflt[c, QT]
     return math.sqrt(err2) / (math.sqrt(q2) + 1.0)
@@ -93,21 +100,7 @@ def velocity_residual(v, cint, cflt, nc, e):
         sn = wnn * rn
         st = wnn * rt
         un, ut = local_velocity(v, cint, cflt, c)
-        wn = un + cflt[c, SHIFT]
-        xn = sn - (wn + mu * abs(ut))
-        xt = st - ut
-        at = abs(xt)
-        if mu * at <= -xn:
-            pn = 0.0
-            pt = 0.0
-        elif at > mu * xn:
-            pn = (mu * at + xn) / (mu * mu + 1.0)
-            pt = mu * pn * (1.0 if xt > 0.0 else (-1.0 if xt < 0.0 else 0.0))
-        else:
-            pn = xn
-            pt = xt
-        dn = sn - pn
-        dt = st - pt
+        dn, dt = natural_map_residual(sn, st, un + cflt[c, SHIFT], ut, mu)
         ec = math.sqrt(dn * dn + dt * dt)
         if store:
             e[c] = ec
