@@ -97,11 +97,12 @@ def test_plain_sweeps_keep_their_hash(tmp_path):
     assert got == PLAIN_SHA256, f"timeseries.csv of {PLAIN} hashes to {got}"
 
 
-# The coloured order (2 strips), with the semi-iteration and in plain sweeps: pinned at 3254f55,
-# before its sweeps kept a compact copy of the iterate for the Chebyshev pass (d5eae2b), and the
-# same after (catches a change of the order's arithmetic that the sequential hashes cannot see)
+# The coloured order (2 strips), with the semi-iteration and in plain sweeps: pinned at 3254f55
+# (catches a change of the order's arithmetic that the sequential hashes cannot see); with the
+# semi-iteration re-pinned when its pass went by strips (coloured.chebyshev_extrapolate_coloured:
+# a body's clipping pushes strip's first, the restart test's sum per group)
 COLOURED_SHA256 = {
-    0.95: "11d8f6f70d9b6d8ac32224b56f889f2bcca37acfc2277b1a0d3dae861621d390",
+    0.95: "67c310ae539cc496a314361830f4fcb4da455b698eac2915757e3b51d0f3c4cd",
     0.0: "288f864c922c303e7b806cd93e9044d51116ec8f578295e6a5449cac2f202184"}
 
 

@@ -83,14 +83,14 @@ from importlib import resources
 from incore.experiment.box import build_run
 from incore.experiment.params import RunParams
 from incore.experiment.tile import tile_sample
-from incore.mechanics.layout import ST_THREADED
+from incore.mechanics.layout import ST_ITER, ST_THREADED
 s = json.loads(resources.files("incore").joinpath("data/paper_box_seed0.json").read_text())
 sim = build_run(tile_sample(s, 3, 3), RunParams(nlgs_order="coloured"))
 for _ in range(15):
     sim.step()
 keys, r = sim.impulse_memory()
 print(hashlib.sha256(sim.q.tobytes() + sim.v.tobytes() + r.tobytes()).hexdigest(),
-      numba.get_num_threads(), int(sim.stats[ST_THREADED]), sim.nc)
+      numba.get_num_threads(), int(sim.stats[ST_THREADED]), sim.nc, int(sim.stats[ST_ITER]))
 """
 
 
@@ -105,8 +105,10 @@ def test_same_bits_on_one_and_two_threads():
                              text=True, check=True, timeout=600)
         out[n] = res.stdout.split()
     assert out[1][1] == "1" and out[2][1] == "2"
-    # the strips did run on threads: in the last step, a phase of every sweep at least
+    # the strips did run on threads: in the last step, a phase of every sweep at least, and the
+    # Chebyshev pass after the sweeps (chebyshev_extrapolate_coloured) as well
     assert int(out[1][2]) == 0 and int(out[2][2]) >= RunParams().min_iter
+    assert int(out[2][2]) > int(out[2][4]) + RunParams().min_iter // 2
     assert out[1][0] == out[2][0]
 
 

@@ -75,32 +75,25 @@ def chebyshev_record(v, hat, nc, xh, vh, a):
         dsum += dn * dn + dt * dt
         xh[c, 2 * b] = hn
         xh[c, 2 * b + 1] = ht
-    nb = v.shape[0]
-    for i in range(nb):
-        for k in range(3):
-            vh[i, 3 * b + k] = v[i, k]
+    record_velocities(v, vh, b)
     return dsum
 
 
 @njit(cache=True)
-def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, hat, xh, mu, vh, a):
-    """After a sweep: x_s = ω (x̂_s − x_{s−2}) + x_{s−2} over the impulses (x̂_s the sweep's
-    answer, in hat; x_{s−2} in slot 1 − a, x_{s−1} in slot a), each clipped back into its
-    cone (r_n ≥ 0, |r_t| ≤ μ r_n), and the bodies' velocities moved to match (v = v_free + M⁻¹Hᵀ
-    x, linear in x: the same combination of v̂_s and v_{s−2}, plus M⁻¹Hᵀ of what the clipping
-    removed, which alone reads a contact's row); x_s then takes hat, where the next sweep starts
-    from, and with its velocities slot 1 − a. Returns Σ|x̂_s − x_{s−1}|²,
-    as chebyshev_record.
-
-    The fixed point is NLGS's: where x̂_s = x_{s−1} = x_{s−2} nothing moves."""
+def extrapolate_range(v, invm, cint, cflt, perm, lo, hi, omega, hat, xh, mu, a, skip_fixed_a):
+    """The pass (chebyshev_extrapolate) over contacts lo … hi − 1, or perm[lo … hi − 1] (the
+    coloured order's groups): each x = ω (x̂_s − x_{s−2}) + x_{s−2}, clipped into its cone,
+    what the clipping removed pushed into its bodies (skip_fixed_a: impulse.push_impulse's), x
+    into slot 1 − a and hat; returns Σ|x̂_s − x_{s−1}|² in that order. (One call per range:
+    numba's calls pass arrays with reference counts, which per contact cost ten times the
+    arithmetic.)"""
     b = 1 - a
-    nb = v.shape[0]
     dsum = 0.0
-    for i in range(nb):
-        for k in range(3):
-            p = vh[i, 3 * b + k]
-            v[i, k] = omega * (v[i, k] - p) + p
-    for c in range(nc):
+    for p in range(lo, hi):
+        if perm is None:
+            c = p
+        else:
+            c = perm[p]
         hn = hat[c, 0]
         ht = hat[c, 1]
         pn = xh[c, 2 * b]
@@ -111,7 +104,7 @@ def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, hat, xh, mu, vh, a):
         lim = mu[c] * rn
         rt = min(lim, max(-lim, xt))
         if rn != xn or rt != xt:
-            apply_impulse(v, invm, cint, cflt, c, rn - xn, rt - xt)
+            apply_impulse(v, invm, cint, cflt, c, rn - xn, rt - xt, skip_fixed_a)
         dn = hn - xh[c, 2 * a]
         dt = ht - xh[c, 2 * a + 1]
         dsum += dn * dn + dt * dt
@@ -119,29 +112,83 @@ def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, hat, xh, mu, vh, a):
         xh[c, 2 * b + 1] = rt
         hat[c, 0] = rn
         hat[c, 1] = rt
-    for i in range(nb):
-        for k in range(3):
-            vh[i, 3 * b + k] = v[i, k]
     return dsum
 
 
 @njit(cache=True)
-def chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh, mu, vh, state):
-    """What follows sweep `it` of nlgs when it did not converge (module docstring): nothing
-    before sweep CHEB_DELAY − 1 (counted from the last restart), past CHEB_SWEEPS or at the last
-    sweep; the iterate recorded at the next two; then extrapolated, restarting on growth."""
+def combine_velocities(v, vh, order, lo, hi, omega, b):
+    """Bodies lo … hi − 1, or order[lo … hi − 1], moved with the impulses: v = ω (v̂_s − v_{s−2})
+    + v_{s−2} (v_{s−2} in slot b)."""
+    for j in range(lo, hi):
+        if order is None:
+            i = j
+        else:
+            i = order[j]
+        for k in range(3):
+            p = vh[i, 3 * b + k]
+            v[i, k] = omega * (v[i, k] - p) + p
+
+
+@njit(cache=True)
+def record_velocities(v, vh, b):
+    """The bodies' velocities into slot b."""
+    for i in range(v.shape[0]):
+        for k in range(3):
+            vh[i, 3 * b + k] = v[i, k]
+
+
+@njit(cache=True)
+def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, hat, xh, mu, vh, a):
+    """After a sweep: x_s = ω (x̂_s − x_{s−2}) + x_{s−2} over the impulses (x̂_s the sweep's
+    answer, in hat; x_{s−2} in slot 1 − a, x_{s−1} in slot a), each clipped back into its
+    cone (r_n ≥ 0, |r_t| ≤ μ r_n), and the bodies' velocities moved to match (v = v_free + M⁻¹Hᵀ
+    x, linear in x: the same combination of v̂_s and v_{s−2}, plus M⁻¹Hᵀ of what the clipping
+    removed, which alone reads a contact's row); x_s then takes hat, where the next sweep starts
+    from, and with its velocities slot 1 − a. Returns Σ|x̂_s − x_{s−1}|²,
+    as chebyshev_record. (The coloured order has its own pass, by strips on threads:
+    coloured.chebyshev_extrapolate_coloured.)
+
+    The fixed point is NLGS's: where x̂_s = x_{s−1} = x_{s−2} nothing moves."""
+    b = 1 - a
+    combine_velocities(v, vh, None, 0, v.shape[0], omega, b)
+    dsum = extrapolate_range(v, invm, cint, cflt, None, 0, nc, omega, hat, xh, mu, a, False)
+    record_velocities(v, vh, b)
+    return dsum
+
+
+@njit(cache=True)
+def chebyshev_next(it, rho, max_iter, state):
+    """ω for the pass after sweep `it` (module docstring), 0 for no pass: nothing before sweep
+    CHEB_DELAY − 1 (counted from the last restart), past CHEB_SWEEPS or at the last sweep (nlgs
+    then returns a sweep's answer, hat, matching v); 1 records the iterate (the next two)."""
     j = it - int(state[1])
-    # never after the last sweep: nlgs then returns a sweep's answer (hat), matching v
     if not rho > 0.0 or j < CHEB_DELAY - 1 or it >= min(max_iter, CHEB_SWEEPS):
-        return
+        return 0.0
     omega = chebyshev_omega(j, rho, state[0])
     state[0] = omega
+    return omega
+
+
+@njit(cache=True)
+def chebyshev_done(it, omega, dsum, state):
+    """After the pass of ω with the change dsum: a restart when an extrapolation's change grew,
+    and the slots swapped."""
+    if omega != 1.0 and dsum > state[2]:
+        state[1] = it + 2 - CHEB_DELAY
+    state[2] = dsum
+    state[3] = 1 - state[3]
+
+
+@njit(cache=True)
+def chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh, mu, vh, state):
+    """What follows sweep `it` of nlgs when it did not converge (module docstring): the
+    iterate recorded, or extrapolated (restarting on growth), or nothing (chebyshev_next)."""
+    omega = chebyshev_next(it, rho, max_iter, state)
+    if omega == 0.0:
+        return
     a = int(state[3])
     if omega == 1.0:
         dsum = chebyshev_record(v, hat, nc, xh, vh, a)
     else:
         dsum = chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, hat, xh, mu, vh, a)
-        if dsum > state[2]:
-            state[1] = it + 2 - CHEB_DELAY
-    state[2] = dsum
-    state[3] = 1 - a
+    chebyshev_done(it, omega, dsum, state)

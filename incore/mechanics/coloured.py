@@ -35,7 +35,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
+from .chebyshev import (chebyshev_buffers, chebyshev_done, chebyshev_next, chebyshev_record,
+                        combine_velocities, extrapolate_range, record_velocities)
 from .impulse import table_bodies
 from .layout import (A, B, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
                      ST_QDVR, ST_THREADED)
@@ -50,7 +51,8 @@ NSUM = 6                  # per-group sums: dv², wr², dv²r², wr·r, dv·r, a
 @njit(cache=True)
 def strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff):
     """Order the contacts by group (module docstring) into perm[:nc]; goff (2K + 1,) gets the
-    group offsets: internal s at s, interface s at K + s (s < K − 1), leftovers at 2K − 1."""
+    group offsets: internal s at s, interface s at K + s (s < K − 1), leftovers at 2K − 1.
+    Returns each body's strip (−1: a body that cannot move)."""
     nb = qm.shape[0]
     mobile = np.empty(nb, np.bool_)     # some invm > 0
     xmin = np.inf
@@ -91,6 +93,26 @@ def strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff):
     for c in range(nc):           # stable: detection order within a group
         perm[fill[group[c]]] = c
         fill[group[c]] += 1
+    return strip
+
+
+@njit(cache=True)
+def strip_bodies(strip, nstrip):
+    """(border, boff): the bodies by strip, in index order within one: strip s's in
+    border[boff[s]:boff[s + 1]], the bodies that cannot move last (from boff[nstrip])."""
+    nb = strip.shape[0]
+    boff = np.zeros(nstrip + 2, np.int64)
+    for i in range(nb):
+        boff[(strip[i] if strip[i] >= 0 else nstrip) + 1] += 1
+    for s in range(nstrip + 1):
+        boff[s + 1] += boff[s]
+    fill = boff[:-1].copy()
+    border = np.empty(nb, np.int64)
+    for i in range(nb):
+        s = strip[i] if strip[i] >= 0 else nstrip
+        border[fill[s]] = i
+        fill[s] += 1
+    return border, boff
 
 
 @njit(cache=True)
@@ -138,6 +160,60 @@ def _phase(v, invm, cint, tab, ab, perm, goff, g0, step, n, relax, sums, threads
 
 
 @njit(cache=True)
+def _extrapolate_strip(v, invm, cint, cflt, perm, goff, border, boff, s, omega, hat, xh, mu, vh,
+                       a, dsg):
+    """Strip s's share of the pass: its bodies' velocities combined, then its internal contacts
+    extrapolated and clipped (their pushes reach its bodies alone: fixed walls stay
+    unwritten), their change into dsg[s]."""
+    combine_velocities(v, vh, border, boff[s], boff[s + 1], omega, 1 - a)
+    dsg[s] = extrapolate_range(v, invm, cint, cflt, perm, goff[s], goff[s + 1], omega, hat, xh,
+                               mu, a, True)
+
+
+@njit(cache=True, parallel=True)
+def _extrapolate_strips_threads(v, invm, cint, cflt, perm, goff, border, boff, nstrip, omega,
+                                hat, xh, mu, vh, a, dsg):
+    """The strips' shares side by side: no strip's contacts reach another strip's bodies."""
+    for s in prange(nstrip):
+        _extrapolate_strip(v, invm, cint, cflt, perm, goff, border, boff, s, omega, hat, xh, mu,
+                           vh, a, dsg)
+
+
+@njit(cache=True)
+def chebyshev_extrapolate_coloured(v, invm, cint, cflt, perm, goff, border, boff, nstrip, omega,
+                                   hat, xh, mu, vh, a, threads, dsg):
+    """chebyshev.chebyshev_extrapolate by strips, on threads when they pay (as _phase): the
+    bodies that cannot move combined first; each strip's bodies and then its internal contacts
+    (side by side); then the interfaces and the leftovers in group order. Each contact and body
+    gets the same arithmetic as in the pass in contact order, but a body's clipping pushes come
+    strip's first, then the interfaces', and Σ|x̂_s − x_{s−1}|² is summed per group and then in
+    group order: bits of the coloured order's own, the same on any number of threads. Returns
+    (Σ, 1 when the strips ran on threads)."""
+    b = 1 - a
+    combine_velocities(v, vh, border, boff[nstrip], boff[nstrip + 1], omega, b)
+    size = goff[nstrip] - goff[0]
+    busy = 0
+    for s in range(nstrip):
+        busy += 1 if goff[s + 1] > goff[s] else 0
+    on = threads and busy > 1 and size >= PAR_MIN_CONTACTS
+    if on:
+        _extrapolate_strips_threads(v, invm, cint, cflt, perm, goff, border, boff, nstrip, omega,
+                                    hat, xh, mu, vh, a, dsg)
+    else:
+        for s in range(nstrip):
+            _extrapolate_strip(v, invm, cint, cflt, perm, goff, border, boff, s, omega, hat, xh,
+                               mu, vh, a, dsg)
+    for g in range(nstrip, 2 * nstrip):
+        dsg[g] = extrapolate_range(v, invm, cint, cflt, perm, goff[g], goff[g + 1], omega, hat,
+                                   xh, mu, a, True)
+    dsum = 0.0
+    for g in range(2 * nstrip):        # a fixed order: the same sum on any thread count
+        dsum += dsg[g]
+    record_velocities(v, vh, b)
+    return dsum, 1 if on else 0
+
+
+@njit(cache=True)
 def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, relax,
                   nstrip, nthreads, stats, rho=0.0):
     """solve.nlgs with the sweep in the coloured order (module docstring), K = nstrip strips;
@@ -146,8 +222,10 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     the contacts and the bodies, the same bits on any thread count)."""
     perm = np.empty(nc, np.int64)
     goff = np.zeros(2 * nstrip + 1, np.int64)
-    strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff)
+    strip = strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff)
+    border, boff = strip_bodies(strip, nstrip)
     sums = np.zeros((2 * nstrip, NSUM))
+    dsg = np.zeros(2 * nstrip)
     threads = nthreads > 1
     tab = sweep_table(cflt, nc, perm)     # rows in perm's order: each group reads its own rows
     ab = table_bodies(cint, perm)
@@ -192,9 +270,20 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
         converged, qdv, qdvr, mdvor = stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr,
                                                     s_dvdvrr, s_wrr, s_dvor, nact, tol,
                                                     min_iter, error_tol, res_tol, hat)
-        if not converged:
-            chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh, mu, vh,
-                                  cheb_state)
+        if converged:
+            break
+        omega = chebyshev_next(it, rho, max_iter, cheb_state)    # the semi-iteration's pass
+        if omega == 0.0:
+            continue
+        a = int(cheb_state[3])
+        if omega == 1.0:
+            dsum = chebyshev_record(v, hat, nc, xh, vh, a)
+        else:
+            dsum, on = chebyshev_extrapolate_coloured(v, invm, cint, cflt, perm, goff, border,
+                                                      boff, nstrip, omega, hat, xh, mu, vh, a,
+                                                      threads, dsg)
+            threaded += on
+        chebyshev_done(it, omega, dsum, cheb_state)
     store_iterate(cflt, nc, hat, uh)
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0
