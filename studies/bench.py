@@ -248,11 +248,11 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
     stages = stage_table(sim, stage_steps) if stage_steps > 0 else None
     threads_now = numba.get_num_threads()
     ab = (thread_ab(sim, min(n, ab_steps), threads_now)
-          if run.nlgs_order == "coloured" and threads_now > 1 and ab_steps > 0 else None)
+          if sim.params.nlgs_order == "coloured" and threads_now > 1 and ab_steps > 0 else None)
     return {
         "n_grains": len(sample["grains"]),
         "tiled_from": {"n_grains": n_sample, "tiles": list(tile)} if tuple(tile) != (1, 1) else None,
-        "nlgs_order": run.nlgs_order,
+        "nlgs_order": sim.params.nlgs_order,
         "nlgs_strips": run.nlgs_strips,
         "threads": threads_now,
         "threads_ab": ab,

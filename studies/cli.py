@@ -19,6 +19,7 @@ except ModuleNotFoundError:  # Python 3.10
 
 from incore import __version__
 from incore.experiment.params import RunParams
+from incore.mechanics.system import COLOURED_MIN_GRAINS
 from incore.experiment.prepare import PrepConfig, PrepError, paper_aspect_width, prepare
 from incore.experiment.sample import SampleError, load_sample, validate_sample
 from incore.experiment.params import RunParamsError
@@ -112,8 +113,9 @@ RUN_OPTIONS = [
      "size-free accuracy measure (column res: the RMS residual velocity of the closed contacts "
      "over 9.81 m/s² · dt) is at most this (0: no bound) (0)"),
     ("--relax", "relax", finite("pos"), "NLGS over-relaxation ω in (0, 2) (1)"),
-    ("--nlgs-order", "nlgs_order", str, "NLGS sweep order: sequential, or coloured (strips "
-     "side by side on NUMBA_NUM_THREADS threads: same bits on any number) (sequential)"),
+    ("--nlgs-order", "nlgs_order", str, "NLGS sweep order: sequential, coloured (strips "
+     "side by side on NUMBA_NUM_THREADS threads: same bits on any number), or auto: coloured "
+     f"from {COLOURED_MIN_GRAINS:,} grains, faster there on two free cores (auto)"),
     ("--nlgs-strips", "nlgs_strips", positive_count, "strips of the coloured order (2)"),
     ("--anderson", "anderson", count, "Anderson acceleration depth of NLGS, in [0, 20] (0: plain)"),
     ("--chebyshev", "chebyshev", finite("nonneg"), "ρ of the Chebyshev semi-iteration over NLGS's "
@@ -157,7 +159,9 @@ def build_parser() -> Parser:
                         "step and at most 10 sweeps until it starts to resist, then jams and settles "
                         "with the paper box's solver, the settle with the Chebyshev semi-iteration "
                         "(ρ 0.95) and at least one sweep a step per network row (a tall pile's "
-                        "weight reaches the floor about a contact per sweep). sample.json records "
+                        "weight reaches the floor about a contact per sweep), from "
+                        f"{COLOURED_MIN_GRAINS:,} grains in the coloured order (on both cores, "
+                        "as a run of the box). sample.json records "
                         "the resolved values "
                         "(prep.resolved). A packing that does not jam or come to rest in time, or "
                         "whose lid goes past the jam (an overlap over a tenth of the pitch): one "

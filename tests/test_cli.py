@@ -253,7 +253,9 @@ def test_good_run_writes_run_directory(finished):
     assert rec["seed"] == 0
     fields = {f.name for f in dataclasses.fields(RunParams)}
     assert fields <= set(rec["params"])
-    assert rec["params"] == dataclasses.asdict(RunParams(duration=0.02))
+    # the run as applied: the order "auto" resolved for the box (95 grains: sequential)
+    assert rec["params"] == dataclasses.asdict(RunParams(duration=0.02).for_grains(95))
+    assert rec["params"]["nlgs_order"] == "sequential"
     rows = (out / "timeseries.csv").read_text().splitlines()[1:]
     n_steps = RunParams(duration=0.02).n_steps
     assert len(rows) == n_steps + 1             # t = 0 and every step (stride 1)

@@ -208,3 +208,26 @@ def test_detection_on_threads_gives_the_one_thread_contacts_in_order(paper_sampl
     assert np.array_equal(out[0][1], out[1][1])
     cols = [NX, NY, GAP, PX, PY, MU]
     assert np.array_equal(out[0][2][:, cols].view(np.int64), out[1][2][:, cols].view(np.int64))
+
+
+def test_the_order_left_to_the_rule_follows_the_box_alone(paper_sample):
+    """nlgs_order "auto" (the default): the coloured order from COLOURED_MIN_GRAINS grains, the
+    sequential one below, resolved from the box before a run starts (params.json records the
+    order run, never "auto"), so a seed's bits do not depend on the machine; an order a run names
+    is kept. Fails if the rule reads anything but the grains, or if "auto" reaches the solver."""
+    from incore.mechanics.system import COLOURED_MIN_GRAINS
+    n = COLOURED_MIN_GRAINS
+    assert RunParams().for_grains(n - 1).nlgs_order == "sequential"
+    assert RunParams().for_grains(n).nlgs_order == "coloured"
+    assert RunParams(nlgs_order="sequential").for_grains(10 * n).nlgs_order == "sequential"
+    assert RunParams(nlgs_order="coloured").for_grains(95).nlgs_order == "coloured"
+    assert RunParams(anderson=5).for_grains(n).nlgs_order == "sequential"   # its only order
+    assert build_run(paper_sample, RunParams()).params.nlgs_order == "sequential"
+    big = tile_sample(paper_sample, 10, 10)
+    assert len(big["grains"]) >= n
+    assert build_run(big, RunParams()).params.nlgs_order == "coloured"
+    assert RunParams().for_sample(big)[0].nlgs_order == "coloured"
+    with pytest.raises(ValueError, match="resolved"):
+        RunParams().solver()
+    with pytest.raises(ValueError, match="nlgs_order must be one of"):
+        RunParams(nlgs_order="red-black").validate()

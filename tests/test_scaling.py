@@ -198,8 +198,9 @@ def test_drive_scaling_stress_and_force(tmp_path):
     assert f0[0] == pytest.approx(0.5 * (2e4 + 1e3))
     assert f0[1] == pytest.approx(0.5 * (1e4 + 1e3) * factor)
     # the paper's own box: "stress" is "force" (factor exactly 1)
-    run, drive = RunParams(drive_scaling="stress").for_sample({"box": {"height": PAPER_WALL_HEIGHT}})
-    assert drive["factor"] == 1.0 and run == RunParams()
+    paper = {"box": {"height": PAPER_WALL_HEIGHT}, "grains": [{}] * 95}
+    run, drive = RunParams(drive_scaling="stress").for_sample(paper)
+    assert drive["factor"] == 1.0 and run == RunParams(nlgs_order="sequential")
 
 
 def test_drive_scaling_bad_value_is_refused(tmp_path, capsys):

@@ -55,7 +55,7 @@ def build_run(sample: dict, run: RunParams, backend: str = "numba") -> Simulatio
         walls.append(Wall(w["name"], tuple(w["point"]), tuple(w["normal"]),
                           WALL_MATERIALS[w["material"]], control=control, mass=run.wall_mass))
     sim = Simulation(grains, walls, gravity=(0.0, -run.g), friction=run.friction(),
-                     params=run.solver(), backend=backend)
+                     params=run.for_grains(len(grains)).solver(), backend=backend)
     sim.set_drive(Drive(body=sim.wall_index["right"], fmax=run.fmax, fmin=run.fmin, nu=run.nu))
     if "impulses" in sample:
         load_impulses(sim, sample["impulses"])

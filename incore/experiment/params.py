@@ -5,12 +5,14 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from ..mechanics.system import Friction, SolverParams
+from ..mechanics.layout import NLGS_ORDERS
+from ..mechanics.system import Friction, SolverParams, nlgs_order_for
 
 # The paper's wall height: the lid of the packaged 95-grain sample (incore/data/paper_box_seed0.json),
 # the height of wall D that its fmax, fmin and wall_mass are for.
 PAPER_WALL_HEIGHT = 0.2248547485629503     # m
 DRIVE_SCALINGS = ("force", "stress")
+NLGS_AUTO = "auto"       # RunParams.nlgs_order: the order system.nlgs_order_for gives the box
 
 
 # Fields added after runs were made whose default changes nothing (output only): a params.json
@@ -105,7 +107,8 @@ class RunParams:
     margin: float = 1.0e-3       # m
     beta: float = 0.05           # fraction of an overlap removed per step
     slop: float = 0.0            # m, overlaps below this are not corrected
-    nlgs_order: str = "sequential"   # NLGS sweep order: sequential or coloured (SolverParams)
+    nlgs_order: str = NLGS_AUTO  # NLGS sweep order: sequential, coloured, or auto (coloured from
+                                 # system.COLOURED_MIN_GRAINS grains: for_sample resolves it)
     nlgs_strips: int = 2         # strips of the coloured order (its bits depend on it)
     stride: int = 1              # record every stride-th step
     snapshot_every: float = 0.0  # s between snapshots; 0 means 1/(20 ν)
@@ -143,21 +146,35 @@ class RunParams:
             if not isinstance(val, int) or isinstance(val, bool) or val < (0 if name in ("seed", "anderson") else 1):
                 low = 0 if name in ("seed", "anderson") else 1
                 raise ValueError(f"{name} must be an integer >= {low}, got {val!r}")
-        self.solver().validate()
+        if self.nlgs_order != NLGS_AUTO and self.nlgs_order not in NLGS_ORDERS:
+            raise ValueError(f"nlgs_order must be one of {', '.join(NLGS_ORDERS + (NLGS_AUTO,))}, "
+                             f"got {self.nlgs_order!r}")
+        self.for_grains(1).solver().validate()
         self.friction().table()
         return self
+
+    def for_grains(self, n_grains: int) -> "RunParams":
+        """The run with nlgs_order "auto" resolved for a box of n_grains grains
+        (system.nlgs_order_for; the sequential order with Anderson, which runs in no other); a
+        run that names its order is returned as it is."""
+        if self.nlgs_order != NLGS_AUTO:
+            return self
+        order = "sequential" if self.anderson > 0 else nlgs_order_for(int(n_grains))
+        return dataclasses.replace(self, nlgs_order=order)
 
     def for_sample(self, sample: dict) -> tuple["RunParams", dict]:
         """The run as applied to this sample's box, and how it was derived (params.json's
         `drive`). "force": unchanged. "stress": fmax, fmin and wall_mass multiplied by the wall
         height (the sample's lid height) over PAPER_WALL_HEIGHT; the run returned says "force",
         since its values are now the forces applied (so it is applied once, and re-running
-        params.json's `params` gives the same run)."""
+        params.json's `params` gives the same run). nlgs_order "auto" comes back resolved for the
+        sample's grains (for_grains)."""
         height = float(sample["box"]["height"])
         factor = height / PAPER_WALL_HEIGHT if self.drive_scaling == "stress" else 1.0
-        run = self if self.drive_scaling == "force" else dataclasses.replace(
-            self, fmax=self.fmax * factor, fmin=self.fmin * factor,
-            wall_mass=self.wall_mass * factor, drive_scaling="force")
+        run = self.for_grains(len(sample["grains"]))
+        if self.drive_scaling == "stress":
+            run = dataclasses.replace(run, fmax=self.fmax * factor, fmin=self.fmin * factor,
+                                      wall_mass=self.wall_mass * factor, drive_scaling="force")
         drive = {"scaling": self.drive_scaling, "factor": factor, "wall_height": height,
                  "paper_wall_height": PAPER_WALL_HEIGHT,
                  "given": {"fmax": self.fmax, "fmin": self.fmin, "wall_mass": self.wall_mass},
@@ -166,6 +183,9 @@ class RunParams:
         return run, drive
 
     def solver(self) -> SolverParams:
+        """The solver's settings; nlgs_order must be resolved first (for_grains, for_sample)."""
+        if self.nlgs_order == NLGS_AUTO:
+            raise ValueError('nlgs_order "auto" is resolved for a box: RunParams.for_grains')
         return SolverParams(dt=self.dt, theta=self.theta, tol=self.tol, max_iter=self.max_iter,
                             min_iter=self.min_iter, error_tol=self.error_tol,
                             res_tol=self.res_tol,

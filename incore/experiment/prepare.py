@@ -45,11 +45,12 @@ import numpy as np
 from .. import __version__
 from ..mechanics.geometry import DEFAULT_DENSITY, make_grains, mass_properties
 from ..mechanics.system import (FIXED, IMPOSED, MAT_HWALL, Friction, Grain, Simulation,
-                                SolverParams)
+                                SolverParams, nlgs_order_for)
 from .params import without_later_defaults
 from .box import box_walls, control_volume, cv_fraction, highest_point
 from .sample import SAMPLE_FORMAT, impulses_record
-from ..mechanics.layout import P_CHEB, P_H, P_MAXIT, P_MINIT, ST_ITER, ST_OVERLAP
+from ..mechanics.layout import (NLGS_ORDERS, P_CHEB, P_H, P_MAXIT, P_MINIT, P_ORDER, ST_ITER,
+                                ST_OVERLAP)
 
 PAPER_N_GRAINS = 95        # the paper's box: 95 grains on 8 columns × 12 rows of network sites
 PAPER_COLUMNS = 8
@@ -129,6 +130,9 @@ FAST_COMPRESS = {"dt_factor": 2, "min_iter": 1, "max_iter": 10, "switch_force": 
 # plain at 76 sweeps, 0.70 s with the semi-iteration at 50.
 SETTLE_SWEEPS_PER_ROW = 1
 SETTLE_CHEBYSHEV = 0.95
+# And in the order a run of the box would take (system.nlgs_order_for: the coloured one from
+# COLOURED_MIN_GRAINS grains), its sweeps then on both cores; the compression keeps the solver's
+# order, since its stop at the jam is fragile to any change of the last bits (below).
 
 # The compression stops on the lid force, and past the jam that force measures the sweeps as
 # much as the packing: jammed rigid grains under a lid of imposed speed have no solution, so
@@ -159,6 +163,9 @@ def resolve_protocol(cfg: PrepConfig, height: float, solver: SolverParams = PREP
         res["settle_min_iter"] = max(int(solver.min_iter), SETTLE_SWEEPS_PER_ROW * rows)
         res["settle_max_iter"] = max(int(solver.max_iter), res["settle_min_iter"])
         res["settle_chebyshev"] = SETTLE_CHEBYSHEV
+        order = nlgs_order_for(cfg.n_grains)
+        if order != solver.nlgs_order:       # (absent: the solver's own, as before the rule)
+            res["settle_nlgs_order"] = order
         dt = FAST_COMPRESS["dt_factor"] * solver.dt
         res.update(compress_solver="fast", compress_dt=dt,
                    compress_min_iter=FAST_COMPRESS["min_iter"],
@@ -176,10 +183,10 @@ def solver_record(solver: SolverParams) -> dict:
 
 
 def _use_solver(sim: Simulation, dt: float, min_iter: int, max_iter: int,
-                chebyshev: float | None = None):
-    """Change the step and the sweeps (and ρ of the Chebyshev semi-iteration, when given) of a
-    running simulation; the warm-start impulses (N·s over one step) are rescaled to the new
-    step."""
+                chebyshev: float | None = None, order: str | None = None):
+    """Change the step and the sweeps (and ρ of the Chebyshev semi-iteration and the NLGS
+    order, when given) of a running simulation; the warm-start impulses (N·s over one step) are
+    rescaled to the new step."""
     n = int(sim.wcount[0])
     sim.wr[:n] *= dt / sim.dt
     sim.par[P_H] = dt
@@ -187,6 +194,9 @@ def _use_solver(sim: Simulation, dt: float, min_iter: int, max_iter: int,
     sim.par[P_MAXIT] = max_iter
     if chebyshev is not None:
         sim.par[P_CHEB] = chebyshev
+    if order is not None:
+        sim.params = dataclasses.replace(sim.params, nlgs_order=order)
+        sim.par[P_ORDER] = NLGS_ORDERS.index(order)
 
 
 def square_network(cfg: PrepConfig, seed: int) -> tuple[list[Grain], np.ndarray, float]:
@@ -283,7 +293,7 @@ def prepare(seed: int = 0, cfg: PrepConfig = PrepConfig(), solver: SolverParams 
     #    a bigger box with sweeps that follow the depth (SETTLE_SWEEPS_PER_ROW), accelerated
     _use_solver(sim, solver.dt, res.get("settle_min_iter", solver.min_iter),
                 res.get("settle_max_iter", solver.max_iter),
-                res.get("settle_chebyshev", solver.chebyshev))
+                res.get("settle_chebyshev", solver.chebyshev), res.get("settle_nlgs_order"))
     t0 = sim.t
     rest = 0.0
     while True:

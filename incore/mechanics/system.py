@@ -24,6 +24,21 @@ MAT_GRAIN, MAT_HWALL, MAT_VWALL = 0, 1, 2
 
 MAX_ANDERSON = 20     # deepest Anderson history allowed (each pair costs O(contacts) per sweep)
 
+# The NLGS order a run takes unless it names one ("auto", RunParams.nlgs_order): the coloured one
+# from COLOURED_MIN_GRAINS grains, the sequential one below. The rule reads the box alone, never
+# the machine, so a seed gives the same bits everywhere; the coloured order's bits do not depend
+# on the threads either. Measured on two free cores (`vibro bench`, docs/performance/scale.md), the
+# coloured order on 2 threads against the sequential one: 0.75x at 1,900 grains (the packaged
+# 950-grain box tiled 2 x 1), 1.01x at 3,800 (2 x 2), 1.09x at 8,550 (3 x 3), 1.3x on the prepared
+# 9,500-grain box; on one thread (a study's workers, a loaded machine) it costs 2-4 % more there.
+COLOURED_MIN_GRAINS = 5000
+
+
+def nlgs_order_for(n_grains: int) -> str:
+    """The NLGS order of a box of n_grains grains when a run leaves it to the rule ("auto")."""
+    return "coloured" if n_grains >= COLOURED_MIN_GRAINS else "sequential"
+
+
 # Degree-of-freedom controls of a wall.
 FIXED, IMPOSED, FREE = "fixed", "imposed", "free"
 

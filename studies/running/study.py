@@ -100,7 +100,7 @@ class Study:
                         rp = RunParams(**values_).validate()
                     except (TypeError, ValueError) as e:
                         raise StudyError(f"study {self.name}: sweep {sname} value {val}: {e}") from None
-                    params = dataclasses.asdict(rp)
+                    params = dataclasses.asdict(rp.for_grains(n))   # the order for its box
                     prep = dict(var.get("prep", {}))
                     key = run_key(label, params, options, n, prep)
                     if key in specs:
