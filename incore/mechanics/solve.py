@@ -287,12 +287,22 @@ def sweep_range(v, invm, cint, tab, ab, perm, lo, hi, relax, quad, hat, uh):
         cta = tab[q, T_CTA]
         cnb = tab[q, T_CNB]
         ctb = tab[q, T_CTB]
-        wnn = tab[q, T_WNN]
-        wnt = tab[q, T_WNT]
-        wtt = tab[q, T_WTT]
         rn0 = hat[c, 0]
         rt0 = hat[c, 1]
         un, ut = relative_velocity(v, a, b, nx, ny, cna, cta, cnb, ctb)
+        if rn0 == 0.0 and rt0 == 0.0 and un + tab[q, T_SHIFT] >= 0.0:
+            # open and staying open (b = u when r = 0): what the full update gives, r = 0 and
+            # nothing pushed, without it (about 4 contacts in 10 are open in a jammed pile)
+            cint[c, STATUS] = OPEN
+            hat[c, 0] = 0.0
+            hat[c, 1] = 0.0
+            if quad:
+                uh[c, 0] = 0.0 + un           # W r + b with r = 0, as below (+0 for a −0)
+                uh[c, 1] = 0.0 + ut
+            continue
+        wnn = tab[q, T_WNN]
+        wnt = tab[q, T_WNT]
+        wtt = tab[q, T_WTT]
         bn = un - wnn * rn0 - wnt * rt0
         bt = ut - wnt * rn0 - wtt * rt0
         mu = tab[q, T_MU]
