@@ -18,11 +18,10 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 from incore import __version__
-from incore.experiment.params import RunParams
+from incore.experiment.params import RunParams, RunParamsError
 from incore.mechanics.system import COLOURED_MIN_GRAINS
 from incore.experiment.prepare import PrepConfig, PrepError, paper_aspect_width, prepare
 from incore.experiment.sample import SampleError, load_sample, validate_sample
-from incore.experiment.params import RunParamsError
 from incore.experiment.rundir import (RunDirError, RunawayError, check_out, check_parent, execute,
                                      params_record, write_json)
 
@@ -366,8 +365,9 @@ def cmd_run(args):
     try:   # refuse a bad output folder before preparing anything
         if sample is not None:
             check_out(out, params_record(run, sample), engine=args.engine)
-        elif run.drive_scaling == "force":
-            check_out(out, {"params": dataclasses.asdict(run)}, engine=args.engine)
+        elif run.drive_scaling == "force":      # the packing to prepare: PrepConfig's grains
+            check_out(out, {"params": dataclasses.asdict(run.for_grains(PrepConfig().n_grains))},
+                      engine=args.engine)
         else:   # "stress" on a packing still to prepare: its wall height is not known yet
             check_parent(out)
     except RunDirError as e:

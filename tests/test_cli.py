@@ -609,3 +609,19 @@ def test_a_run_killed_after_its_checkpoint_resumes_to_the_same_bytes(tmp_path):
     for name in ("timeseries.csv", "snapshots.npz", "params.json", "sample.json"):
         assert (out / name).read_bytes() == (ref / name).read_bytes(), name
     assert not (out / "checkpoint.npz").exists()
+
+
+def test_a_run_of_a_packing_to_prepare_resumes_and_finishes_in_its_folder(tmp_path, cache,
+                                                                          monkeypatch):
+    """`vibro run --out D` without --sample, twice: the second finds its own run done. The
+    folder is checked before the packing is prepared, against params.json's run as applied
+    (the NLGS order resolved for the box); checked against the run as given ("auto"), the
+    folder was refused as another run's. The preparation is the packaged packing here."""
+    import studies.cli as cli
+    monkeypatch.setattr(cli, "prepared_sample", lambda seed, quiet=False: load_sample(SAMPLE))
+    monkeypatch.setenv("VIBRO_CACHE", str(cache))
+    out = tmp_path / "D"
+    for _ in range(2):
+        res = vibro_main(*run_args(out, sample=None))
+        assert res.returncode == 0, res.stderr
+    assert json.loads((out / "params.json").read_text())["params"]["nlgs_order"] == "sequential"

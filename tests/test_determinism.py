@@ -117,6 +117,23 @@ def test_the_coloured_order_keeps_its_hash(tmp_path, rho):
     assert got == COLOURED_SHA256[rho], f"timeseries.csv of {kw} hashes to {got}"
 
 
+# Over-relaxed (ω = 1.3) in both orders, pinned at a99da28, before an update whose contact starts
+# and stays open ended early (solve.sweep_range): the same bits since (catches an early exit that
+# differs from the full update where the relaxation step runs; the hashes above all have ω = 1)
+RELAXED_SHA256 = {
+    "sequential": "ebb7c3ad693e2c212aaec22030729e0bbfba2c8ba7ce25d7d07142a90dacb6a3",
+    "coloured": "b52e8814610eb4c81becc23e6e42c959fade509a0101e5ba21e54aabe8746d8c"}
+
+
+@pytest.mark.parametrize("order", sorted(RELAXED_SHA256))
+def test_an_over_relaxed_run_keeps_its_hash(tmp_path, order):
+    sample = json.loads(resources.files("incore").joinpath("data/paper_box_seed0.json").read_text())
+    kw = dict(duration=0.2, relax=1.3, nlgs_order=order)
+    execute(sample, RunParams(**kw), tmp_path / order)
+    got = sha256(tmp_path / order / "timeseries.csv")
+    assert got == RELAXED_SHA256[order], f"timeseries.csv of {kw} hashes to {got}"
+
+
 FRESH = """
 import json, sys
 from importlib import resources

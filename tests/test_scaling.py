@@ -246,3 +246,26 @@ def test_950_grain_box_jams_unjams_and_compacts_at_5hz(tmp_path):
     assert ts.x.iloc[-1] < -0.01                          # D moved in: the packing compacted
     assert ts.phi.iloc[-1] > ts.phi.iloc[0] + 0.005
     assert ts.converged.mean() > 0.99
+
+
+def test_the_settle_order_enters_a_packing_and_its_cache_key_from_5000_grains(monkeypatch):
+    """From COLOURED_MIN_GRAINS grains the settle sweeps in the coloured order (and its strips,
+    which its bits depend on): prep.resolved says so, and so does the packing's cache key, so a
+    packing settled in the sequential order before is not served for it; below, the keys (and
+    the packings) are what they were. Anderson keeps the sequential order (its only one)."""
+    import dataclasses
+    from incore.experiment import prepare as prep_mod
+    from incore.mechanics.system import COLOURED_MIN_GRAINS
+    from studies.running import samples
+    n = COLOURED_MIN_GRAINS
+    assert prep_mod.settle_order(n - 1) == {}
+    assert prep_mod.settle_order(n) == {"settle_nlgs_order": "coloured", "settle_nlgs_strips": 2}
+    assert prep_mod.settle_order(n, dataclasses.replace(prep_mod.PREP_SOLVER, anderson=3)) == {}
+    cfg = PrepConfig(n_grains=9500)
+    assert prep_mod.resolve_protocol(cfg, 5.95)["settle_nlgs_order"] == "coloured"
+    assert "settle_nlgs_order" not in prep_mod.resolve_protocol(PrepConfig(n_grains=950), 1.9)
+    keys = {m: samples.sample_key(0, PrepConfig(n_grains=m)) for m in (95, 950, 9500)}
+    monkeypatch.setattr(samples, "settle_order", lambda n_grains: {})
+    before = {m: samples.sample_key(0, PrepConfig(n_grains=m)) for m in (95, 950, 9500)}
+    assert keys[95] == before[95] and keys[950] == before[950]
+    assert keys[9500] != before[9500]

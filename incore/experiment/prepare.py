@@ -49,8 +49,8 @@ from ..mechanics.system import (FIXED, IMPOSED, MAT_HWALL, Friction, Grain, Simu
 from .params import without_later_defaults
 from .box import box_walls, control_volume, cv_fraction, highest_point
 from .sample import SAMPLE_FORMAT, impulses_record
-from ..mechanics.layout import (NLGS_ORDERS, P_CHEB, P_H, P_MAXIT, P_MINIT, P_ORDER, ST_ITER,
-                                ST_OVERLAP)
+from ..mechanics.layout import (NLGS_ORDERS, P_CHEB, P_H, P_MAXIT, P_MINIT, P_ORDER, P_STRIPS,
+                                ST_ITER, ST_OVERLAP)
 
 PAPER_N_GRAINS = 95        # the paper's box: 95 grains on 8 columns × 12 rows of network sites
 PAPER_COLUMNS = 8
@@ -163,9 +163,7 @@ def resolve_protocol(cfg: PrepConfig, height: float, solver: SolverParams = PREP
         res["settle_min_iter"] = max(int(solver.min_iter), SETTLE_SWEEPS_PER_ROW * rows)
         res["settle_max_iter"] = max(int(solver.max_iter), res["settle_min_iter"])
         res["settle_chebyshev"] = SETTLE_CHEBYSHEV
-        order = nlgs_order_for(cfg.n_grains)
-        if order != solver.nlgs_order:       # (absent: the solver's own, as before the rule)
-            res["settle_nlgs_order"] = order
+        res.update(settle_order(cfg.n_grains, solver))
         dt = FAST_COMPRESS["dt_factor"] * solver.dt
         res.update(compress_solver="fast", compress_dt=dt,
                    compress_min_iter=FAST_COMPRESS["min_iter"],
@@ -173,6 +171,17 @@ def resolve_protocol(cfg: PrepConfig, height: float, solver: SolverParams = PREP
                    switch_force=FAST_COMPRESS["switch_force"] * res["stop_force"],
                    switch_overlap=FAST_COMPRESS["switch_overlap"] * res["lid_speed"] * dt)
     return res
+
+
+def settle_order(n_grains: int, solver: SolverParams = PREP_SOLVER) -> dict:
+    """prep.resolved's keys for the settle's NLGS order where it is not the solver's own: the
+    coloured order (and its strips, on which its bits depend) from COLOURED_MIN_GRAINS grains
+    (system.nlgs_order_for); {} below, and with Anderson, which runs in the sequential order
+    alone."""
+    order = nlgs_order_for(n_grains)
+    if order == solver.nlgs_order or solver.anderson > 0:
+        return {}
+    return {"settle_nlgs_order": order, "settle_nlgs_strips": int(solver.nlgs_strips)}
 
 
 def solver_record(solver: SolverParams) -> dict:
@@ -197,6 +206,7 @@ def _use_solver(sim: Simulation, dt: float, min_iter: int, max_iter: int,
     if order is not None:
         sim.params = dataclasses.replace(sim.params, nlgs_order=order)
         sim.par[P_ORDER] = NLGS_ORDERS.index(order)
+        sim.par[P_STRIPS] = sim.params.nlgs_strips
 
 
 def square_network(cfg: PrepConfig, seed: int) -> tuple[list[Grain], np.ndarray, float]:

@@ -218,8 +218,9 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
                   nstrip, nthreads, stats, rho=0.0):
     """solve.nlgs with the sweep in the coloured order (module docstring), K = nstrip strips;
     nthreads = numba.get_num_threads() of the caller (it is no numba-cacheable call inside).
-    ρ > 0: the Chebyshev semi-iteration between sweeps, as solve.nlgs (one thread: a pass over
-    the contacts and the bodies, the same bits on any thread count)."""
+    ρ > 0: the Chebyshev semi-iteration between sweeps, as solve.nlgs, its pass by strips
+    (chebyshev_extrapolate_coloured, on threads when they pay; the two sweeps that only record
+    the iterate in one thread, in contact order): the same bits on any thread count."""
     perm = np.empty(nc, np.int64)
     goff = np.zeros(2 * nstrip + 1, np.int64)
     strip = strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff)

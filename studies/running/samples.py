@@ -17,7 +17,7 @@ from pathlib import Path
 
 from incore import __version__
 from incore.experiment.prepare import (FAST_COMPRESS, PAPER_N_GRAINS, PrepConfig,
-                                       paper_aspect_width, prepare)
+                                       paper_aspect_width, prepare, settle_order)
 from incore.experiment.sample import SampleError, load_sample
 from incore.experiment.rundir import write_json
 
@@ -43,11 +43,15 @@ def estimated_prep_cost(n_grains: int) -> float:
 def sample_key(seed: int, cfg: PrepConfig = PrepConfig()) -> str:
     """The cache key of a packing: the seed and the settings it is prepared with, and for a box
     bigger than the paper's the fast compression's settings (prepare.FAST_COMPRESS: they are in
-    the code, not in PrepConfig; a packing made before them is not served). The paper box's keys
-    are what they always were."""
+    the code, not in PrepConfig; a packing made before them is not served), and the settle's
+    order where it is not the solver's (prepare.settle_order). The paper box's keys are what
+    they always were."""
     blob = [__version__, seed, dataclasses.asdict(cfg)]
     if cfg.scaled and cfg.n_grains > PAPER_N_GRAINS:
         blob.append(FAST_COMPRESS)
+        settle = settle_order(cfg.n_grains)      # from 5,000 grains the settle is coloured
+        if settle:
+            blob.append(settle)
     return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -100,7 +100,9 @@ class Study:
                         rp = RunParams(**values_).validate()
                     except (TypeError, ValueError) as e:
                         raise StudyError(f"study {self.name}: sweep {sname} value {val}: {e}") from None
-                    params = dataclasses.asdict(rp.for_grains(n))   # the order for its box
+                    # the NLGS order for its box; YADE has none: its keys keep "sequential"
+                    rp = rp.for_grains(n if engine == "incore" else 1)
+                    params = dataclasses.asdict(rp)
                     prep = dict(var.get("prep", {}))
                     key = run_key(label, params, options, n, prep)
                     if key in specs:
