@@ -246,7 +246,7 @@ def test_yade_run_directory_follows_the_contract(xruns):
     rec = json.loads((d / "params.json").read_text())
     inc = json.loads((xruns["incore", 5.0][0] / "params.json").read_text())
     assert rec["engine"] == "yade" and rec["params"] == inc["params"]
-    assert rec["params"] == dataclasses.asdict(RunParams(nu=5.0, duration=DURATION))
+    assert rec["params"] == dataclasses.asdict(RunParams(nu=5.0, duration=DURATION).for_grains(95))
     for c in ("t", "x", "v", "f", "f_g", "phi"):
         assert c in ts.columns
     assert np.isfinite(ts[["t", "x", "v", "f", "phi"]].to_numpy()).all()
