@@ -140,16 +140,23 @@ def _phase_threads(v, invm, cint, tab, ab, perm, goff, g0, step, n, relax, sums,
 
 
 @njit(cache=True)
-def _phase(v, invm, cint, tab, ab, perm, goff, g0, step, n, relax, sums, threads, quad, hat, uh):
-    """The same groups as _phase_threads, in one thread unless it pays (module docstring);
-    returns 1 when they ran on threads."""
+def _threads_pay(goff, g0, step, n, threads):
+    """Whether groups g0, g0 + step, … (n of them) run on threads (module docstring): more than
+    one thread allowed, more than one of them busy, PAR_MIN_CONTACTS contacts among them."""
     size = 0
     busy = 0
     for k in range(n):
         m = goff[g0 + k * step + 1] - goff[g0 + k * step]
         size += m
         busy += 1 if m > 0 else 0
-    if threads and busy > 1 and size >= PAR_MIN_CONTACTS:
+    return threads and busy > 1 and size >= PAR_MIN_CONTACTS
+
+
+@njit(cache=True)
+def _phase(v, invm, cint, tab, ab, perm, goff, g0, step, n, relax, sums, threads, quad, hat, uh):
+    """The same groups as _phase_threads, in one thread unless it pays (_threads_pay); returns 1
+    when they ran on threads."""
+    if _threads_pay(goff, g0, step, n, threads):
         _phase_threads(v, invm, cint, tab, ab, perm, goff, g0, step, n, relax, sums, quad, hat, uh)
         return 1
     for k in range(n):
@@ -182,7 +189,7 @@ def _extrapolate_strips_threads(v, invm, cint, cflt, perm, goff, border, boff, n
 @njit(cache=True)
 def chebyshev_extrapolate_coloured(v, invm, cint, cflt, perm, goff, border, boff, nstrip, omega,
                                    hat, xh, mu, vh, a, threads, dsg):
-    """chebyshev.chebyshev_extrapolate by strips, on threads when they pay (as _phase): the
+    """chebyshev.chebyshev_extrapolate by strips, on threads when they pay (_threads_pay): the
     bodies that cannot move combined first; each strip's bodies and then its internal contacts
     (side by side); then the interfaces and the leftovers in group order. Each contact and body
     gets the same arithmetic as in the pass in contact order, but a body's clipping pushes come
@@ -191,11 +198,7 @@ def chebyshev_extrapolate_coloured(v, invm, cint, cflt, perm, goff, border, boff
     (Σ, 1 when the strips ran on threads)."""
     b = 1 - a
     combine_velocities(v, vh, border, boff[nstrip], boff[nstrip + 1], omega, b)
-    size = goff[nstrip] - goff[0]
-    busy = 0
-    for s in range(nstrip):
-        busy += 1 if goff[s + 1] > goff[s] else 0
-    on = threads and busy > 1 and size >= PAR_MIN_CONTACTS
+    on = _threads_pay(goff, 0, 1, nstrip, threads)     # the strips' internal groups
     if on:
         _extrapolate_strips_threads(v, invm, cint, cflt, perm, goff, border, boff, nstrip, omega,
                                     hat, xh, mu, vh, a, dsg)
