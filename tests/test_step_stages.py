@@ -9,7 +9,8 @@ answer, checked against a plain one.
     the rows themselves leave, and checks its accuracy on its current iterate;
   * the broad phase's grid stays small with a grain flung far, and a position that is not a
     number stops the step with a clear error;
-  * numba's cache is dropped when the sources a kernel inlines change, whatever their times.
+  * numba's cache is dropped when the sources a kernel inlines change, whatever their times;
+  * the per-contact loops compile without numba's reference counting (jit.kernel).
 """
 import numpy as np
 import pytest
@@ -284,3 +285,20 @@ def test_a_stale_numba_cache_is_dropped_by_the_sources_not_their_times(tmp_path)
     assert flushed == [1]
     kernels._drop_stale_cache(disp, modules)          # stamped anew: kept
     assert flushed == [1]
+
+
+def test_the_loops_of_the_step_compile_without_reference_counting():
+    """jit.kernel: the step's per-contact loops are compiled with numba's runtime off (no atomic
+    reference counts on the arrays their inlined helpers receive: half of detection's time at
+    950 grains). Fails when one of them goes back to plain njit; the bits are the same either way
+    (test_determinism), so only this test sees it."""
+    from incore.mechanics import chebyshev, coloured, impulse, residual
+    loops = [detect.transform_vertices, detect.edge_normals, detect._cell_contacts,
+             detect._wall_contacts, solve.build_local_problem, solve.free_local_velocity,
+             solve.sweep_range, solve.stopping_rule, solve.store_impulses,
+             impulse.store_iterate, impulse.contact_reactions, residual.natural_map_error,
+             residual.velocity_residual, chebyshev.extrapolate_range,
+             chebyshev.combine_velocities, chebyshev.chebyshev_record, coloured._sweep_group,
+             kernels.predict_positions, kernels.update_positions, kernels.free_velocity]
+    counted = [f.__name__ for f in loops if f.targetoptions.get("_nrt", True)]
+    assert not counted, f"compiled with reference counting: {counted}"

@@ -30,6 +30,7 @@ import numpy as np
 from numba import njit
 
 from .impulse import apply_impulse
+from .jit import kernel
 from .layout import CHEB_DELAY, CHEB_SWEEPS, MU
 
 
@@ -49,7 +50,7 @@ def chebyshev_buffers(nc, nb, cflt, rho):
     return np.zeros((n, 4)), mu, np.zeros((m, 6)), state
 
 
-@njit(cache=True)
+@kernel
 def chebyshev_omega(it, rho, omega):
     """ω of sweep `it` in Wang's Chebyshev semi-iteration (2015) with spectral radius ρ, from the
     previous sweep's ω: 1 up to sweep CHEB_DELAY, 2/(2 − ρ²) at the next, then 4/(4 − ρ² ω)
@@ -61,7 +62,7 @@ def chebyshev_omega(it, rho, omega):
     return 4.0 / (4.0 - rho * rho * omega)
 
 
-@njit(cache=True)
+@kernel
 def chebyshev_record(v, hat, nc, xh, vh, a):
     """The sweep's answer (hat) and the velocities into slot 1 − a, over x_{s−2} (slot a holds
     x_{s−1}); returns Σ|x̂_s − x_{s−1}|² (the sweep's change of the impulses, the restart test)."""
@@ -79,7 +80,7 @@ def chebyshev_record(v, hat, nc, xh, vh, a):
     return dsum
 
 
-@njit(cache=True)
+@kernel
 def extrapolate_range(v, invm, cint, cflt, perm, lo, hi, omega, hat, xh, mu, a, skip_fixed_a):
     """The pass (chebyshev_extrapolate) over contacts lo … hi − 1, or perm[lo … hi − 1] (the
     coloured order's groups): each x = ω (x̂_s − x_{s−2}) + x_{s−2}, clipped into its cone,
@@ -115,7 +116,7 @@ def extrapolate_range(v, invm, cint, cflt, perm, lo, hi, omega, hat, xh, mu, a, 
     return dsum
 
 
-@njit(cache=True)
+@kernel
 def combine_velocities(v, vh, order, lo, hi, omega, b):
     """Bodies lo … hi − 1, or order[lo … hi − 1], moved with the impulses: v = ω (v̂_s − v_{s−2})
     + v_{s−2} (v_{s−2} in slot b)."""
@@ -129,7 +130,7 @@ def combine_velocities(v, vh, order, lo, hi, omega, b):
             v[i, k] = omega * (v[i, k] - p) + p
 
 
-@njit(cache=True)
+@kernel
 def record_velocities(v, vh, b):
     """The bodies' velocities into slot b."""
     for i in range(v.shape[0]):
@@ -137,7 +138,7 @@ def record_velocities(v, vh, b):
             vh[i, 3 * b + k] = v[i, k]
 
 
-@njit(cache=True)
+@kernel
 def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, hat, xh, mu, vh, a):
     """After a sweep: x_s = ω (x̂_s − x_{s−2}) + x_{s−2} over the impulses (x̂_s the sweep's
     answer, in hat; x_{s−2} in slot 1 − a, x_{s−1} in slot a), each clipped back into its
@@ -156,7 +157,7 @@ def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, hat, xh, mu, vh, a):
     return dsum
 
 
-@njit(cache=True)
+@kernel
 def chebyshev_next(it, rho, max_iter, state):
     """ω for the pass after sweep `it` (module docstring), 0 for no pass: nothing before sweep
     CHEB_DELAY − 1 (counted from the last restart), past CHEB_SWEEPS or at the last sweep (nlgs
@@ -169,7 +170,7 @@ def chebyshev_next(it, rho, max_iter, state):
     return omega
 
 
-@njit(cache=True)
+@kernel
 def chebyshev_done(it, omega, dsum, state):
     """After the pass of ω with the change dsum: a restart when an extrapolation's change grew,
     and the slots swapped."""
@@ -179,7 +180,7 @@ def chebyshev_done(it, omega, dsum, state):
     state[3] = 1 - state[3]
 
 
-@njit(cache=True)
+@kernel
 def chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh, mu, vh, state):
     """What follows sweep `it` of nlgs when it did not converge (module docstring): the
     iterate recorded, or extrapolated (restarting on growth), or nothing (chebyshev_next)."""

@@ -38,6 +38,7 @@ from numba import njit, prange
 from .chebyshev import (chebyshev_buffers, chebyshev_done, chebyshev_next, chebyshev_record,
                         combine_velocities, extrapolate_range, record_velocities)
 from .impulse import table_bodies
+from .jit import kernel
 from .layout import (A, B, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
                      ST_QDVR, ST_THREADED)
 from .solve import iterate_buffers, stopping_rule, store_iterate, sweep_range, sweep_table
@@ -115,7 +116,7 @@ def strip_bodies(strip, nstrip):
     return border, boff
 
 
-@njit(cache=True)
+@kernel
 def _sweep_group(v, invm, cint, tab, ab, perm, lo, hi, relax, sums, g, quad, hat, uh):
     """One Gauss–Seidel pass over contacts perm[lo:hi] (solve.sweep_range, with its table and
     bodies in perm's order, quad and iterate), its Quad sums into sums[g]."""
@@ -139,7 +140,7 @@ def _phase_threads(v, invm, cint, tab, ab, perm, goff, g0, step, n, relax, sums,
                      hat, uh)
 
 
-@njit(cache=True)
+@kernel
 def _threads_pay(goff, g0, step, n, threads):
     """Whether groups g0, g0 + step, … (n of them) run on threads (module docstring): more than
     one thread allowed, more than one of them busy, PAR_MIN_CONTACTS contacts among them."""
@@ -166,7 +167,7 @@ def _phase(v, invm, cint, tab, ab, perm, goff, g0, step, n, relax, sums, threads
     return 0
 
 
-@njit(cache=True)
+@kernel
 def _extrapolate_strip(v, invm, cint, cflt, perm, goff, border, boff, s, omega, hat, xh, mu, vh,
                        a, dsg):
     """Strip s's share of the pass: its bodies' velocities combined, then its internal contacts

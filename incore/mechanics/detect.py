@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit, prange
 
 from .closest import closest_points
+from .jit import kernel
 from .layout import (A, B, CORNER_FID, CORNER_SEP, FID, FLIP_TOL, GAP, GRAIN, MU, NX, NY, OPEN, PX, PY, STATUS,
                      WALL)
 
@@ -27,7 +28,7 @@ from .layout import (A, B, CORNER_FID, CORNER_SEP, FID, FLIP_TOL, GAP, GRAIN, MU
 # of detection.
 
 
-@njit(cache=True)
+@kernel
 def transform_vertices(qm, kind, voff, vbody, vworld):
     """World coordinates of every grain vertex at configuration qm."""
     for i in range(qm.shape[0]):
@@ -45,7 +46,7 @@ SAT_SKIP_TOL = 1e-9   # m: an edge is skipped only when it is sure to lose by mo
                       # far above the round-off of a separation (~1e-17 m)
 
 
-@njit(cache=True)
+@kernel
 def edge_normals(qm, voff, vworld, kind, edges, inner):
     """edges[k] = (n_x, n_y, length) of the edge from vertex k to the next vertex of its grain:
     the outward unit normal and the length, computed once per step for every pair that uses the
@@ -346,7 +347,7 @@ def _cell_grid(qm, kind, radius, margin):
     return start, order, gx, gy
 
 
-@njit(cache=True)
+@kernel
 def _cell_contacts(c0, c1, start, order, gx, gy, qm, voff, vworld, edges, inner, radius, mat,
                    mutab, margin, cint, cflt):
     """Grain–grain contacts of cells c0 … c1 − 1 with the grains of their half stencil (same
@@ -426,7 +427,7 @@ def _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, edges, in
     return nc
 
 
-@njit(cache=True)
+@kernel
 def _wall_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt, nc):
     """Every grain against every wall, by the distance of its centre to the face: O(N·walls)."""
     nb = qm.shape[0]

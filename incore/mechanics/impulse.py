@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .jit import kernel
 from .layout import (A, B, CNA, CNB, CTA, CTB, INN, INT, ISM, ISP, ITT, MU, NTAB, NX, NY, RN, RT,
                      SHIFT, T_CNA, T_CNB, T_CTA, T_CTB, T_INN, T_INT, T_ISM, T_ISP, T_ITT, T_MU,
                      T_NX, T_NY, T_SHIFT, T_WNN, T_WNT, T_WTT, UN, UT, WNN, WNT, WTT)
@@ -49,14 +50,14 @@ def push_impulse(v, invm, a, b, nx, ny, cna, cta, cnb, ctb, drn, drt, skip_fixed
     v[b, 2] += invm[b, 2] * (cnb * drn + ctb * drt)
 
 
-@njit(cache=True)
+@kernel
 def local_velocity(v, cint, cflt, c):
     """(u_n, u_t) of contact c from the body velocities."""
     return relative_velocity(v, cint[c, A], cint[c, B], cflt[c, NX], cflt[c, NY], cflt[c, CNA],
                              cflt[c, CTA], cflt[c, CNB], cflt[c, CTB])
 
 
-@njit(cache=True)
+@kernel
 def apply_impulse(v, invm, cint, cflt, c, drn, drt, skip_fixed_a=False):
     """v += M⁻¹ Hᵀ Δr for contact c (impulse +Δr on B, −Δr on A); skip_fixed_a: as push_impulse
     (B is a grain, a wall is always A)."""
@@ -123,7 +124,7 @@ def iterate_buffers(v, cint, cflt, nc):
     return hat, uh
 
 
-@njit(cache=True)
+@kernel
 def store_iterate(cflt, nc, hat, uh):
     """The iterate and its local velocities back into cflt's RN, RT (and UN, UT unless uh is
     empty): before anything that reads the rows (the accuracy check, the step after NLGS)."""
@@ -136,7 +137,7 @@ def store_iterate(cflt, nc, hat, uh):
             cflt[c, UT] = uh[c, 1]
 
 
-@njit(cache=True)
+@kernel
 def contact_reactions(cint, cflt, nc, react):
     """react[i] = Σ of the contact impulses (x, y) on body i over the step [N·s]."""
     react[:, :] = 0.0

@@ -53,10 +53,11 @@ import numpy as np
 from numba import njit
 from numba.core.registry import CPUDispatcher as Dispatcher
 
-from . import accel, chebyshev, closest, coloured, detect, impulse, layout, residual, solve
+from . import accel, chebyshev, closest, coloured, detect, impulse, jit, layout, residual, solve
 from .accel import anderson_nlgs
 from .coloured import nlgs_coloured
 from .detect import detect_contacts, detect_contacts_threaded, transform_vertices
+from .jit import kernel
 from .layout import (GAP, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX,
                      P_SLOP, P_T, P_THETA, P_TOL, ST_ERROR, ST_NC, ST_OVERLAP, ORDER_COLOURED,
                      P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON, ST_THREADED, P_RTOL, P_CHEB, G0, ST_RES,
@@ -66,7 +67,7 @@ from .solve import (build_local_problem, contact_reactions, free_local_velocity,
 
 
 # ----------------------------------------------------------------------------- kinematics
-@njit(cache=True)
+@kernel
 def predict_positions(q, v, h, theta, qm):
     """q_m = q + (1−θ) h v."""
     c = (1.0 - theta) * h
@@ -75,7 +76,7 @@ def predict_positions(q, v, h, theta, qm):
             qm[i, k] = q[i, k] + c * v[i, k]
 
 
-@njit(cache=True)
+@kernel
 def update_positions(qm, v, h, theta, q):
     """q⁺ = q_m + θ h v⁺."""
     c = theta * h
@@ -84,7 +85,7 @@ def update_positions(qm, v, h, theta, q):
             q[i, k] = qm[i, k] + c * v[i, k]
 
 
-@njit(cache=True)
+@kernel
 def free_velocity(v, invm, fext, h, driven, fdrive):
     """v_free = v + h M⁻¹ F; F = fext plus the drive force fdrive (N, along +x) on `driven`."""
     for i in range(v.shape[0]):
@@ -94,7 +95,7 @@ def free_velocity(v, invm, fext, h, driven, fdrive):
         v[driven, 0] += h * invm[driven, 0] * fdrive
 
 
-@njit(cache=True)
+@kernel
 def drive_force(t, fmean, famp, omega):
     """f(t) = (fmax+fmin)/2 − (fmax−fmin)/2 · sin(ω t): compressive force on the driven wall."""
     return fmean - famp * math.sin(omega * t)
@@ -113,7 +114,7 @@ def _local_problem(q, v, invm, fext, par, qm, cint, cflt, nc, wkeys, wr, wcount,
     warm_start(v, invm, cint, cflt, nc, wkeys, wr, wcount[0])
 
 
-@njit(cache=True)
+@kernel
 def res_tol_velocity(par):
     """The bound P_RTOL on the accuracy measure as a residual velocity [m/s]: × G0 h."""
     return par[P_RTOL] * G0 * par[P_H]
@@ -136,7 +137,7 @@ def _sequential_nlgs(v, invm, cint, cflt, nc, par, stats):
 def _finish(q, v, par, qm, cint, cflt, nc, wkeys, wr, wcount, react, stats):
     """After NLGS: the error, q⁺, the impulse memory, the reactions and the step's statistics."""
     stats[ST_ERROR] = natural_map_error(v, cint, cflt, nc)
-    s2, emax, nclosed, cex = velocity_residual(v, cint, cflt, nc, np.empty(0))
+    s2, emax, nclosed, cex = velocity_residual(v, cint, cflt, nc, None)
     stats[ST_RES] = math.sqrt(s2 / nclosed) / (G0 * par[P_H]) if nclosed > 0 else 0.0
     stats[ST_RES_MAX] = emax
     stats[ST_COULOMB] = cex
@@ -217,7 +218,8 @@ def compiled_on_disk(dispatcher=None) -> bool:
 def _drop_stale_cache(dispatcher, modules, digest=None):
     """numba's on-disk cache of a function is keyed on its own file alone, but `step` inlines
     the stages of detect.py (and closest.py), solve.py (and impulse.py, residual.py,
-    chebyshev.py), and every kernel freezes the constants of layout.py:
+    chebyshev.py), every kernel freezes the constants of layout.py and compiles with jit.py's
+    options:
     after an edit there, a cached kernel would keep running the old code (seen: `step` kept the
     fastmath callees after they were recompiled without). So each cache index gets a stamp
     beside it, the SHA-256 of the sources it was compiled from (its module and the modules it
@@ -244,13 +246,13 @@ def _drop_stale_cache(dispatcher, modules, digest=None):
         pass
 
 
-for _mod, _deps in ((closest, ()), (detect, (closest, layout)), (impulse, (layout,)),
-                    (residual, (impulse, layout)), (chebyshev, (impulse, layout)),
-                    (solve, (impulse, residual, chebyshev, layout)),
-                    (coloured, (solve, impulse, residual, chebyshev, layout)),
-                    (accel, (solve, impulse, residual, layout)),
+for _mod, _deps in ((closest, ()), (detect, (closest, layout, jit)), (impulse, (layout, jit)),
+                    (residual, (impulse, layout, jit)), (chebyshev, (impulse, layout, jit)),
+                    (solve, (impulse, residual, chebyshev, layout, jit)),
+                    (coloured, (solve, impulse, residual, chebyshev, layout, jit)),
+                    (accel, (solve, impulse, residual, layout, jit)),
                     (sys.modules[__name__], (accel, closest, detect, impulse, residual, chebyshev,
-                                             solve, coloured, layout))):
+                                             solve, coloured, layout, jit))):
     _digest = _sources_digest((_mod,) + _deps)
     for _f in list(vars(_mod).values()):
         if isinstance(_f, Dispatcher) and _f.__module__ == _mod.__name__:

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 from .impulse import local_velocity
+from .jit import kernel
 from .layout import MU, QN, QT, RN, RT, SHIFT, WNN
 
 
@@ -39,7 +39,7 @@ def natural_map_residual(sn, st, wn, wt, mu):
     return sn - pn, st - pt
 
 
-@njit(cache=True)
+@kernel
 def accurate(v, cint, cflt, nc, error_tol, res_tol):
     """The accuracy part of every NLGS stopping rule: natural_map_error ≤ error_tol and
     residual_rms ≤ res_tol [m/s], each only when its tolerance is positive."""
@@ -48,7 +48,7 @@ def accurate(v, cint, cflt, nc, error_tol, res_tol):
     return not (res_tol > 0.0 and residual_rms(v, cint, cflt, nc) > res_tol)
 
 
-@njit(cache=True)
+@kernel
 def natural_map_error(v, cint, cflt, nc):
     """Residual of the step's 2D frictional contact problem, as Siconos's fc2d error defines it
     (De Saxcé's modified velocity, natural map with ρ = 1; Acary & Brogliato 2008, A.13):
@@ -72,8 +72,8 @@ def natural_map_error(v, cint, cflt, nc):
     return math.sqrt(err2) / (math.sqrt(q2) + 1.0)
 
 
-@njit(cache=True)
-def velocity_residual(v, cint, cflt, nc, e):
+@kernel
+def velocity_residual(v, cint, cflt, nc, e=None):
     """Per contact, the natural-map residual of Signorini–Coulomb in velocity units,
 
         e_c = ‖s_c − proj_K(s_c − w̃_c)‖ [m/s],   s_c = W_nn r_c,   w̃ = (w_n + μ|w_t|, w_t),
@@ -81,7 +81,8 @@ def velocity_residual(v, cint, cflt, nc, e):
     i.e. Siconos's fc2d residual with the contact's own ρ_c = 1/W_nn, divided by ρ_c (proj_K is
     positively homogeneous): zero exactly when the contact satisfies its law, about |w| for a
     closed sticking contact, about r_n W_nn for one that carries force while it opens. Writes
-    e[c] when e has room; returns (Σ e_c², max e_c, closed contacts (r_n > 0), the largest
+    e[c] when e is an array with room (None: nothing written, and nothing for a kernel to
+    allocate, jit.py); returns (Σ e_c², max e_c, closed contacts (r_n > 0), the largest
     Coulomb excess (|r_t| − μ r_n)/r_n over them).
 
     The step's measure is e_rms = √(Σ e_c² / closed): an open contact that is open adds nothing
@@ -91,7 +92,9 @@ def velocity_residual(v, cint, cflt, nc, e):
     emax = 0.0
     nclosed = 0
     cex = 0.0
-    store = e.shape[0] >= nc
+    store = False
+    if e is not None:           # numba prunes the branch for None
+        store = e.shape[0] >= nc
     for c in range(nc):
         mu = cflt[c, MU]
         wnn = cflt[c, WNN]
@@ -102,8 +105,9 @@ def velocity_residual(v, cint, cflt, nc, e):
         un, ut = local_velocity(v, cint, cflt, c)
         dn, dt = natural_map_residual(sn, st, un + cflt[c, SHIFT], ut, mu)
         ec = math.sqrt(dn * dn + dt * dt)
-        if store:
-            e[c] = ec
+        if e is not None:
+            if store:
+                e[c] = ec
         s2 += ec * ec
         if ec > emax:
             emax = ec
@@ -116,5 +120,5 @@ def velocity_residual(v, cint, cflt, nc, e):
 @njit(cache=True)
 def residual_rms(v, cint, cflt, nc):
     """e_rms of velocity_residual [m/s]: √(Σ e_c² / closed contacts), 0 with none closed."""
-    s2, emax, nclosed, cex = velocity_residual(v, cint, cflt, nc, np.empty(0))
+    s2, emax, nclosed, cex = velocity_residual(v, cint, cflt, nc, None)
     return math.sqrt(s2 / nclosed) if nclosed > 0 else 0.0

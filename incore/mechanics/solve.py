@@ -25,6 +25,7 @@ from .residual import (accurate, natural_map_error, residual_rms,  # noqa: F401 
 from .impulse import (apply_impulse, contact_reactions,  # noqa: F401
                       iterate_buffers, local_velocity,      # (re-exported)
                       push_impulse, relative_velocity, store_iterate, sweep_table)
+from .jit import kernel
 from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, INN, INT, ISM, ISP, ITT, MU, NX, NY,
                      OPEN, PX, PY, QN, QT, RN, RT, SHIFT, SLIDE, SLIDE_TOL, STICK_DET, ERROR_EVERY,
                      STATUS, STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ITER, T_CNA, T_CNB,
@@ -40,7 +41,7 @@ contact_key = njit(cache=True)(_contact_key)
 
 
 # ----------------------------------------------------------------------------- local problem
-@njit(cache=True)
+@kernel
 def build_local_problem(qm, invm, cint, cflt, nc):
     """Lever arms and the Delassus block W_αα = Σ_bodies J M⁻¹ Jᵀ of every contact.
 
@@ -166,7 +167,7 @@ def warm_start(v, invm, cint, cflt, nc, wkeys, wr, nw):
             cflt[c, RT] = 0.0
 
 
-@njit(cache=True)
+@kernel
 def free_local_velocity(v, cint, cflt, nc, h, theta, beta, slop):
     """The free term of the local problem ũ = W r + q, from v = v_free (before the warm start):
 
@@ -242,7 +243,7 @@ def sweep(v, invm, cint, cflt, nc, relax, quad=True):
     return sums
 
 
-@njit(cache=True)
+@kernel
 def sweep_range(v, invm, cint, tab, ab, perm, lo, hi, relax, quad, hat, uh):
     """The NLGS update of contacts lo … hi−1 in turn (perm None), or of perm[lo:hi] (the coloured
     order's groups): each local problem from the current v, solve_local, the impulse change
@@ -339,7 +340,7 @@ def sweep_range(v, invm, cint, tab, ab, perm, lo, hi, relax, quad, hat, uh):
     return s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact
 
 
-@njit(cache=True)
+@kernel
 def stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact, tol,
                   min_iter, error_tol, res_tol, hat):
     """(converged, QuadDV, QuadDVR, MeanDVoR) after sweep `it` from the sweep's Quad sums (nlgs's
@@ -410,7 +411,7 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
     return converged
 
 
-@njit(cache=True)
+@kernel
 def store_impulses(cint, cflt, nc, nb, wkeys, wr):
     """Keep (pair, feature) → (r_n, r_t) of this step, in contact order (what warm_start reads
     fastest); returns their number. Simulation.impulse_memory gives them sorted by key."""
