@@ -52,17 +52,19 @@ def push_impulse(v, invm, a, b, nx, ny, cna, cta, cnb, ctb, drn, drt, skip_fixed
 
 @kernel
 def local_velocity(v, cint, cflt, c):
-    """(u_n, u_t) of contact c from the body velocities."""
-    return relative_velocity(v, cint[c, A], cint[c, B], cflt[c, NX], cflt[c, NY], cflt[c, CNA],
-                             cflt[c, CTA], cflt[c, CNB], cflt[c, CTB])
+    """(u_n, u_t) of contact c from the body velocities (the bodies' rows unsigned: no check
+    for a negative index on each read, as in the sweep)."""
+    return relative_velocity(v, np.uint64(cint[c, A]), np.uint64(cint[c, B]), cflt[c, NX],
+                             cflt[c, NY], cflt[c, CNA], cflt[c, CTA], cflt[c, CNB], cflt[c, CTB])
 
 
 @kernel
 def apply_impulse(v, invm, cint, cflt, c, drn, drt, skip_fixed_a=False):
     """v += M⁻¹ Hᵀ Δr for contact c (impulse +Δr on B, −Δr on A); skip_fixed_a: as push_impulse
     (B is a grain, a wall is always A)."""
-    push_impulse(v, invm, cint[c, A], cint[c, B], cflt[c, NX], cflt[c, NY], cflt[c, CNA],
-                 cflt[c, CTA], cflt[c, CNB], cflt[c, CTB], drn, drt, skip_fixed_a)
+    push_impulse(v, invm, np.uint64(cint[c, A]), np.uint64(cint[c, B]), cflt[c, NX],
+                 cflt[c, NY], cflt[c, CNA], cflt[c, CTA], cflt[c, CNB], cflt[c, CTB], drn, drt,
+                 skip_fixed_a)
 
 
 @njit(cache=True)

@@ -280,8 +280,8 @@ def sweep_range(v, invm, cint, tab, ab, perm, lo, hi, relax, quad, hat, uh):
         else:
             c = np.uint64(perm[p])
         # every field read before v is written: the compiler cannot know that v and tab differ
-        a = ab[q, A]
-        b = ab[q, B]
+        a = np.uint64(ab[q, A])           # the bodies' rows, unsigned as well
+        b = np.uint64(ab[q, B])
         nx = tab[q, T_NX]
         ny = tab[q, T_NY]
         cna = tab[q, T_CNA]
