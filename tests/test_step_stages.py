@@ -17,7 +17,7 @@ import pytest
 
 from incore.experiment.box import build_run
 from incore.experiment.params import RunParams
-from incore.mechanics import detect, kernels, layout as L, reference, solve
+from incore.mechanics import detect, impulse, kernels, layout as L, reference, solve
 from studies.bench import STAGES, local_problem, staged_step
 
 
@@ -174,8 +174,8 @@ def test_nlgs_leaves_in_the_rows_what_sweeps_on_the_rows_leave(paper_sample, rho
 
 
 def test_nlgs_checks_its_accuracy_on_the_iterate_it_has(paper_sample):
-    """The accuracy check reads the rows, into which nlgs writes its iterate just before: with
-    error_tol set between the plain-Python sweeps' errors after sweeps 15 and 20, nlgs (Quad
+    """The accuracy check reads nlgs's current iterate (residual.iterate_error, from the sweep
+    table): with error_tol set between the plain-Python sweeps' errors after sweeps 15 and 20, nlgs (Quad
     always met, checks every ERROR_EVERY sweeps from min_iter 8, the Quad sums from sweep 7
     only) stops after exactly 20 sweeps with the rows of those sweeps. A check that read the
     warm start still in the rows would not stop there."""
@@ -192,6 +192,27 @@ def test_nlgs_checks_its_accuracy_on_the_iterate_it_has(paper_sample):
     assert stats[L.ST_ITER] == 20
     np.testing.assert_array_equal(va, vb)
     np.testing.assert_array_equal(fa[:nc], fb[:nc])
+
+
+def test_the_check_on_the_table_is_the_error_of_the_rows_bit_for_bit(paper_sample):
+    """residual.iterate_error (the stopping rule's check: the iterate and the sweep table, in
+    contact order or in a permuted table's order with its row map, ‖q‖ once a step) gives the
+    very number natural_map_error gives once the iterate is in the rows. Fails if a table
+    column, the row map, the order of the sum or the scale differs from the rows' error."""
+    invm, cint, cflt, nc, v = _problem(paper_sample)
+    rng = np.random.default_rng(3)
+    hat = np.ascontiguousarray(cflt[:nc, [L.RN, L.RT]]) * rng.uniform(0.5, 1.5, (nc, 2))
+    rows = cflt.copy()
+    rows[:nc, L.RN], rows[:nc, L.RT] = hat[:, 0], hat[:, 1]
+    want = solve.natural_map_error(v, cint, rows, nc)
+    qnorm = solve.free_term_norm(cflt, nc)
+    assert solve.iterate_error(v, solve.sweep_table(cflt, nc), cint, None, hat, nc, qnorm) == want
+    perm = rng.permutation(nc)
+    row = np.empty(nc, np.int64)
+    row[perm] = np.arange(nc)
+    tab, ab = solve.sweep_table(cflt, nc, perm), impulse.table_bodies(cint, perm)
+    assert solve.iterate_error(v, tab, ab, row, hat, nc, qnorm) == want
+    assert solve.iterate_error(v, tab, ab, np.arange(nc), hat, nc, qnorm) != want   # not the map
 
 
 def test_coloured_sweep_leaves_fixed_walls_unwritten(paper_sample):

@@ -41,7 +41,8 @@ from .impulse import table_bodies
 from .jit import kernel
 from .layout import (A, B, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
                      ST_QDVR, ST_THREADED)
-from .solve import iterate_buffers, stopping_rule, store_iterate, sweep_range, sweep_table
+from .solve import (free_term_norm, iterate_buffers, stopping_rule, store_iterate, sweep_range,
+                    sweep_table)
 
 PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread: at ~20 ns a contact,
                           # 1,500 take 30 µs, against a 2-thread tbb region's 2–15 µs on a quiet
@@ -234,6 +235,10 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     threads = nthreads > 1
     tab = sweep_table(cflt, nc, perm)     # rows in perm's order: each group reads its own rows
     ab = table_bodies(cint, perm)
+    row = np.empty(nc, np.int64)          # contact c's row of the table, for the error check
+    for p in range(nc):
+        row[perm[p]] = p
+    qnorm = free_term_norm(cflt, nc) if error_tol > 0.0 else 0.0
     hat, uh = iterate_buffers(v, cint, cflt, nc)
     xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho)
     it = 0
@@ -274,7 +279,8 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
             nact += int(sums[g, 5])
         converged, qdv, qdvr, mdvor = stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr,
                                                     s_dvdvrr, s_wrr, s_dvor, nact, tol,
-                                                    min_iter, error_tol, res_tol, hat)
+                                                    min_iter, error_tol, res_tol, hat, tab, ab,
+                                                    row, qnorm)
         if converged:
             break
         omega = chebyshev_next(it, rho, max_iter, cheb_state)    # the semi-iteration's pass

@@ -3,6 +3,8 @@ check, the step's statistics, the tests):
 
     natural_map_residual one contact's natural-map residual (the projection onto its cone)
     natural_map_error    Siconos's fc2d error of the whole problem, over ‖q‖ + 1
+    iterate_error        the same of the sweeps' iterate, from the sweep table (the check)
+    free_term_norm       ‖q‖, the error's scale
     velocity_residual    per contact, the natural-map residual in velocity units [m/s]: the
                          size-free accuracy measure (docs/method/accuracy.md)
     residual_rms         its RMS over the closed contacts
@@ -14,9 +16,12 @@ import math
 
 from numba import njit
 
-from .impulse import local_velocity
+import numpy as np
+
+from .impulse import local_velocity, relative_velocity
 from .jit import kernel
-from .layout import MU, QN, QT, RN, RT, SHIFT, WNN
+from .layout import (A, B, MU, QN, QT, RN, RT, SHIFT, T_CNA, T_CNB, T_CTA, T_CTB, T_MU, T_NX, T_NY,
+                     T_SHIFT, WNN)
 
 
 @njit(cache=True, inline="always")
@@ -60,7 +65,6 @@ def natural_map_error(v, cint, cflt, nc):
     with r [N·s] and w [m/s] mixed as Siconos mixes them (ρ = 1 in SI). Zero exactly when every
     contact satisfies Signorini–Coulomb; needs no W and reads no NLGS state but r and v."""
     err2 = 0.0
-    q2 = 0.0
     for c in range(nc):
         mu = cflt[c, MU]
         rn = cflt[c, RN]
@@ -68,8 +72,41 @@ def natural_map_error(v, cint, cflt, nc):
         un, ut = local_velocity(v, cint, cflt, c)
         dn, dt = natural_map_residual(rn, rt, un + cflt[c, SHIFT], ut, mu)
         err2 += dn * dn + dt * dt
+    return math.sqrt(err2) / (free_term_norm(cflt, nc) + 1.0)
+
+
+@kernel
+def free_term_norm(cflt, nc):
+    """‖q‖ = √Σ (q_n² + q_t²) over the contacts in their order: the scale of natural_map_error,
+    fixed for a step."""
+    q2 = 0.0
+    for c in range(nc):
         q2 += cflt[c, QN] * cflt[c, QN] + cflt[c, QT] * cflt[c, QT]
-    return math.sqrt(err2) / (math.sqrt(q2) + 1.0)
+    return math.sqrt(q2)
+
+
+@kernel
+def iterate_error(v, tab, ab, row, hat, nc, qnorm):
+    """natural_map_error of the sweeps' iterate hat (contact order) before it is written back
+    into the rows: each contact's fields from its row of the sweep table tab and of ab (contact
+    c at row[c], or at row c with row None: impulse.sweep_table's order), ‖q‖ = qnorm
+    (free_term_norm, once a step). The same arithmetic in the same order: the same number as
+    natural_map_error once the iterate is in the rows, bit for bit, from the table's 16 columns
+    instead of a row's 25 and with no write-back (the stopping rule's check, every
+    ERROR_EVERY-th sweep)."""
+    err2 = 0.0
+    for c in range(nc):
+        if row is None:
+            p = np.uint64(c)
+        else:
+            p = np.uint64(row[c])
+        un, ut = relative_velocity(v, np.uint64(ab[p, A]), np.uint64(ab[p, B]), tab[p, T_NX],
+                                   tab[p, T_NY], tab[p, T_CNA], tab[p, T_CTA], tab[p, T_CNB],
+                                   tab[p, T_CTB])
+        dn, dt = natural_map_residual(hat[c, 0], hat[c, 1], un + tab[p, T_SHIFT], ut,
+                                      tab[p, T_MU])
+        err2 += dn * dn + dt * dt
+    return math.sqrt(err2) / (qnorm + 1.0)
 
 
 @kernel

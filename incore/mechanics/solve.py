@@ -20,8 +20,8 @@ import numpy as np
 from numba import njit
 
 from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
-from .residual import (accurate, natural_map_error, residual_rms,  # noqa: F401 (re-exported)
-                       velocity_residual)
+from .residual import (accurate, free_term_norm, iterate_error,  # noqa: F401 (re-exported)
+                       natural_map_error, residual_rms, velocity_residual)
 from .impulse import (apply_impulse, contact_reactions,  # noqa: F401
                       iterate_buffers, local_velocity,      # (re-exported)
                       push_impulse, relative_velocity, store_iterate, sweep_table)
@@ -342,12 +342,13 @@ def sweep_range(v, invm, cint, tab, ab, perm, lo, hi, relax, quad, hat, uh):
 
 @kernel
 def stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact, tol,
-                  min_iter, error_tol, res_tol, hat):
+                  min_iter, error_tol, res_tol, hat, tab, ab, row, qnorm):
     """(converged, QuadDV, QuadDVR, MeanDVoR) after sweep `it` from the sweep's Quad sums (nlgs's
     docstring; both orders): with no active contact r = 0 solves the problem and only min_iter
-    counts; else the three norms below 1, at least min_iter sweeps, and `accurate` at every
-    ERROR_EVERY-th sweep when a tolerance is set (on the iterate hat, written into cflt's RN,
-    RT first)."""
+    counts; else the three norms below 1, at least min_iter sweeps, and `accurate`'s test at
+    every ERROR_EVERY-th sweep when a tolerance is set, on the iterate hat: its natural-map
+    error from the sweep table (residual.iterate_error: tab, ab, row, and qnorm =
+    free_term_norm), then, with res_tol, residual_rms once hat is written into cflt's RN, RT."""
     if nact == 0:
         return it >= min_iter, 0.0, 0.0, 0.0
     quad_wr = math.sqrt(s_wrwr / nact)
@@ -358,9 +359,11 @@ def stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor
     converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
     if converged and (error_tol > 0.0 or res_tol > 0.0):
         converged = it % ERROR_EVERY == 0
-        if converged:
+        if converged and error_tol > 0.0:
+            converged = not iterate_error(v, tab, ab, row, hat, nc, qnorm) > error_tol
+        if converged and res_tol > 0.0:
             store_iterate(cflt, nc, hat, hat[:0])
-            converged = accurate(v, cint, cflt, nc, error_tol, res_tol)
+            converged = not residual_rms(v, cint, cflt, nc) > res_tol
     return converged, qdv, qdvr, mdvor
 
 
@@ -383,6 +386,7 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
     tab = sweep_table(cflt, nc)
     hat, uh = iterate_buffers(v, cint, cflt, nc)
     xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho)
+    qnorm = free_term_norm(cflt, nc) if error_tol > 0.0 else 0.0
     it = 0
     converged = nc == 0
     qdv = 0.0
@@ -397,7 +401,8 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
                                                                     0, nc, relax, quad, hat, uh)
         converged, qdv, qdvr, mdvor = stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr,
                                                     s_dvdvrr, s_wrr, s_dvor, nact, tol,
-                                                    min_iter, error_tol, res_tol, hat)
+                                                    min_iter, error_tol, res_tol, hat, tab,
+                                                    cint, None, qnorm)
         if not converged:
             chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh, mu, vh,
                                   cheb_state)
