@@ -10,9 +10,11 @@ basic block, and the helpers' loops and early returns spread them over many.
 A kernel that allocates no array and returns none holds only arrays its caller owns, so there is
 nothing to count: `kernel` compiles it with the runtime off (numba's `_nrt=False`), the code and
 its arithmetic otherwise unchanged: the same bits. Numba refuses, when it compiles, a kernel that
-allocates or returns an array (tests/test_layout.py compiles every one); what a kernel calls that
-is not inlined (a numba function of its own) keeps its own counting, balanced within it. The
-functions that allocate (the step, nlgs, the detection's grid, the tables) keep plain `njit`.
+allocates or returns an array, and a plain njit function a kernel calls inherits the setting
+(it is compiled for the kernel without counting too: it must not allocate either, hence
+residual.velocity_residual's e=None). The functions that allocate (the step, nlgs, the
+detection's grid, the tables, the warm start) keep plain `njit`; the step compiles every
+kernel, and tests/test_step_stages.py checks that the per-contact loops are kernels.
 """
 from __future__ import annotations
 
