@@ -21,7 +21,7 @@ from incore.experiment.box import build_run
 from incore.experiment.params import RunParams
 from incore.experiment.sample import validate_sample
 from incore.experiment.tile import tile_sample
-from incore.mechanics import closest, coloured, detect, layout
+from incore.mechanics import closest, coloured, detect, jit, layout
 from incore.mechanics.kernels import _drop_stale_cache
 from incore.mechanics.layout import (A, B, FID, GAP, GRAIN, MU, NX, NY, P_MARGIN, PX, PY,
                                      ST_CONV, ST_ERROR, WALL, contact_key)
@@ -156,7 +156,7 @@ def _narrow_phase_of(pairs, walls, grains, qm, kind, wnorm, vworld, voff, margin
 
 # numba keys this cache on this file alone, but the function inlines the narrow phase: stamped
 # with the sources it inlines, as the package's kernels are (a stale copy hid an edit of detect)
-_drop_stale_cache(_narrow_phase_of, (sys.modules[__name__], detect, closest, layout))
+_drop_stale_cache(_narrow_phase_of, (sys.modules[__name__], detect, closest, layout, jit))
 
 
 def test_detection_finds_every_contact_of_a_30000_contact_packing():

@@ -10,7 +10,8 @@ answer, checked against a plain one.
   * the broad phase's grid stays small with a grain flung far, and a position that is not a
     number stops the step with a clear error;
   * numba's cache is dropped when the sources a kernel inlines change, whatever their times;
-  * the per-contact loops compile without numba's reference counting (jit.kernel).
+  * the per-contact loops compile without numba's reference counting (jit.kernel), and a
+    step still frees every array it allocates.
 """
 import numpy as np
 import pytest
@@ -323,3 +324,35 @@ def test_the_loops_of_the_step_compile_without_reference_counting():
              kernels.predict_positions, kernels.update_positions, kernels.free_velocity]
     counted = [f.__name__ for f in loops if f.targetoptions.get("_nrt", True)]
     assert not counted, f"compiled with reference counting: {counted}"
+
+
+@pytest.mark.parametrize("params", [{}, {"nlgs_order": "coloured"}, {"anderson": 5},
+                                    {"res_tol": 0.05, "error_tol": 1e-5}],
+                         ids=["sequential", "coloured", "anderson", "res_tol"])
+def test_a_step_frees_every_array_it_allocates_and_no_kernel_returns_one(paper_sample, params):
+    """With reference counting off in the kernels (jit.kernel), numba no longer balances what a
+    kernel might allocate through a plain njit callee it finds already compiled, nor a returned
+    array. Counted by numba's own statistics over ten steps of each solver path: as many frees
+    as allocations (a leak, or a double free, would show); and no compiled kernel returns an
+    array (whose reference its caller would drop without having had it)."""
+    from numba.core.registry import CPUDispatcher
+    from numba.core.runtime import _nrt_python, rtsys
+    from numba.core import types
+    from incore.mechanics import chebyshev, coloured, impulse, residual
+    _nrt_python.memsys_enable_stats()
+    sim = build_run(paper_sample, RunParams(**params))
+    sim.step()
+    before = rtsys.get_allocation_stats()
+    for _ in range(10):
+        sim.step()
+    after = rtsys.get_allocation_stats()
+    assert after.alloc - before.alloc == after.free - before.free > 0
+    assert after.mi_alloc - before.mi_alloc == after.mi_free - before.mi_free
+    returns = [(f"{m.__name__}.{n}", str(c.signature.return_type))
+               for m in (detect, solve, impulse, residual, chebyshev, coloured, kernels)
+               for n, f in vars(m).items()
+               if isinstance(f, CPUDispatcher) and f.targetoptions.get("_nrt") is False
+               for c in f.overloads.values()
+               if any(isinstance(t, types.Array) for t in
+                      (c.signature.return_type, *getattr(c.signature.return_type, "types", ())))]
+    assert not returns, returns

@@ -9,19 +9,25 @@ basic block, and the helpers' loops and early returns spread them over many.
 
 A kernel that allocates no array and returns none holds only arrays its caller owns, so there is
 nothing to count: `kernel` compiles it with the runtime off (numba's `_nrt=False`), the code and
-its arithmetic otherwise unchanged: the same bits. Numba refuses, when it compiles, a kernel that
-allocates or returns an array, and a plain njit function a kernel calls inherits the setting
-(it is compiled for the kernel without counting too: it must not allocate either, hence
-residual.velocity_residual's e=None). The functions that allocate (the step, nlgs, the
-detection's grid, the tables, the warm start) keep plain `njit`; the step compiles every
-kernel, and tests/test_step_stages.py checks that the per-contact loops are kernels.
+its arithmetic otherwise unchanged: the same bits.
+
+The rule is the author's to keep: a kernel must not allocate an array, nor return one (not even
+an argument), nor call a plain njit function that does. Numba catches some of it, not all: it
+refuses an allocation in the kernel's own code and in a plain njit callee that it compiles for
+the kernel (a callee inherits the setting: hence residual.velocity_residual's e=None), but a
+callee it finds already compiled for the same types, in the process or in the on-disk cache,
+is used as it is and would leak; and an argument returned compiles, and its caller would drop a
+reference it never had. tests/test_step_stages.py checks what the rule gives: the per-contact
+loops are kernels, no compiled kernel returns an array, and ten steps of every solver path free
+as many arrays as they allocate (numba's own counts). The functions that allocate (the step,
+nlgs, the detection's grid, the tables, the warm start) keep plain `njit`.
 """
 from __future__ import annotations
 
 from numba import njit
 
 
-def kernel(fn=None, **options):
-    """@kernel or @kernel(parallel=…): njit(cache=True) without reference counting (above)."""
-    jit = njit(cache=True, _nrt=False, **options)
-    return jit if fn is None else jit(fn)
+def kernel(fn):
+    """@kernel: njit(cache=True) without reference counting (above). No parallel kernels: a
+    prange reduction needs the runtime."""
+    return njit(cache=True, _nrt=False)(fn)

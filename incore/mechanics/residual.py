@@ -8,7 +8,8 @@ check, the step's statistics, the tests):
     velocity_residual    per contact, the natural-map residual in velocity units [m/s]: the
                          size-free accuracy measure (docs/method/accuracy.md)
     residual_rms         its RMS over the closed contacts
-    accurate             the accuracy part of every NLGS stopping rule
+    accurate             the accuracy test on the rows (Anderson's stopping rule; the sweeps'
+                         rule takes iterate_error, solve.stopping_rule)
 """
 from __future__ import annotations
 
@@ -46,8 +47,9 @@ def natural_map_residual(sn, st, wn, wt, mu):
 
 @kernel
 def accurate(v, cint, cflt, nc, error_tol, res_tol):
-    """The accuracy part of every NLGS stopping rule: natural_map_error ≤ error_tol and
-    residual_rms ≤ res_tol [m/s], each only when its tolerance is positive."""
+    """The accuracy test on the contacts' rows: natural_map_error ≤ error_tol and residual_rms
+    ≤ res_tol [m/s], each only when its tolerance is positive (accel.anderson_nlgs's check;
+    solve.stopping_rule makes the same test from the sweep table)."""
     if error_tol > 0.0 and natural_map_error(v, cint, cflt, nc) > error_tol:
         return False
     return not (res_tol > 0.0 and residual_rms(v, cint, cflt, nc) > res_tol)

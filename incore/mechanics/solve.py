@@ -372,9 +372,10 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
          rho=0.0):
     """Nonlinear Gauss–Seidel over the contacts until converged or max_iter sweeps.
 
-    Converged: at least min_iter sweeps, 'Quad' below tol, and the accuracy check of `accurate`
-    (error_tol on natural_map_error, res_tol [m/s] on residual_rms; 0 switches either off), made
-    at every ERROR_EVERY-th sweep once the rest holds (a check costs about half a sweep).
+    Converged: at least min_iter sweeps, 'Quad' below tol, and the accuracy check (error_tol on
+    the natural-map error, from the sweep table: residual.iterate_error; res_tol [m/s] on
+    residual_rms; 0 switches either off), made at every ERROR_EVERY-th sweep once the rest holds
+    (a check costs about a third of a sweep): stopping_rule.
 
     ρ > 0: the Chebyshev semi-iteration over the sweeps (chebyshev.py) after every sweep that
     did not converge; the answer returned is always a sweep's.
