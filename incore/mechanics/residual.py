@@ -67,6 +67,7 @@ def natural_map_error(v, cint, cflt, nc):
     with r [N·s] and w [m/s] mixed as Siconos mixes them (ρ = 1 in SI). Zero exactly when every
     contact satisfies Signorini–Coulomb; needs no W and reads no NLGS state but r and v."""
     err2 = 0.0
+    q2 = 0.0
     for c in range(nc):
         mu = cflt[c, MU]
         rn = cflt[c, RN]
@@ -74,13 +75,14 @@ def natural_map_error(v, cint, cflt, nc):
         un, ut = local_velocity(v, cint, cflt, c)
         dn, dt = natural_map_residual(rn, rt, un + cflt[c, SHIFT], ut, mu)
         err2 += dn * dn + dt * dt
-    return math.sqrt(err2) / (free_term_norm(cflt, nc) + 1.0)
+        q2 += cflt[c, QN] * cflt[c, QN] + cflt[c, QT] * cflt[c, QT]   # as free_term_norm, in
+    return math.sqrt(err2) / (math.sqrt(q2) + 1.0)                    # the same pass over rows
 
 
 @kernel
 def free_term_norm(cflt, nc):
-    """‖q‖ = √Σ (q_n² + q_t²) over the contacts in their order: the scale of natural_map_error,
-    fixed for a step."""
+    """‖q‖ = √Σ (q_n² + q_t²) over the contacts in their order: the scale of natural_map_error
+    (which sums it in its own pass, bit for bit the same), fixed for a step."""
     q2 = 0.0
     for c in range(nc):
         q2 += cflt[c, QN] * cflt[c, QN] + cflt[c, QT] * cflt[c, QT]
