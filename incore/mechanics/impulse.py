@@ -50,7 +50,7 @@ def push_impulse(v, invm, a, b, nx, ny, cna, cta, cnb, ctb, drn, drt, skip_fixed
     v[b, 2] += invm[b, 2] * (cnb * drn + ctb * drt)
 
 
-@kernel
+@njit(cache=True)
 def local_velocity(v, cint, cflt, c):
     """(u_n, u_t) of contact c from the body velocities (the bodies' rows unsigned: no check
     for a negative index on each read, as in the sweep)."""
@@ -58,7 +58,7 @@ def local_velocity(v, cint, cflt, c):
                              cflt[c, NY], cflt[c, CNA], cflt[c, CTA], cflt[c, CNB], cflt[c, CTB])
 
 
-@kernel
+@njit(cache=True)
 def apply_impulse(v, invm, cint, cflt, c, drn, drt, skip_fixed_a=False):
     """v += M⁻¹ Hᵀ Δr for contact c (impulse +Δr on B, −Δr on A); skip_fixed_a: as push_impulse
     (B is a grain, a wall is always A)."""

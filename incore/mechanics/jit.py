@@ -20,7 +20,10 @@ is used as it is and would leak; and an argument returned compiles, and its call
 reference it never had. tests/test_step_stages.py checks what the rule gives: the per-contact
 loops are kernels, no compiled kernel returns an array, and ten steps of every solver path free
 as many arrays as they allocate (numba's own counts). The functions that allocate (the step,
-nlgs, the detection's grid, the tables, the warm start) keep plain `njit`.
+nlgs, the detection's grid, the tables, the warm start) keep plain `njit`, and so do the small
+per-contact helpers that both kinds call (impulse.local_velocity, apply_impulse): a plain
+function calling a kernel per contact pays a call each time (the warm start at 9,500 grains
+0.64 → 0.75 ms), while a plain helper is compiled into each caller with the caller's setting.
 """
 from __future__ import annotations
 
