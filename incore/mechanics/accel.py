@@ -38,8 +38,8 @@ import numpy as np
 from numba import njit
 
 from .layout import ERROR_EVERY, MU, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV, ST_QDVR
-from .solve import (accurate, apply_impulse, iterate_buffers, store_iterate, sweep_range,
-                    sweep_table)
+from .solve import (accurate, apply_impulse, free_term_norm, iterate_buffers, store_iterate,
+                    sweep_range, sweep_table)
 
 REG = 1.0e-10        # Tikhonov term of the normal equations, relative to their mean diagonal
 
@@ -102,6 +102,7 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
     dots = np.empty(m + 1)
     tab = sweep_table(cflt, nc)
     hat, uh = iterate_buffers(v, cint, cflt, nc)     # the sweeps' iterate, not cflt's rows
+    qnorm = free_term_norm(cflt, nc) if error_tol > 0.0 else 0.0
     for c in range(nc):
         x[2 * c] = hat[c, 0]
         x[2 * c + 1] = hat[c, 1]
@@ -131,8 +132,8 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
             if error_tol > 0.0 or res_tol > 0.0:   # the error alone decides (module docstring)
                 converged = it >= min_iter and it % ERROR_EVERY == 0
                 if converged:
-                    store_iterate(cflt, nc, hat, uh[:0])
-                    converged = accurate(v, cint, cflt, nc, error_tol, res_tol)
+                    converged = accurate(v, cint, cflt, nc, hat, tab, cint, None, qnorm,
+                                         error_tol, res_tol)
             else:
                 converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
         if converged or it >= max_iter:

@@ -129,8 +129,7 @@ def iterate_buffers(v, cint, cflt, nc):
 @kernel
 def store_iterate(cflt, nc, hat, uh):
     """The iterate and its local velocities back into cflt's RN, RT (and UN, UT unless uh is
-    empty): before anything that reads the rows (the step after NLGS, the res_tol check and
-    Anderson's)."""
+    empty): before anything that reads the rows (the step after NLGS, the res_tol check)."""
     for c in range(nc):
         cflt[c, RN] = hat[c, 0]
         cflt[c, RT] = hat[c, 1]

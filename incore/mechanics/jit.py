@@ -3,7 +3,7 @@
 Numba's runtime (NRT) counts the references to every array a function holds. A helper inlined
 into a loop (inline="always") receives its arrays as new variables, and each one costs an atomic
 increment on the way in and a decrement on every way out, per call: in the narrow phase a dozen
-arrays a polygon pair, half of detection's time; in the NLGS sweep 8 % of it (perf, 950 grains;
+arrays a polygon pair, half of detection's time (perf, 950 grains;
 docs/performance/constant-factors.md). Numba's pruning pass removes such pairs only within one
 basic block, and the helpers' loops and early returns spread them over many.
 

@@ -8,18 +8,16 @@ check, the step's statistics, the tests):
     velocity_residual    per contact, the natural-map residual in velocity units [m/s]: the
                          size-free accuracy measure (docs/method/accuracy.md)
     residual_rms         its RMS over the closed contacts
-    accurate             the accuracy test on the rows (Anderson's stopping rule; the sweeps'
-                         rule takes iterate_error, solve.stopping_rule)
+    accurate             the accuracy part of every NLGS stopping rule, on the iterate
 """
 from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
-import numpy as np
-
-from .impulse import local_velocity, relative_velocity
+from .impulse import local_velocity, relative_velocity, store_iterate
 from .jit import kernel
 from .layout import (A, B, MU, QN, QT, RN, RT, SHIFT, T_CNA, T_CNB, T_CTA, T_CTB, T_MU, T_NX, T_NY,
                      T_SHIFT, WNN)
@@ -46,13 +44,18 @@ def natural_map_residual(sn, st, wn, wt, mu):
 
 
 @kernel
-def accurate(v, cint, cflt, nc, error_tol, res_tol):
-    """The accuracy test on the contacts' rows: natural_map_error ≤ error_tol and residual_rms
-    ≤ res_tol [m/s], each only when its tolerance is positive (accel.anderson_nlgs's check;
-    solve.stopping_rule makes the same test from the sweep table)."""
-    if error_tol > 0.0 and natural_map_error(v, cint, cflt, nc) > error_tol:
+def accurate(v, cint, cflt, nc, hat, tab, ab, row, qnorm, error_tol, res_tol):
+    """The accuracy part of every NLGS stopping rule, on the sweeps' iterate hat: its
+    natural-map error ≤ error_tol (iterate_error, from the sweep table tab and its bodies ab,
+    contact c at row[c] or row c with row None; qnorm = free_term_norm) and residual_rms ≤
+    res_tol [m/s] (on the rows, hat written into cflt's RN, RT first), each only when its
+    tolerance is positive."""
+    if error_tol > 0.0 and iterate_error(v, tab, ab, row, hat, nc, qnorm) > error_tol:
         return False
-    return not (res_tol > 0.0 and residual_rms(v, cint, cflt, nc) > res_tol)
+    if res_tol > 0.0:
+        store_iterate(cflt, nc, hat, hat[:0])
+        return not residual_rms(v, cint, cflt, nc) > res_tol
+    return True
 
 
 @kernel

@@ -345,10 +345,9 @@ def stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor
                   min_iter, error_tol, res_tol, hat, tab, ab, row, qnorm):
     """(converged, QuadDV, QuadDVR, MeanDVoR) after sweep `it` from the sweep's Quad sums (nlgs's
     docstring; both orders): with no active contact r = 0 solves the problem and only min_iter
-    counts; else the three norms below 1, at least min_iter sweeps, and `accurate`'s test at
-    every ERROR_EVERY-th sweep when a tolerance is set, on the iterate hat: its natural-map
-    error from the sweep table (residual.iterate_error: tab, ab, row, and qnorm =
-    free_term_norm), then, with res_tol, residual_rms once hat is written into cflt's RN, RT."""
+    counts; else the three norms below 1, at least min_iter sweeps, and `accurate` at every
+    ERROR_EVERY-th sweep when a tolerance is set, on the iterate hat (its natural-map error
+    from the sweep table tab, ab, row, with qnorm = free_term_norm)."""
     if nact == 0:
         return it >= min_iter, 0.0, 0.0, 0.0
     quad_wr = math.sqrt(s_wrwr / nact)
@@ -359,11 +358,8 @@ def stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor
     converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
     if converged and (error_tol > 0.0 or res_tol > 0.0):
         converged = it % ERROR_EVERY == 0
-        if converged and error_tol > 0.0:
-            converged = not iterate_error(v, tab, ab, row, hat, nc, qnorm) > error_tol
-        if converged and res_tol > 0.0:
-            store_iterate(cflt, nc, hat, hat[:0])
-            converged = not residual_rms(v, cint, cflt, nc) > res_tol
+        if converged:
+            converged = accurate(v, cint, cflt, nc, hat, tab, ab, row, qnorm, error_tol, res_tol)
     return converged, qdv, qdvr, mdvor
 
 
@@ -372,8 +368,8 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
          rho=0.0):
     """Nonlinear Gauss–Seidel over the contacts until converged or max_iter sweeps.
 
-    Converged: at least min_iter sweeps, 'Quad' below tol, and the accuracy check (error_tol on
-    the natural-map error, from the sweep table: residual.iterate_error; res_tol [m/s] on
+    Converged: at least min_iter sweeps, 'Quad' below tol, and the accuracy check of `accurate`
+    (error_tol on the natural-map error, read from the sweep table; res_tol [m/s] on
     residual_rms; 0 switches either off), made at every ERROR_EVERY-th sweep once the rest holds
     (a check costs about a third of a sweep): stopping_rule.
 
