@@ -422,9 +422,8 @@ def main(path, idx):
     t_solve = _time(solve_ldu, n, Lp, Li, Lx, Ux, D, rng.normal(size=n))
     from incore.mechanics import impulse
     cf = cflt.copy()                   # the sweep as nlgs runs it: on its table and iterate
-    tab, (hat, uh) = impulse.sweep_table(cf, nc), impulse.iterate_buffers(v, cint, cf, nc)
-    t_sweep = _time(solve.sweep_range, v, invm, cint, tab, cint, None, 0, nc, 1.0, False, hat,
-                    uh)
+    tab, (hat, uh, st) = impulse.sweep_table(cf, nc), impulse.iterate_buffers(v, cint, cf, nc)
+    t_sweep = _time(solve.sweep_range, v, invm, st, tab, cint, 0, nc, 1.0, False, hat, uh, False)
     print(f"{nc} contacts, {n} dofs, {total} entries of L: order {1e3 * t_order:.2f} ms, "
           f"factorization {1e3 * t_factor:.2f} ms, solve {1e3 * t_solve:.3f} ms, one NLGS sweep "
           f"{1e3 * t_sweep:.3f} ms (CPU; load {open('/proc/loadavg').read().split()[0]})")

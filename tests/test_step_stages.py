@@ -147,8 +147,8 @@ def _row_nlgs(invm, cint, cflt, nc, v, rho, sweeps, max_iter):
         yield it, v, cint, cflt
         if it < sweeps:
             hat = np.ascontiguousarray(cflt[:nc, [L.RN, L.RT]])
-            chebyshev.chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh,
-                                            mu, vh, state)
+            chebyshev.chebyshev_after_sweep(v, invm, solve.sweep_table(cflt, nc), cint, nc, it,
+                                            rho, max_iter, hat, xh, mu, vh, state)
             cflt[:nc, L.RN], cflt[:nc, L.RT] = hat[:, 0], hat[:, 1]
 
 
@@ -212,8 +212,26 @@ def test_the_check_on_the_table_is_the_error_of_the_rows_bit_for_bit(paper_sampl
     row = np.empty(nc, np.int64)
     row[perm] = np.arange(nc)
     tab, ab = solve.sweep_table(cflt, nc, perm), impulse.table_bodies(cint, perm)
-    assert solve.iterate_error(v, tab, ab, row, hat, nc, qnorm) == want
-    assert solve.iterate_error(v, tab, ab, np.arange(nc), hat, nc, qnorm) != want   # not the map
+    hp = hat[perm]                      # the iterate in the table's order, as the sweeps keep it
+    assert solve.iterate_error(v, tab, ab, row, hp, nc, qnorm) == want
+    assert solve.iterate_error(v, tab, ab, np.arange(nc), hp, nc, qnorm) != want   # not the map
+    assert solve.iterate_error(v, tab, ab, row, hat, nc, qnorm) != want    # nor the iterate's
+
+
+@pytest.mark.parametrize("nc", [1, 7, 95, 2900])
+def test_the_sweep_tables_rows_start_on_a_cache_line(nc):
+    """impulse.sweep_table lays each 128-byte row on two 64-byte lines (numba's arrays are
+    aligned to 32 bytes only, where a row spans three), with what an open contact reads in the
+    first (layout.TAB_LINE). Fails when the table goes back to a plain allocation (for some nc)
+    or a column the open update reads moves to the second line; the bits do not see it."""
+    cflt = np.random.default_rng(nc).normal(size=(nc, L.NCF))
+    for perm in (None, np.arange(nc)[::-1].copy()):
+        tab = impulse.sweep_table(cflt, nc, perm)
+        assert tab.ctypes.data % (8 * L.TAB_LINE) == 0 and tab.strides == (8 * L.NTAB, 8)
+        order = np.arange(nc) if perm is None else perm
+        np.testing.assert_array_equal(tab[:, L.T_SHIFT], cflt[order, L.SHIFT])
+    first = [L.T_NX, L.T_NY, L.T_CNA, L.T_CTA, L.T_CNB, L.T_CTB, L.T_SHIFT]
+    assert max(first) < L.TAB_LINE
 
 
 def test_coloured_sweep_leaves_fixed_walls_unwritten(paper_sample):
@@ -318,7 +336,7 @@ def test_the_loops_of_the_step_compile_without_reference_counting():
     loops = [detect.transform_vertices, detect.edge_normals, detect._cell_contacts,
              detect._wall_contacts, solve.build_local_problem, solve.free_local_velocity,
              solve.sweep_range, solve.stopping_rule, solve.store_impulses,
-             impulse.store_iterate, impulse.contact_reactions, residual.natural_map_error,
+             impulse.store_iterate, impulse.store_status, impulse.contact_reactions, residual.natural_map_error,
              residual.velocity_residual, chebyshev.extrapolate_range,
              chebyshev.combine_velocities, chebyshev.chebyshev_record, coloured._sweep_group,
              kernels.predict_positions, kernels.update_positions, kernels.free_velocity]

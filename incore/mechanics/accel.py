@@ -39,7 +39,7 @@ from numba import njit
 
 from .layout import ERROR_EVERY, MU, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV, ST_QDVR
 from .solve import (accurate, apply_impulse, free_term_norm, iterate_buffers, store_iterate,
-                    sweep_range, sweep_table)
+                    store_status, sweep_range, sweep_table)
 
 REG = 1.0e-10        # Tikhonov term of the normal equations, relative to their mean diagonal
 
@@ -101,7 +101,7 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
     gamma = np.empty(m)
     dots = np.empty(m + 1)
     tab = sweep_table(cflt, nc)
-    hat, uh = iterate_buffers(v, cint, cflt, nc)     # the sweeps' iterate, not cflt's rows
+    hat, uh, status = iterate_buffers(v, cint, cflt, nc)   # the sweeps' iterate, not the rows
     qnorm = free_term_norm(cflt, nc) if error_tol > 0.0 else 0.0
     for c in range(nc):
         x[2 * c] = hat[c, 0]
@@ -118,8 +118,9 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
     nact = 0
     while not converged and it < max_iter:
         it += 1
-        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, cint, tab, cint, None,
-                                                                    0, nc, relax, True, hat, uh)
+        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, status, tab, cint, 0,
+                                                                    nc, relax, True, hat, uh,
+                                                                    False)
         if nact == 0:
             qdv = qdvr = mdvor = 0.0
             converged = it >= min_iter
@@ -132,7 +133,7 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
             if error_tol > 0.0 or res_tol > 0.0:   # the error alone decides (module docstring)
                 converged = it >= min_iter and it % ERROR_EVERY == 0
                 if converged:
-                    converged = accurate(v, cint, cflt, nc, hat, tab, cint, None, qnorm,
+                    converged = accurate(v, cint, cflt, nc, hat, tab, cint, None, None, qnorm,
                                          error_tol, res_tol)
             else:
                 converged = qdv < 1.0 and qdvr < 1.0 and mdvor < 1.0 and it >= min_iter
@@ -197,6 +198,7 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
             for i in range(n2):
                 x[i] = g[i]
     store_iterate(cflt, nc, hat, uh)
+    store_status(cint, nc, status)
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0
     stats[ST_QDV] = qdv

@@ -18,35 +18,40 @@ x_{s−2} nothing moves, and nlgs returns a sweep's answer, never an extrapolate
 Measured (docs/performance/chebyshev.md): ρ = 0.95 reaches in 80 sweeps what 200 plain sweeps
 reach on the paper box, in 100 on the 950-grain box; ρ ≥ 0.97 diverges there.
 
-The pass after a sweep works on compact arrays, not on the contacts' rows (cflt: 200 bytes a
-contact, which in a big box stream from beyond L2 at every sweep): `hat` holds the current
-iterate, which the sweep starts from and overwrites with its answer x̂_s, and which the pass
-then overwrites with x_s; the pass reads a contact's row only where the clipping moves its
-bodies. The arithmetic and its order are those of a pass over the rows: the same bits.
+The pass after a sweep works on compact arrays in the sweep table's order, not on the
+contacts' rows (cflt: 200 bytes a contact, which in a big box stream from beyond L2 at every
+sweep): `hat` holds the current iterate, which the sweep starts from and overwrites with its
+answer x̂_s, and which the pass then overwrites with x_s; the pass reads the sweep table's
+first line of a contact only where the clipping moves its bodies. The arithmetic and its order
+are those of a pass over the rows: the same bits.
 """
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
 
-from .impulse import apply_impulse
+from .impulse import push_impulse
 from .jit import kernel
-from .layout import CHEB_DELAY, CHEB_SWEEPS, MU
+from .layout import A, B, CHEB_DELAY, CHEB_SWEEPS, MU, T_CNA, T_CNB, T_CTA, T_CTB, T_NX, T_NY
 
 
 @njit(cache=True)
-def chebyshev_buffers(nc, nb, cflt, rho):
+def chebyshev_buffers(nc, nb, cflt, rho, perm=None):
     """(xh, mu, vh, state) for nlgs: xh (nc, 4) the last two iterates, two slots side by side
-    (columns 2k, 2k+1 of slot k); mu (nc,) the friction coefficients; vh (nb, 6) the bodies'
-    velocities of both slots (columns 3k … 3k+2); all three empty unless ρ > 0; state = [ω, the
-    sweep the sequence counts from, the last sweep's change, the slot of x_{s−1} (the other
-    holds x_{s−2})]. The current iterate is the sweeps' hat (impulse.iterate_buffers)."""
+    (columns 2k, 2k+1 of slot k); mu (nc,) the friction coefficients; both in the sweep table's
+    order (row p for contact perm[p], or contact order); vh (nb, 6) the bodies' velocities of
+    both slots (columns 3k … 3k+2); all three empty unless ρ > 0; state = [ω, the sweep the
+    sequence counts from, the last sweep's change, the slot of x_{s−1} (the other holds
+    x_{s−2})]. The current iterate is the sweeps' hat (impulse.iterate_buffers)."""
     on = rho > 0.0
     n, m = (nc, nb) if on else (0, 0)
     state = np.array([1.0, 0.0, np.inf, 0.0])
     mu = np.empty(n)
-    for c in range(n):
-        mu[c] = cflt[c, MU]
+    for p in range(n):
+        if perm is None:
+            mu[p] = cflt[p, MU]
+        else:
+            mu[p] = cflt[perm[p], MU]
     return np.zeros((n, 4)), mu, np.zeros((m, 6)), state
 
 
@@ -63,56 +68,60 @@ def chebyshev_omega(it, rho, omega):
 
 
 @kernel
-def chebyshev_record(v, hat, nc, xh, vh, a):
+def chebyshev_record(v, hat, nc, xh, vh, a, row=None):
     """The sweep's answer (hat) and the velocities into slot 1 − a, over x_{s−2} (slot a holds
-    x_{s−1}); returns Σ|x̂_s − x_{s−1}|² (the sweep's change of the impulses, the restart test)."""
+    x_{s−1}); returns Σ|x̂_s − x_{s−1}|² (the sweep's change of the impulses, the restart test),
+    summed in contact order (contact c at row[c] of the table's order, or at c)."""
     b = 1 - a
     dsum = 0.0
     for c in range(nc):
-        hn = hat[c, 0]
-        ht = hat[c, 1]
-        dn = hn - xh[c, 2 * a]
-        dt = ht - xh[c, 2 * a + 1]
+        if row is None:
+            p = c
+        else:
+            p = row[c]
+        hn = hat[p, 0]
+        ht = hat[p, 1]
+        dn = hn - xh[p, 2 * a]
+        dt = ht - xh[p, 2 * a + 1]
         dsum += dn * dn + dt * dt
-        xh[c, 2 * b] = hn
-        xh[c, 2 * b + 1] = ht
+        xh[p, 2 * b] = hn
+        xh[p, 2 * b + 1] = ht
     record_velocities(v, vh, b)
     return dsum
 
 
 @kernel
-def extrapolate_range(v, invm, cint, cflt, perm, lo, hi, omega, hat, xh, mu, a, skip_fixed_a):
-    """The pass (chebyshev_extrapolate) over contacts lo … hi − 1, or perm[lo … hi − 1] (the
-    coloured order's groups): each x = ω (x̂_s − x_{s−2}) + x_{s−2}, clipped into its cone,
-    what the clipping removed pushed into its bodies (skip_fixed_a: impulse.push_impulse's), x
-    into slot 1 − a and hat; returns Σ|x̂_s − x_{s−1}|² in that order. (One call per range:
-    numba's calls pass arrays with reference counts, which per contact cost ten times the
-    arithmetic.)"""
+def extrapolate_range(v, invm, tab, ab, lo, hi, omega, hat, xh, mu, a, skip_fixed_a):
+    """The pass (chebyshev_extrapolate) over the sweep table's rows lo … hi − 1 (the coloured
+    order's groups, or all): each x = ω (x̂_s − x_{s−2}) + x_{s−2}, clipped into its cone,
+    what the clipping removed pushed into its bodies (from the table's first line and ab, as
+    the sweep reads them; skip_fixed_a: impulse.push_impulse's), x into slot 1 − a and hat;
+    returns Σ|x̂_s − x_{s−1}|² in that order. (One call per range: numba's calls pass arrays
+    with reference counts, which per contact cost ten times the arithmetic.)"""
     b = 1 - a
     dsum = 0.0
     for p in range(lo, hi):
-        if perm is None:
-            c = p
-        else:
-            c = perm[p]
-        hn = hat[c, 0]
-        ht = hat[c, 1]
-        pn = xh[c, 2 * b]
-        pt = xh[c, 2 * b + 1]
+        q = np.uint64(p)
+        hn = hat[q, 0]
+        ht = hat[q, 1]
+        pn = xh[q, 2 * b]
+        pt = xh[q, 2 * b + 1]
         xn = omega * (hn - pn) + pn
         xt = omega * (ht - pt) + pt
         rn = xn if xn > 0.0 else 0.0
-        lim = mu[c] * rn
+        lim = mu[q] * rn
         rt = min(lim, max(-lim, xt))
         if rn != xn or rt != xt:
-            apply_impulse(v, invm, cint, cflt, c, rn - xn, rt - xt, skip_fixed_a)
-        dn = hn - xh[c, 2 * a]
-        dt = ht - xh[c, 2 * a + 1]
+            push_impulse(v, invm, np.uint64(ab[q, A]), np.uint64(ab[q, B]), tab[q, T_NX],
+                         tab[q, T_NY], tab[q, T_CNA], tab[q, T_CTA], tab[q, T_CNB],
+                         tab[q, T_CTB], rn - xn, rt - xt, skip_fixed_a)
+        dn = hn - xh[q, 2 * a]
+        dt = ht - xh[q, 2 * a + 1]
         dsum += dn * dn + dt * dt
-        xh[c, 2 * b] = rn
-        xh[c, 2 * b + 1] = rt
-        hat[c, 0] = rn
-        hat[c, 1] = rt
+        xh[q, 2 * b] = rn
+        xh[q, 2 * b + 1] = rt
+        hat[q, 0] = rn
+        hat[q, 1] = rt
     return dsum
 
 
@@ -139,12 +148,12 @@ def record_velocities(v, vh, b):
 
 
 @kernel
-def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, hat, xh, mu, vh, a):
+def chebyshev_extrapolate(v, invm, tab, ab, nc, omega, hat, xh, mu, vh, a):
     """After a sweep: x_s = ω (x̂_s − x_{s−2}) + x_{s−2} over the impulses (x̂_s the sweep's
     answer, in hat; x_{s−2} in slot 1 − a, x_{s−1} in slot a), each clipped back into its
     cone (r_n ≥ 0, |r_t| ≤ μ r_n), and the bodies' velocities moved to match (v = v_free + M⁻¹Hᵀ
     x, linear in x: the same combination of v̂_s and v_{s−2}, plus M⁻¹Hᵀ of what the clipping
-    removed, which alone reads a contact's row); x_s then takes hat, where the next sweep starts
+    removed, which alone reads the table's first line); x_s then takes hat, where the next sweep starts
     from, and with its velocities slot 1 − a. Returns Σ|x̂_s − x_{s−1}|²,
     as chebyshev_record. (The coloured order has its own pass, by strips on threads:
     coloured.chebyshev_extrapolate_coloured.)
@@ -152,7 +161,7 @@ def chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, hat, xh, mu, vh, a):
     The fixed point is NLGS's: where x̂_s = x_{s−1} = x_{s−2} nothing moves."""
     b = 1 - a
     combine_velocities(v, vh, None, 0, v.shape[0], omega, b)
-    dsum = extrapolate_range(v, invm, cint, cflt, None, 0, nc, omega, hat, xh, mu, a, False)
+    dsum = extrapolate_range(v, invm, tab, ab, 0, nc, omega, hat, xh, mu, a, False)
     record_velocities(v, vh, b)
     return dsum
 
@@ -181,7 +190,7 @@ def chebyshev_done(it, omega, dsum, state):
 
 
 @kernel
-def chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh, mu, vh, state):
+def chebyshev_after_sweep(v, invm, tab, ab, nc, it, rho, max_iter, hat, xh, mu, vh, state):
     """What follows sweep `it` of nlgs when it did not converge (module docstring): the
     iterate recorded, or extrapolated (restarting on growth), or nothing (chebyshev_next)."""
     omega = chebyshev_next(it, rho, max_iter, state)
@@ -191,5 +200,5 @@ def chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh, m
     if omega == 1.0:
         dsum = chebyshev_record(v, hat, nc, xh, vh, a)
     else:
-        dsum = chebyshev_extrapolate(v, invm, cint, cflt, nc, omega, hat, xh, mu, vh, a)
+        dsum = chebyshev_extrapolate(v, invm, tab, ab, nc, omega, hat, xh, mu, vh, a)
     chebyshev_done(it, omega, dsum, state)

@@ -41,8 +41,8 @@ from .impulse import table_bodies
 from .jit import kernel
 from .layout import (A, B, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
                      ST_QDVR, ST_THREADED)
-from .solve import (free_term_norm, iterate_buffers, stopping_rule, store_iterate, sweep_range,
-                    sweep_table)
+from .solve import (free_term_norm, iterate_buffers, stopping_rule, store_iterate, store_status,
+                    sweep_range, sweep_table)
 
 PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread: at ~20 ns a contact,
                           # 1,500 take 30 µs, against a 2-thread tbb region's 2–15 µs on a quiet
@@ -118,11 +118,11 @@ def strip_bodies(strip, nstrip):
 
 
 @kernel
-def _sweep_group(v, invm, cint, tab, ab, perm, lo, hi, relax, sums, g, quad, hat, uh):
-    """One Gauss–Seidel pass over contacts perm[lo:hi] (solve.sweep_range, with its table and
-    bodies in perm's order, quad and iterate), its Quad sums into sums[g]."""
-    s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, cint, tab, ab, perm, lo,
-                                                                hi, relax, quad, hat, uh)
+def _sweep_group(v, invm, status, tab, ab, lo, hi, relax, sums, g, quad, hat, uh):
+    """One Gauss–Seidel pass over the table's rows lo … hi − 1, contacts perm[lo:hi]
+    (solve.sweep_range, everything in perm's order), its Quad sums into sums[g]."""
+    s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, status, tab, ab, lo, hi,
+                                                                relax, quad, hat, uh, True)
     sums[g, 0] = s_dvdv
     sums[g, 1] = s_wrwr
     sums[g, 2] = s_dvdvrr
@@ -132,13 +132,13 @@ def _sweep_group(v, invm, cint, tab, ab, perm, lo, hi, relax, sums, g, quad, hat
 
 
 @njit(cache=True, parallel=True)
-def _phase_threads(v, invm, cint, tab, ab, perm, goff, g0, step, n, relax, sums, quad, hat, uh):
+def _phase_threads(v, invm, status, tab, ab, goff, g0, step, n, relax, sums, quad, hat, uh):
     """Groups g0, g0 + step, … (n of them) at the same time: they share no mobile body (nor
     a contact: each writes its own rows of hat and uh)."""
     for k in prange(n):
         g = g0 + k * step
-        _sweep_group(v, invm, cint, tab, ab, perm, goff[g], goff[g + 1], relax, sums, g, quad,
-                     hat, uh)
+        _sweep_group(v, invm, status, tab, ab, goff[g], goff[g + 1], relax, sums, g, quad, hat,
+                     uh)
 
 
 @kernel
@@ -155,42 +155,41 @@ def _threads_pay(goff, g0, step, n, threads):
 
 
 @njit(cache=True)
-def _phase(v, invm, cint, tab, ab, perm, goff, g0, step, n, relax, sums, threads, quad, hat, uh):
+def _phase(v, invm, status, tab, ab, goff, g0, step, n, relax, sums, threads, quad, hat, uh):
     """The same groups as _phase_threads, in one thread unless it pays (_threads_pay); returns 1
     when they ran on threads."""
     if _threads_pay(goff, g0, step, n, threads):
-        _phase_threads(v, invm, cint, tab, ab, perm, goff, g0, step, n, relax, sums, quad, hat, uh)
+        _phase_threads(v, invm, status, tab, ab, goff, g0, step, n, relax, sums, quad, hat, uh)
         return 1
     for k in range(n):
         g = g0 + k * step
-        _sweep_group(v, invm, cint, tab, ab, perm, goff[g], goff[g + 1], relax, sums, g, quad,
-                     hat, uh)
+        _sweep_group(v, invm, status, tab, ab, goff[g], goff[g + 1], relax, sums, g, quad, hat,
+                     uh)
     return 0
 
 
 @kernel
-def _extrapolate_strip(v, invm, cint, cflt, perm, goff, border, boff, s, omega, hat, xh, mu, vh,
-                       a, dsg):
+def _extrapolate_strip(v, invm, tab, ab, goff, border, boff, s, omega, hat, xh, mu, vh, a, dsg):
     """Strip s's share of the pass: its bodies' velocities combined, then its internal contacts
     extrapolated and clipped (their pushes reach its bodies alone: fixed walls stay
     unwritten), their change into dsg[s]."""
     combine_velocities(v, vh, border, boff[s], boff[s + 1], omega, 1 - a)
-    dsg[s] = extrapolate_range(v, invm, cint, cflt, perm, goff[s], goff[s + 1], omega, hat, xh,
-                               mu, a, True)
+    dsg[s] = extrapolate_range(v, invm, tab, ab, goff[s], goff[s + 1], omega, hat, xh, mu, a,
+                               True)
 
 
 @njit(cache=True, parallel=True)
-def _extrapolate_strips_threads(v, invm, cint, cflt, perm, goff, border, boff, nstrip, omega,
-                                hat, xh, mu, vh, a, dsg):
+def _extrapolate_strips_threads(v, invm, tab, ab, goff, border, boff, nstrip, omega, hat, xh,
+                                mu, vh, a, dsg):
     """The strips' shares side by side: no strip's contacts reach another strip's bodies."""
     for s in prange(nstrip):
-        _extrapolate_strip(v, invm, cint, cflt, perm, goff, border, boff, s, omega, hat, xh, mu,
-                           vh, a, dsg)
+        _extrapolate_strip(v, invm, tab, ab, goff, border, boff, s, omega, hat, xh, mu, vh, a,
+                           dsg)
 
 
 @njit(cache=True)
-def chebyshev_extrapolate_coloured(v, invm, cint, cflt, perm, goff, border, boff, nstrip, omega,
-                                   hat, xh, mu, vh, a, threads, dsg):
+def chebyshev_extrapolate_coloured(v, invm, tab, ab, goff, border, boff, nstrip, omega, hat, xh,
+                                   mu, vh, a, threads, dsg):
     """chebyshev.chebyshev_extrapolate by strips, on threads when they pay (_threads_pay): the
     bodies that cannot move combined first; each strip's bodies and then its internal contacts
     (side by side); then the interfaces and the leftovers in group order. Each contact and body
@@ -202,15 +201,15 @@ def chebyshev_extrapolate_coloured(v, invm, cint, cflt, perm, goff, border, boff
     combine_velocities(v, vh, border, boff[nstrip], boff[nstrip + 1], omega, b)
     on = _threads_pay(goff, 0, 1, nstrip, threads)     # the strips' internal groups
     if on:
-        _extrapolate_strips_threads(v, invm, cint, cflt, perm, goff, border, boff, nstrip, omega,
-                                    hat, xh, mu, vh, a, dsg)
+        _extrapolate_strips_threads(v, invm, tab, ab, goff, border, boff, nstrip, omega, hat,
+                                    xh, mu, vh, a, dsg)
     else:
         for s in range(nstrip):
-            _extrapolate_strip(v, invm, cint, cflt, perm, goff, border, boff, s, omega, hat, xh,
-                               mu, vh, a, dsg)
+            _extrapolate_strip(v, invm, tab, ab, goff, border, boff, s, omega, hat, xh, mu, vh, a,
+                               dsg)
     for g in range(nstrip, 2 * nstrip):
-        dsg[g] = extrapolate_range(v, invm, cint, cflt, perm, goff[g], goff[g + 1], omega, hat,
-                                   xh, mu, a, True)
+        dsg[g] = extrapolate_range(v, invm, tab, ab, goff[g], goff[g + 1], omega, hat, xh, mu, a,
+                                   True)
     dsum = 0.0
     for g in range(2 * nstrip):        # a fixed order: the same sum on any thread count
         dsum += dsg[g]
@@ -235,12 +234,12 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     threads = nthreads > 1
     tab = sweep_table(cflt, nc, perm)     # rows in perm's order: each group reads its own rows
     ab = table_bodies(cint, perm)
-    row = np.empty(nc, np.int64)          # contact c's row of the table, for the error check
+    row = np.empty(nc, np.int64)          # contact c's row of the table (the sums in its order)
     for p in range(nc):
         row[perm[p]] = p
     qnorm = free_term_norm(cflt, nc) if error_tol > 0.0 else 0.0
-    hat, uh = iterate_buffers(v, cint, cflt, nc)
-    xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho)
+    hat, uh, status = iterate_buffers(v, cint, cflt, nc, perm)     # all in the table's order
+    xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho, perm)
     it = 0
     converged = nc == 0
     qdv = 0.0
@@ -253,15 +252,15 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     while not converged and it < max_iter:
         it += 1
         quad = it >= min_iter - 1         # the norms are read from sweep min_iter on
-        threaded += _phase(v, invm, cint, tab, ab, perm, goff, 0, 1, nstrip, relax, sums, threads,
+        threaded += _phase(v, invm, status, tab, ab, goff, 0, 1, nstrip, relax, sums, threads,
                            quad, hat, uh)
-        threaded += _phase(v, invm, cint, tab, ab, perm, goff, nstrip, 2, n_even, relax, sums,
+        threaded += _phase(v, invm, status, tab, ab, goff, nstrip, 2, n_even, relax, sums,
                            threads, quad, hat, uh)
-        threaded += _phase(v, invm, cint, tab, ab, perm, goff, nstrip + 1, 2, n_odd, relax, sums,
+        threaded += _phase(v, invm, status, tab, ab, goff, nstrip + 1, 2, n_odd, relax, sums,
                            threads, quad, hat, uh)
         g = 2 * nstrip - 1
-        _sweep_group(v, invm, cint, tab, ab, perm, goff[g], goff[g + 1], relax, sums, g, quad,
-                     hat, uh)
+        _sweep_group(v, invm, status, tab, ab, goff[g], goff[g + 1], relax, sums, g, quad, hat,
+                     uh)
         s_dvdv = 0.0
         s_wrwr = 0.0
         s_dvdvrr = 0.0
@@ -280,7 +279,7 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
         converged, qdv, qdvr, mdvor = stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr,
                                                     s_dvdvrr, s_wrr, s_dvor, nact, tol,
                                                     min_iter, error_tol, res_tol, hat, tab, ab,
-                                                    row, qnorm)
+                                                    perm, row, qnorm)
         if converged:
             break
         omega = chebyshev_next(it, rho, max_iter, cheb_state)    # the semi-iteration's pass
@@ -288,14 +287,15 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
             continue
         a = int(cheb_state[3])
         if omega == 1.0:
-            dsum = chebyshev_record(v, hat, nc, xh, vh, a)
+            dsum = chebyshev_record(v, hat, nc, xh, vh, a, row)
         else:
-            dsum, on = chebyshev_extrapolate_coloured(v, invm, cint, cflt, perm, goff, border,
-                                                      boff, nstrip, omega, hat, xh, mu, vh, a,
-                                                      threads, dsg)
+            dsum, on = chebyshev_extrapolate_coloured(v, invm, tab, ab, goff, border, boff,
+                                                      nstrip, omega, hat, xh, mu, vh, a, threads,
+                                                      dsg)
             threaded += on
         chebyshev_done(it, omega, dsum, cheb_state)
-    store_iterate(cflt, nc, hat, uh)
+    store_iterate(cflt, nc, hat, uh, perm)
+    store_status(cint, nc, status, perm)
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0
     stats[ST_QDV] = qdv

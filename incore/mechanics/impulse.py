@@ -5,7 +5,8 @@
     sweep_table            the fields of cflt the NLGS update reads, compact (16 a contact)
     table_bodies           the bodies of its rows, when they are in another order than cint's
     relative_velocity, push_impulse the two maps on a contact's fields (the sweep's, from the table)
-    iterate_buffers, store_iterate  the iterate (r, u per contact) the sweeps move, and back
+    iterate_buffers, store_iterate, store_status  the iterate (r, u, status per contact) the
+                           sweeps move, in the table's order, and back into the rows
     contact_reactions      Σ of the impulses on each body (the wall forces)
 
 Body velocities carry Σ M⁻¹ Hᵀ r, so a contact's u is read in O(1) and every impulse change is
@@ -18,8 +19,8 @@ from numba import njit
 
 from .jit import kernel
 from .layout import (A, B, CNA, CNB, CTA, CTB, INN, INT, ISM, ISP, ITT, MU, NTAB, NX, NY, RN, RT,
-                     SHIFT, T_CNA, T_CNB, T_CTA, T_CTB, T_INN, T_INT, T_ISM, T_ISP, T_ITT, T_MU,
-                     T_NX, T_NY, T_SHIFT, T_WNN, T_WNT, T_WTT, UN, UT, WNN, WNT, WTT)
+                     SHIFT, STATUS, TAB_LINE, T_CNA, T_CNB, T_CTA, T_CTB, T_INN, T_INT, T_ISM,
+                     T_ISP, T_ITT, T_MU, T_NX, T_NY, T_SHIFT, T_WNN, T_WNT, T_WTT, UN, UT, WNN, WNT, WTT)
 
 
 @njit(cache=True, inline="always")
@@ -73,8 +74,11 @@ def sweep_table(cflt, nc, perm=None):
     columns, 16 = two cache lines a row against cflt's 25), copied once per solve, in contact
     order, or row p for contact perm[p] (the coloured order: its sweeps then read the table
     front to back). The sweeps read it instead of cflt: in a big box the rows stream from
-    beyond L2 at every sweep."""
-    tab = np.empty((nc, NTAB))
+    beyond L2 at every sweep. Each row starts on a 64-byte line (numba aligns to 32 bytes), so
+    a row is two lines, not three, and an update that reads the first half touches one."""
+    buf = np.empty(nc * NTAB + TAB_LINE)
+    off = ((-buf.ctypes.data) % (8 * TAB_LINE)) // 8
+    tab = buf[off:off + nc * NTAB].reshape((nc, NTAB))
     for p in range(nc):
         if perm is None:
             c = p
@@ -86,11 +90,11 @@ def sweep_table(cflt, nc, perm=None):
         tab[p, T_CTA] = cflt[c, CTA]
         tab[p, T_CNB] = cflt[c, CNB]
         tab[p, T_CTB] = cflt[c, CTB]
+        tab[p, T_SHIFT] = cflt[c, SHIFT]
+        tab[p, T_MU] = cflt[c, MU]
         tab[p, T_WNN] = cflt[c, WNN]
         tab[p, T_WNT] = cflt[c, WNT]
         tab[p, T_WTT] = cflt[c, WTT]
-        tab[p, T_MU] = cflt[c, MU]
-        tab[p, T_SHIFT] = cflt[c, SHIFT]
         tab[p, T_INN] = cflt[c, INN]
         tab[p, T_INT] = cflt[c, INT]
         tab[p, T_ITT] = cflt[c, ITT]
@@ -111,32 +115,61 @@ def table_bodies(cint, perm):
 
 
 @njit(cache=True)
-def iterate_buffers(v, cint, cflt, nc):
-    """(hat, uh): the iterate r = (r_n, r_t) per contact from cflt's RN, RT (the warm start), and
-    its local velocities u = H v now (what the first sweep's ΔV counts from): the sweeps read
-    and write these, not cflt, until store_iterate."""
+def iterate_buffers(v, cint, cflt, nc, perm=None):
+    """(hat, uh, status): the iterate r = (r_n, r_t) per contact from cflt's RN, RT (the warm
+    start), its local velocities u = H v now (what the first sweep's ΔV counts from) and its
+    status, in the sweep table's order (row p for contact perm[p], or contact order with perm
+    None): the sweeps read and write these, not cflt and cint, until store_iterate. Everything
+    a sweep touches then streams front to back with the table (the coloured order's rows are
+    not the contacts')."""
     hat = np.empty((nc, 2))
     uh = np.empty((nc, 2))
-    for c in range(nc):
-        hat[c, 0] = cflt[c, RN]
-        hat[c, 1] = cflt[c, RT]
+    status = np.empty(nc, np.int8)
+    for p in range(nc):
+        if perm is None:
+            c = p
+        else:
+            c = perm[p]
+        hat[p, 0] = cflt[c, RN]
+        hat[p, 1] = cflt[c, RT]
         un, ut = local_velocity(v, cint, cflt, c)
-        uh[c, 0] = un
-        uh[c, 1] = ut
-    return hat, uh
+        uh[p, 0] = un
+        uh[p, 1] = ut
+        status[p] = cint[c, STATUS]
+    return hat, uh, status
 
 
 @kernel
-def store_iterate(cflt, nc, hat, uh):
-    """The iterate and its local velocities back into cflt's RN, RT (and UN, UT unless uh is
-    empty): before anything that reads the rows (the step after NLGS, the res_tol check)."""
-    for c in range(nc):
-        cflt[c, RN] = hat[c, 0]
-        cflt[c, RT] = hat[c, 1]
+def store_iterate(cflt, nc, hat, uh, perm=None):
+    """The iterate and its local velocities (in the table's order, iterate_buffers) back into
+    cflt's RN, RT (and UN, UT unless uh is empty) of each contact's row: before anything that
+    reads the rows (the step after NLGS, the res_tol check)."""
+    for p in range(nc):
+        if perm is None:
+            c = p
+        else:
+            c = perm[p]
+        cflt[c, RN] = hat[p, 0]
+        cflt[c, RT] = hat[p, 1]
     if uh.shape[0] == nc:
-        for c in range(nc):
-            cflt[c, UN] = uh[c, 0]
-            cflt[c, UT] = uh[c, 1]
+        for p in range(nc):
+            if perm is None:
+                c = p
+            else:
+                c = perm[p]
+            cflt[c, UN] = uh[p, 0]
+            cflt[c, UT] = uh[p, 1]
+
+
+@kernel
+def store_status(cint, nc, status, perm=None):
+    """The sweeps' statuses (table order) into cint's STATUS, at the end of a solve."""
+    for p in range(nc):
+        if perm is None:
+            c = p
+        else:
+            c = perm[p]
+        cint[c, STATUS] = status[p]
 
 
 @kernel

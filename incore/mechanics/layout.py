@@ -48,10 +48,13 @@ ISP, ISM = 23, 24        # 1/(W_nn − μ W_nt), 1/(W_nn + μ W_nt) [kg]: the sl
 NCF = 25
 
 # sweep-table columns (impulse.sweep_table: the fields of a cflt row that the NLGS update reads,
-# copied once per solve, 16 a row: two cache lines, against cflt's 25 = 200 bytes)
-(T_NX, T_NY, T_CNA, T_CTA, T_CNB, T_CTB, T_WNN, T_WNT, T_WTT, T_MU, T_SHIFT, T_INN, T_INT, T_ITT,
+# copied once per solve, 16 a row: two cache lines, against cflt's 25 = 200 bytes). The first
+# line holds what an open contact that stays open reads (the normal, the lever arms, the gap
+# term) and what the Chebyshev pass's clipping pushes read: those touch one line of the two
+(T_NX, T_NY, T_CNA, T_CTA, T_CNB, T_CTB, T_SHIFT, T_MU, T_WNN, T_WNT, T_WTT, T_INN, T_INT, T_ITT,
  T_ISP, T_ISM) = range(16)
-NTAB = T_ISM + 1
+NTAB = 16
+TAB_LINE = 8             # doubles in a 64-byte cache line: the table's rows start on a line
 
 # feature ids: polygon–polygon, face points: ref edge·8 + incident vertex (< 64); corner point
 # (polygons apart, closest beyond the reference face): CORNER_FID + ref feature·8 + incident

@@ -44,16 +44,16 @@ def natural_map_residual(sn, st, wn, wt, mu):
 
 
 @kernel
-def accurate(v, cint, cflt, nc, hat, tab, ab, row, qnorm, error_tol, res_tol):
-    """The accuracy part of every NLGS stopping rule, on the sweeps' iterate hat: its
-    natural-map error ≤ error_tol (iterate_error, from the sweep table tab and its bodies ab,
-    contact c at row[c] or row c with row None; qnorm = free_term_norm) and residual_rms ≤
-    res_tol [m/s] (on the rows, hat written into cflt's RN, RT first), each only when its
-    tolerance is positive."""
+def accurate(v, cint, cflt, nc, hat, tab, ab, perm, row, qnorm, error_tol, res_tol):
+    """The accuracy part of every NLGS stopping rule, on the sweeps' iterate hat (in the sweep
+    table's order: row p for contact perm[p], contact c at row[c]; both None in contact order):
+    its natural-map error ≤ error_tol (iterate_error, from the sweep table tab and its bodies
+    ab; qnorm = free_term_norm) and residual_rms ≤ res_tol [m/s] (on the rows, hat written into
+    cflt's RN, RT first), each only when its tolerance is positive."""
     if error_tol > 0.0 and iterate_error(v, tab, ab, row, hat, nc, qnorm) > error_tol:
         return False
     if res_tol > 0.0:
-        store_iterate(cflt, nc, hat, hat[:0])
+        store_iterate(cflt, nc, hat, hat[:0], perm)
         return not residual_rms(v, cint, cflt, nc) > res_tol
     return True
 
@@ -94,13 +94,13 @@ def free_term_norm(cflt, nc):
 
 @kernel
 def iterate_error(v, tab, ab, row, hat, nc, qnorm):
-    """natural_map_error of the sweeps' iterate hat (contact order) before it is written back
-    into the rows: each contact's fields from its row of the sweep table tab and of ab (contact
-    c at row[c], or at row c with row None: impulse.sweep_table's order), ‖q‖ = qnorm
-    (free_term_norm, once a step). The same arithmetic in the same order: the same number as
-    natural_map_error once the iterate is in the rows, bit for bit, from the table's 16 columns
-    instead of a row's 25 and with no write-back (the stopping rule's check, every
-    ERROR_EVERY-th sweep)."""
+    """natural_map_error of the sweeps' iterate hat before it is written back into the rows:
+    each contact's iterate and fields from its row of hat, of the sweep table tab and of ab
+    (contact c at row[c], or at row c with row None: impulse.sweep_table's order), ‖q‖ = qnorm
+    (free_term_norm, once a step). The same arithmetic in the same order (the contacts'): the
+    same number as natural_map_error once the iterate is in the rows, bit for bit, from the
+    table's 16 columns instead of a row's 25 and with no write-back (the stopping rule's check,
+    every ERROR_EVERY-th sweep)."""
     err2 = 0.0
     for c in range(nc):
         if row is None:
@@ -110,7 +110,7 @@ def iterate_error(v, tab, ab, row, hat, nc, qnorm):
         un, ut = relative_velocity(v, np.uint64(ab[p, A]), np.uint64(ab[p, B]), tab[p, T_NX],
                                    tab[p, T_NY], tab[p, T_CNA], tab[p, T_CTA], tab[p, T_CNB],
                                    tab[p, T_CTB])
-        dn, dt = natural_map_residual(hat[c, 0], hat[c, 1], un + tab[p, T_SHIFT], ut,
+        dn, dt = natural_map_residual(hat[p, 0], hat[p, 1], un + tab[p, T_SHIFT], ut,
                                       tab[p, T_MU])
         err2 += dn * dn + dt * dt
     return math.sqrt(err2) / (qnorm + 1.0)

@@ -24,7 +24,8 @@ from .residual import (accurate, free_term_norm, iterate_error,  # noqa: F401 (r
                        natural_map_error, residual_rms, velocity_residual)
 from .impulse import (apply_impulse, contact_reactions,  # noqa: F401
                       iterate_buffers, local_velocity,      # (re-exported)
-                      push_impulse, relative_velocity, store_iterate, sweep_table)
+                      push_impulse, relative_velocity, store_iterate, store_status,
+                      sweep_table)
 from .jit import kernel
 from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, INN, INT, ISM, ISP, ITT, MU, NX, NY,
                      OPEN, PX, PY, QN, QT, RN, RT, SHIFT, SLIDE, SLIDE_TOL, STICK_DET, ERROR_EVERY,
@@ -232,40 +233,38 @@ def sweep(v, invm, cint, cflt, nc, relax, quad=True):
     sweep table and the iterate across sweeps); the Quad sums as sweep_range, ΔV from UN, UT."""
     hat = np.empty((nc, 2))
     uh = np.empty((nc, 2))
+    status = np.empty(nc, np.int8)
     for c in range(nc):
         hat[c, 0] = cflt[c, RN]
         hat[c, 1] = cflt[c, RT]
         uh[c, 0] = cflt[c, UN]
         uh[c, 1] = cflt[c, UT]
-    sums = sweep_range(v, invm, cint, sweep_table(cflt, nc), cint, None, 0, nc, relax, quad,
-                       hat, uh)
+    sums = sweep_range(v, invm, status, sweep_table(cflt, nc), cint, 0, nc, relax, quad, hat, uh,
+                       False)
     store_iterate(cflt, nc, hat, uh)
+    store_status(cint, nc, status)
     return sums
 
 
 @kernel
-def sweep_range(v, invm, cint, tab, ab, perm, lo, hi, relax, quad, hat, uh):
-    """The NLGS update of contacts lo … hi−1 in turn (perm None), or of perm[lo:hi] (the coloured
-    order's groups): each local problem from the current v, solve_local, the impulse change
-    pushed into v; returns the Quad sums (Σ|ΔV|², Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active
-    count) over the active contacts.
+def sweep_range(v, invm, status, tab, ab, lo, hi, relax, quad, hat, uh, skip_fixed_a):
+    """The NLGS update of the sweep table's rows lo … hi−1 in turn: each local problem from the
+    current v, solve_local, the impulse change pushed into v; returns the Quad sums (Σ|ΔV|²,
+    Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active count) over the active contacts.
 
-    The contacts' fields come from the sweep table tab (impulse.sweep_table) and their bodies
-    from ab, both read at row p for the p-th update: in contact order with perm None (ab is
-    cint itself), in perm's order otherwise (sweep_table's and table_bodies' perm: the sweep
-    then reads them front to back: 9–16 % faster on one thread than through perm, at 950 and
-    9,500 grains).
-    The iterate comes from hat (nc, 2), which each update starts from and overwrites with its
-    answer, and the local velocities after the last update from uh (nc, 2), both at the
-    contact's own row; a status goes to cint's STATUS. cflt is not read: impulse.store_iterate
-    writes hat and uh back into it.
+    Everything is read at row p for the p-th update, front to back: the contact's fields from
+    the sweep table tab (impulse.sweep_table), its bodies from ab (cint itself in contact order;
+    impulse.table_bodies in the coloured order's), the iterate from hat (nc, 2), which each
+    update starts from and overwrites with its answer, the local velocities after the last
+    update from uh (nc, 2), and the status goes to status (impulse.iterate_buffers: all in the
+    table's order). cflt and cint are not touched: impulse.store_iterate and store_status write
+    the iterate back into them. skip_fixed_a: leave a fixed wall's velocity unwritten
+    (impulse.push_impulse; the coloured order, maybe on threads: 1-2 % slower).
 
     quad False: the impulses and v alone, no local velocities and no sums (zeros returned), for
     the sweeps whose norms nobody reads; a fifth fewer instructions an update. The sweep after
     one without them has wrong sums (its ΔV starts from stale uh): a sweep whose norms are read
-    must follow one with quad True.
-
-    One loop for all: numba compiles the perm-is-None case apart and prunes the branches."""
+    must follow one with quad True."""
     s_dvdv = 0.0
     s_wrwr = 0.0
     s_dvdvrr = 0.0
@@ -274,11 +273,7 @@ def sweep_range(v, invm, cint, tab, ab, perm, lo, hi, relax, quad, hat, uh):
     nact = 0
     for p in range(lo, hi):
         # unsigned indices: no negative-index wraparound on each of the ~20 reads (8-12 % at 950)
-        q = np.uint64(p)                  # the row of tab and ab
-        if perm is None:
-            c = q                         # the contact's row of hat, uh and cint
-        else:
-            c = np.uint64(perm[p])
+        q = np.uint64(p)
         # every field read before v is written: the compiler cannot know that v and tab differ
         a = np.uint64(ab[q, A])           # the bodies' rows, unsigned as well
         b = np.uint64(ab[q, B])
@@ -288,18 +283,19 @@ def sweep_range(v, invm, cint, tab, ab, perm, lo, hi, relax, quad, hat, uh):
         cta = tab[q, T_CTA]
         cnb = tab[q, T_CNB]
         ctb = tab[q, T_CTB]
-        rn0 = hat[c, 0]
-        rt0 = hat[c, 1]
+        rn0 = hat[q, 0]
+        rt0 = hat[q, 1]
         un, ut = relative_velocity(v, a, b, nx, ny, cna, cta, cnb, ctb)
         if rn0 == 0.0 and rt0 == 0.0 and un + tab[q, T_SHIFT] >= 0.0:
             # open and staying open (b = u when r = 0): what the full update gives, r = 0 and
-            # nothing pushed, without it (about 4 contacts in 10 are open in a jammed pile)
-            cint[c, STATUS] = OPEN
-            hat[c, 0] = 0.0
-            hat[c, 1] = 0.0
+            # nothing pushed, without it (about 4 contacts in 10 are open in a jammed pile),
+            # from the table's first line alone (layout)
+            status[q] = OPEN
+            hat[q, 0] = 0.0
+            hat[q, 1] = 0.0
             if quad:
-                uh[c, 0] = 0.0 + un           # W r + b with r = 0, as below (+0 for a −0)
-                uh[c, 1] = 0.0 + ut
+                uh[q, 0] = 0.0 + un           # W r + b with r = 0, as below (+0 for a −0)
+                uh[q, 1] = 0.0 + ut
             continue
         wnn = tab[q, T_WNN]
         wnt = tab[q, T_WNT]
@@ -313,22 +309,21 @@ def sweep_range(v, invm, cint, tab, ab, perm, lo, hi, relax, quad, hat, uh):
         if relax != 1.0:
             rn = max(0.0, rn0 + relax * (rn - rn0))
             rt = min(mu * rn, max(-mu * rn, rt0 + relax * (rt - rt0)))
-        # the coloured order, maybe on threads: no writes to fixed walls (1-2 % slower)
         push_impulse(v, invm, a, b, nx, ny, cna, cta, cnb, ctb, rn - rn0, rt - rt0,
-                     perm is not None)
-        cint[c, STATUS] = st
-        hat[c, 0] = rn
-        hat[c, 1] = rt
+                     skip_fixed_a)
+        status[q] = st
+        hat[q, 0] = rn
+        hat[q, 1] = rt
         if not quad:
             continue
         wrn = wnn * rn + wnt * rt
         wrt = wnt * rn + wtt * rt
         un = wrn + bn
         ut = wrt + bt
-        dvn = un - uh[c, 0]
-        dvt = ut - uh[c, 1]
-        uh[c, 0] = un
-        uh[c, 1] = ut
+        dvn = un - uh[q, 0]
+        dvt = ut - uh[q, 1]
+        uh[q, 0] = un
+        uh[q, 1] = ut
         if rn > 0.0:
             nact += 1
             dv2 = dvn * dvn + dvt * dvt
@@ -342,12 +337,13 @@ def sweep_range(v, invm, cint, tab, ab, perm, lo, hi, relax, quad, hat, uh):
 
 @kernel
 def stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact, tol,
-                  min_iter, error_tol, res_tol, hat, tab, ab, row, qnorm):
+                  min_iter, error_tol, res_tol, hat, tab, ab, perm, row, qnorm):
     """(converged, QuadDV, QuadDVR, MeanDVoR) after sweep `it` from the sweep's Quad sums (nlgs's
     docstring; both orders): with no active contact r = 0 solves the problem and only min_iter
     counts; else the three norms below 1, at least min_iter sweeps, and `accurate` at every
     ERROR_EVERY-th sweep when a tolerance is set, on the iterate hat (its natural-map error
-    from the sweep table tab, ab, row, with qnorm = free_term_norm)."""
+    from the sweep table tab, ab, in the order perm with its inverse row, both None in contact
+    order, and qnorm = free_term_norm)."""
     if nact == 0:
         return it >= min_iter, 0.0, 0.0, 0.0
     quad_wr = math.sqrt(s_wrwr / nact)
@@ -359,7 +355,8 @@ def stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor
     if converged and (error_tol > 0.0 or res_tol > 0.0):
         converged = it % ERROR_EVERY == 0
         if converged:
-            converged = accurate(v, cint, cflt, nc, hat, tab, ab, row, qnorm, error_tol, res_tol)
+            converged = accurate(v, cint, cflt, nc, hat, tab, ab, perm, row, qnorm, error_tol,
+                                 res_tol)
     return converged, qdv, qdvr, mdvor
 
 
@@ -381,7 +378,7 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
     free_local_velocity. Writes iterations, convergence and the three norms into stats; returns
     True when converged."""
     tab = sweep_table(cflt, nc)
-    hat, uh = iterate_buffers(v, cint, cflt, nc)
+    hat, uh, status = iterate_buffers(v, cint, cflt, nc)
     xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho)
     qnorm = free_term_norm(cflt, nc) if error_tol > 0.0 else 0.0
     it = 0
@@ -394,16 +391,18 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
         it += 1
         # the norms are read from sweep min_iter on: the sweeps before need none (sweep_range)
         quad = it >= min_iter - 1
-        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, cint, tab, cint, None,
-                                                                    0, nc, relax, quad, hat, uh)
+        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, status, tab, cint, 0,
+                                                                    nc, relax, quad, hat, uh,
+                                                                    False)
         converged, qdv, qdvr, mdvor = stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr,
                                                     s_dvdvrr, s_wrr, s_dvor, nact, tol,
                                                     min_iter, error_tol, res_tol, hat, tab,
-                                                    cint, None, qnorm)
+                                                    cint, None, None, qnorm)
         if not converged:
-            chebyshev_after_sweep(v, invm, cint, cflt, nc, it, rho, max_iter, hat, xh, mu, vh,
+            chebyshev_after_sweep(v, invm, tab, cint, nc, it, rho, max_iter, hat, xh, mu, vh,
                                   cheb_state)
     store_iterate(cflt, nc, hat, uh)
+    store_status(cint, nc, status)
     stats[ST_ITER] = it
     stats[ST_CONV] = 1.0 if converged else 0.0
     stats[ST_QDV] = qdv
