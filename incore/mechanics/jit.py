@@ -24,10 +24,36 @@ nlgs, the detection's grid, the tables, the warm start) keep plain `njit`, and s
 per-contact helpers that both kinds call (impulse.local_velocity, apply_impulse): a plain
 function calling a kernel per contact pays a call each time (the warm start at 9,500 grains
 0.64 → 0.75 ms), while a plain helper is compiled into each caller with the caller's setting.
+
+The threading layer of numba's parallel regions (the coloured order's phases, threaded
+detection) is GNU OpenMP when numba can load it, before TBB: OpenMP's static schedule gives a
+strip to the same thread in every region, so the sweep's and the pass's strip finds its rows in
+the same core's L2, where TBB's work stealing moves strips between cores from one region to the
+next. Prepared 9,500 grains, two threads: 50–51 → 44–46 ms a step (docs/performance/scale.md).
+The layer changes no bits (coloured.py); NUMBA_THREADING_LAYER or
+NUMBA_THREADING_LAYER_PRIORITY set in the environment choose it instead.
 """
 from __future__ import annotations
 
+import os
+
+import numba
 from numba import njit
+
+THREADING_LAYERS = "omp tbb workqueue"    # numba's choice in this order, the first that loads
+
+
+def prefer_openmp():
+    """Make THREADING_LAYERS numba's priority unless the environment chooses a layer; in the
+    environment as well, so numba's reloads of its configuration (at a compile, when a NUMBA_
+    variable changed) and child processes keep it. No effect once numba's threads run."""
+    if "NUMBA_THREADING_LAYER" in os.environ or "NUMBA_THREADING_LAYER_PRIORITY" in os.environ:
+        return
+    os.environ["NUMBA_THREADING_LAYER_PRIORITY"] = THREADING_LAYERS
+    numba.config.THREADING_LAYER_PRIORITY = THREADING_LAYERS.split()
+
+
+prefer_openmp()
 
 
 def kernel(fn):
