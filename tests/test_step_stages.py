@@ -147,8 +147,10 @@ def _row_nlgs(invm, cint, cflt, nc, v, rho, sweeps, max_iter):
         yield it, v, cint, cflt
         if it < sweeps:
             hat = np.ascontiguousarray(cflt[:nc, [L.RN, L.RT]])
+            omega = chebyshev.chebyshev_next(it, rho, max_iter, state)
+            change = chebyshev.iterate_change(hat, xh, nc, int(state[3]))    # from the slot
             chebyshev.chebyshev_after_sweep(v, invm, solve.sweep_table(cflt, nc), cint, nc, it,
-                                            rho, max_iter, hat, xh, mu, vh, state)
+                                            omega, change, hat, xh, mu, vh, state)
             cflt[:nc, L.RN], cflt[:nc, L.RT] = hat[:, 0], hat[:, 1]
 
 
@@ -232,6 +234,27 @@ def test_the_sweep_tables_rows_start_on_a_cache_line(nc):
         np.testing.assert_array_equal(tab[:, L.T_SHIFT], cflt[order, L.SHIFT])
     first = [L.T_NX, L.T_NY, L.T_CNA, L.T_CTA, L.T_CNB, L.T_CTB, L.T_SHIFT]
     assert max(first) < L.TAB_LINE
+
+
+def test_a_sweep_sums_its_change_of_the_impulses_in_the_rows_order(paper_sample):
+    """sweep_range's change (the Chebyshev pass's restart test, Σ|x̂_s − x_{s−1}|², summed as
+    the sweep goes instead of from the iterate's slot in the pass) is the very sum of a loop over
+    the rows in order, from what the sweep started from to what it left: bit for bit, with the
+    open contacts that stay open left out (they add 0). Fails if the sweep sums another
+    difference, skips a contact that moved, or sums in another order."""
+    invm, cint, cflt, nc, v = _problem(paper_sample)
+    hat, uh, status = impulse.iterate_buffers(v, cint, cflt, nc)
+    tab = solve.sweep_table(cflt, nc)
+    for _ in range(3):                               # a few sweeps in: contacts open and close
+        solve.sweep_range(v, invm, status, tab, cint, 0, nc, 1.0, True, hat, uh, False)
+    start = hat.copy()
+    out = solve.sweep_range(v, invm, status, tab, cint, 0, nc, 1.0, True, hat, uh, False, True)
+    want = 0.0
+    for c in range(nc):
+        dn, dt = hat[c, 0] - start[c, 0], hat[c, 1] - start[c, 1]
+        want += dn * dn + dt * dt
+    assert want > 0.0 and out[6] == want
+    assert solve.sweep_range(v, invm, status, tab, cint, 0, nc, 1.0, True, hat, uh, False)[6] == 0
 
 
 def test_coloured_sweep_leaves_fixed_walls_unwritten(paper_sample):
@@ -337,7 +360,7 @@ def test_the_loops_of_the_step_compile_without_reference_counting():
              detect._wall_contacts, solve.build_local_problem, solve.free_local_velocity,
              solve.sweep_range, solve.stopping_rule, solve.store_impulses,
              impulse.store_iterate, impulse.store_status, impulse.contact_reactions, residual.natural_map_error,
-             residual.velocity_residual, chebyshev.extrapolate_range,
+             residual.velocity_residual, chebyshev.extrapolate_range, chebyshev.iterate_change,
              chebyshev.combine_velocities, chebyshev.chebyshev_record, coloured._sweep_group,
              kernels.predict_positions, kernels.update_positions, kernels.free_velocity]
     counted = [f.__name__ for f in loops if f.targetoptions.get("_nrt", True)]

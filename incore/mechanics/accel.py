@@ -118,9 +118,9 @@ def anderson_nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, r
     nact = 0
     while not converged and it < max_iter:
         it += 1
-        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, status, tab, cint, 0,
-                                                                    nc, relax, True, hat, uh,
-                                                                    False)
+        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact, _ = sweep_range(v, invm, status, tab,
+                                                                       cint, 0, nc, relax, True,
+                                                                       hat, uh, False)
         if nact == 0:
             qdv = qdvr = mdvor = 0.0
             converged = it >= min_iter

@@ -91,15 +91,13 @@ def chebyshev_record(v, hat, nc, xh, vh, a, row=None):
 
 
 @kernel
-def extrapolate_range(v, invm, tab, ab, lo, hi, omega, hat, xh, mu, a, skip_fixed_a):
+def extrapolate_range(v, invm, tab, ab, lo, hi, omega, hat, xh, mu, b, skip_fixed_a):
     """The pass (chebyshev_extrapolate) over the sweep table's rows lo … hi − 1 (the coloured
-    order's groups, or all): each x = ω (x̂_s − x_{s−2}) + x_{s−2}, clipped into its cone,
-    what the clipping removed pushed into its bodies (from the table's first line and ab, as
-    the sweep reads them; skip_fixed_a: impulse.push_impulse's), x into slot 1 − a and hat;
-    returns Σ|x̂_s − x_{s−1}|² in that order. (One call per range: numba's calls pass arrays
-    with reference counts, which per contact cost ten times the arithmetic.)"""
-    b = 1 - a
-    dsum = 0.0
+    order's groups, or all): each x = ω (x̂_s − x_{s−2}) + x_{s−2} (x_{s−2} in slot b), clipped
+    into its cone, what the clipping removed pushed into its bodies (from the table's first line
+    and ab, as the sweep reads them; skip_fixed_a: impulse.push_impulse's), x into slot b and
+    hat. (One call per range: numba's calls pass arrays with reference counts, which per
+    contact cost ten times the arithmetic.)"""
     for p in range(lo, hi):
         q = np.uint64(p)
         hn = hat[q, 0]
@@ -115,13 +113,21 @@ def extrapolate_range(v, invm, tab, ab, lo, hi, omega, hat, xh, mu, a, skip_fixe
             push_impulse(v, invm, np.uint64(ab[q, A]), np.uint64(ab[q, B]), tab[q, T_NX],
                          tab[q, T_NY], tab[q, T_CNA], tab[q, T_CTA], tab[q, T_CNB],
                          tab[q, T_CTB], rn - xn, rt - xt, skip_fixed_a)
-        dn = hn - xh[q, 2 * a]
-        dt = ht - xh[q, 2 * a + 1]
-        dsum += dn * dn + dt * dt
         xh[q, 2 * b] = rn
         xh[q, 2 * b + 1] = rt
         hat[q, 0] = rn
         hat[q, 1] = rt
+
+
+@kernel
+def iterate_change(hat, xh, nc, a):
+    """Σ|x̂_s − x_{s−1}|² in contact order, x̂_s in hat and x_{s−1} in slot a: what
+    solve.sweep_range's change sums as it sweeps (the pass as a loop, for the tests)."""
+    dsum = 0.0
+    for c in range(nc):
+        dn = hat[c, 0] - xh[c, 2 * a]
+        dt = hat[c, 1] - xh[c, 2 * a + 1]
+        dsum += dn * dn + dt * dt
     return dsum
 
 
@@ -153,17 +159,16 @@ def chebyshev_extrapolate(v, invm, tab, ab, nc, omega, hat, xh, mu, vh, a):
     answer, in hat; x_{s−2} in slot 1 − a, x_{s−1} in slot a), each clipped back into its
     cone (r_n ≥ 0, |r_t| ≤ μ r_n), and the bodies' velocities moved to match (v = v_free + M⁻¹Hᵀ
     x, linear in x: the same combination of v̂_s and v_{s−2}, plus M⁻¹Hᵀ of what the clipping
-    removed, which alone reads the table's first line); x_s then takes hat, where the next sweep starts
-    from, and with its velocities slot 1 − a. Returns Σ|x̂_s − x_{s−1}|²,
-    as chebyshev_record. (The coloured order has its own pass, by strips on threads:
-    coloured.chebyshev_extrapolate_coloured.)
+    removed, which alone reads the table's first line); x_s then takes hat, where the next
+    sweep starts from, and with its velocities slot 1 − a. The sweep's change Σ|x̂_s − x_{s−1}|²
+    (the restart test) comes from the sweep itself (solve.sweep_range's change). (The coloured
+    order has its own pass, by strips on threads: coloured.chebyshev_extrapolate_coloured.)
 
     The fixed point is NLGS's: where x̂_s = x_{s−1} = x_{s−2} nothing moves."""
     b = 1 - a
     combine_velocities(v, vh, None, 0, v.shape[0], omega, b)
-    dsum = extrapolate_range(v, invm, tab, ab, 0, nc, omega, hat, xh, mu, a, False)
+    extrapolate_range(v, invm, tab, ab, 0, nc, omega, hat, xh, mu, b, False)
     record_velocities(v, vh, b)
-    return dsum
 
 
 @kernel
@@ -190,15 +195,16 @@ def chebyshev_done(it, omega, dsum, state):
 
 
 @kernel
-def chebyshev_after_sweep(v, invm, tab, ab, nc, it, rho, max_iter, hat, xh, mu, vh, state):
-    """What follows sweep `it` of nlgs when it did not converge (module docstring): the
-    iterate recorded, or extrapolated (restarting on growth), or nothing (chebyshev_next)."""
-    omega = chebyshev_next(it, rho, max_iter, state)
+def chebyshev_after_sweep(v, invm, tab, ab, nc, it, omega, change, hat, xh, mu, vh, state):
+    """What follows sweep `it` of nlgs when it did not converge (module docstring), with ω =
+    chebyshev_next of the sweep (called before it, so that the sweep knows whether to sum its
+    change) and the sweep's change: the iterate recorded, or extrapolated (restarting on
+    growth), or nothing (ω = 0)."""
     if omega == 0.0:
         return
     a = int(state[3])
     if omega == 1.0:
-        dsum = chebyshev_record(v, hat, nc, xh, vh, a)
+        change = chebyshev_record(v, hat, nc, xh, vh, a)
     else:
-        dsum = chebyshev_extrapolate(v, invm, tab, ab, nc, omega, hat, xh, mu, vh, a)
-    chebyshev_done(it, omega, dsum, state)
+        chebyshev_extrapolate(v, invm, tab, ab, nc, omega, hat, xh, mu, vh, a)
+    chebyshev_done(it, omega, change, state)

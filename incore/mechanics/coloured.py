@@ -47,7 +47,8 @@ from .solve import (free_term_norm, iterate_buffers, stopping_rule, store_iterat
 PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread: at ~20 ns a contact,
                           # 1,500 take 30 µs, against a 2-thread tbb region's 2–15 µs on a quiet
                           # machine (median 16–68 µs, mean 0.1–0.5 ms with 10–20 jobs on 2 cores)
-NSUM = 6                  # per-group sums: dv², wr², dv²r², wr·r, dv·r, active contacts
+NSUM = 7                  # per-group sums: dv², wr², dv²r², wr·r, dv·r, active contacts, and the
+                          # sweep's change of the impulses (sweep_range's change)
 
 
 @njit(cache=True)
@@ -118,27 +119,31 @@ def strip_bodies(strip, nstrip):
 
 
 @kernel
-def _sweep_group(v, invm, status, tab, ab, lo, hi, relax, sums, g, quad, hat, uh):
+def _sweep_group(v, invm, status, tab, ab, lo, hi, relax, sums, g, quad, hat, uh, change):
     """One Gauss–Seidel pass over the table's rows lo … hi − 1, contacts perm[lo:hi]
-    (solve.sweep_range, everything in perm's order), its Quad sums into sums[g]."""
-    s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, status, tab, ab, lo, hi,
-                                                                relax, quad, hat, uh, True)
+    (solve.sweep_range, everything in perm's order), its Quad sums into sums[g, :6] and its
+    change (with change) into sums[g, 6]."""
+    s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact, dx = sweep_range(v, invm, status, tab, ab, lo,
+                                                                    hi, relax, quad, hat, uh,
+                                                                    True, change)
     sums[g, 0] = s_dvdv
     sums[g, 1] = s_wrwr
     sums[g, 2] = s_dvdvrr
     sums[g, 3] = s_wrr
     sums[g, 4] = s_dvor
     sums[g, 5] = nact
+    sums[g, 6] = dx
 
 
 @njit(cache=True, parallel=True)
-def _phase_threads(v, invm, status, tab, ab, goff, g0, step, n, relax, sums, quad, hat, uh):
+def _phase_threads(v, invm, status, tab, ab, goff, g0, step, n, relax, sums, quad, hat, uh,
+                   change):
     """Groups g0, g0 + step, … (n of them) at the same time: they share no mobile body (nor
     a contact: each writes its own rows of hat and uh)."""
     for k in prange(n):
         g = g0 + k * step
         _sweep_group(v, invm, status, tab, ab, goff[g], goff[g + 1], relax, sums, g, quad, hat,
-                     uh)
+                     uh, change)
 
 
 @kernel
@@ -155,66 +160,60 @@ def _threads_pay(goff, g0, step, n, threads):
 
 
 @njit(cache=True)
-def _phase(v, invm, status, tab, ab, goff, g0, step, n, relax, sums, threads, quad, hat, uh):
+def _phase(v, invm, status, tab, ab, goff, g0, step, n, relax, sums, threads, quad, hat, uh,
+           change):
     """The same groups as _phase_threads, in one thread unless it pays (_threads_pay); returns 1
     when they ran on threads."""
     if _threads_pay(goff, g0, step, n, threads):
-        _phase_threads(v, invm, status, tab, ab, goff, g0, step, n, relax, sums, quad, hat, uh)
+        _phase_threads(v, invm, status, tab, ab, goff, g0, step, n, relax, sums, quad, hat, uh,
+                       change)
         return 1
     for k in range(n):
         g = g0 + k * step
         _sweep_group(v, invm, status, tab, ab, goff[g], goff[g + 1], relax, sums, g, quad, hat,
-                     uh)
+                     uh, change)
     return 0
 
 
 @kernel
-def _extrapolate_strip(v, invm, tab, ab, goff, border, boff, s, omega, hat, xh, mu, vh, a, dsg):
+def _extrapolate_strip(v, invm, tab, ab, goff, border, boff, s, omega, hat, xh, mu, vh, b):
     """Strip s's share of the pass: its bodies' velocities combined, then its internal contacts
     extrapolated and clipped (their pushes reach its bodies alone: fixed walls stay
-    unwritten), their change into dsg[s]."""
-    combine_velocities(v, vh, border, boff[s], boff[s + 1], omega, 1 - a)
-    dsg[s] = extrapolate_range(v, invm, tab, ab, goff[s], goff[s + 1], omega, hat, xh, mu, a,
-                               True)
+    unwritten)."""
+    combine_velocities(v, vh, border, boff[s], boff[s + 1], omega, b)
+    extrapolate_range(v, invm, tab, ab, goff[s], goff[s + 1], omega, hat, xh, mu, b, True)
 
 
 @njit(cache=True, parallel=True)
 def _extrapolate_strips_threads(v, invm, tab, ab, goff, border, boff, nstrip, omega, hat, xh,
-                                mu, vh, a, dsg):
+                                mu, vh, b):
     """The strips' shares side by side: no strip's contacts reach another strip's bodies."""
     for s in prange(nstrip):
-        _extrapolate_strip(v, invm, tab, ab, goff, border, boff, s, omega, hat, xh, mu, vh, a,
-                           dsg)
+        _extrapolate_strip(v, invm, tab, ab, goff, border, boff, s, omega, hat, xh, mu, vh, b)
 
 
 @njit(cache=True)
 def chebyshev_extrapolate_coloured(v, invm, tab, ab, goff, border, boff, nstrip, omega, hat, xh,
-                                   mu, vh, a, threads, dsg):
+                                   mu, vh, a, threads):
     """chebyshev.chebyshev_extrapolate by strips, on threads when they pay (_threads_pay): the
     bodies that cannot move combined first; each strip's bodies and then its internal contacts
     (side by side); then the interfaces and the leftovers in group order. Each contact and body
     gets the same arithmetic as in the pass in contact order, but a body's clipping pushes come
-    strip's first, then the interfaces', and Σ|x̂_s − x_{s−1}|² is summed per group and then in
-    group order: bits of the coloured order's own, the same on any number of threads. Returns
-    (Σ, 1 when the strips ran on threads)."""
+    strip's first, then the interfaces': bits of the coloured order's own, the same on any
+    number of threads. Returns 1 when the strips ran on threads."""
     b = 1 - a
     combine_velocities(v, vh, border, boff[nstrip], boff[nstrip + 1], omega, b)
     on = _threads_pay(goff, 0, 1, nstrip, threads)     # the strips' internal groups
     if on:
         _extrapolate_strips_threads(v, invm, tab, ab, goff, border, boff, nstrip, omega, hat,
-                                    xh, mu, vh, a, dsg)
+                                    xh, mu, vh, b)
     else:
         for s in range(nstrip):
-            _extrapolate_strip(v, invm, tab, ab, goff, border, boff, s, omega, hat, xh, mu, vh, a,
-                               dsg)
+            _extrapolate_strip(v, invm, tab, ab, goff, border, boff, s, omega, hat, xh, mu, vh, b)
     for g in range(nstrip, 2 * nstrip):
-        dsg[g] = extrapolate_range(v, invm, tab, ab, goff[g], goff[g + 1], omega, hat, xh, mu, a,
-                                   True)
-    dsum = 0.0
-    for g in range(2 * nstrip):        # a fixed order: the same sum on any thread count
-        dsum += dsg[g]
+        extrapolate_range(v, invm, tab, ab, goff[g], goff[g + 1], omega, hat, xh, mu, b, True)
     record_velocities(v, vh, b)
-    return dsum, 1 if on else 0
+    return 1 if on else 0
 
 
 @njit(cache=True)
@@ -230,7 +229,6 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     strip = strip_groups(qm, invm, kind, cint, nc, nstrip, perm, goff)
     border, boff = strip_bodies(strip, nstrip)
     sums = np.zeros((2 * nstrip, NSUM))
-    dsg = np.zeros(2 * nstrip)
     threads = nthreads > 1
     tab = sweep_table(cflt, nc, perm)     # rows in perm's order: each group reads its own rows
     ab = table_bodies(cint, perm)
@@ -252,15 +250,17 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     while not converged and it < max_iter:
         it += 1
         quad = it >= min_iter - 1         # the norms are read from sweep min_iter on
+        omega = chebyshev_next(it, rho, max_iter, cheb_state)    # the pass after this sweep
+        change = omega > 1.0              # the sweep sums its change for the restart test
         threaded += _phase(v, invm, status, tab, ab, goff, 0, 1, nstrip, relax, sums, threads,
-                           quad, hat, uh)
+                           quad, hat, uh, change)
         threaded += _phase(v, invm, status, tab, ab, goff, nstrip, 2, n_even, relax, sums,
-                           threads, quad, hat, uh)
+                           threads, quad, hat, uh, change)
         threaded += _phase(v, invm, status, tab, ab, goff, nstrip + 1, 2, n_odd, relax, sums,
-                           threads, quad, hat, uh)
+                           threads, quad, hat, uh, change)
         g = 2 * nstrip - 1
         _sweep_group(v, invm, status, tab, ab, goff[g], goff[g + 1], relax, sums, g, quad, hat,
-                     uh)
+                     uh, change)
         s_dvdv = 0.0
         s_wrwr = 0.0
         s_dvdvrr = 0.0
@@ -282,17 +282,18 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
                                                     perm, row, qnorm)
         if converged:
             break
-        omega = chebyshev_next(it, rho, max_iter, cheb_state)    # the semi-iteration's pass
         if omega == 0.0:
             continue
         a = int(cheb_state[3])
         if omega == 1.0:
             dsum = chebyshev_record(v, hat, nc, xh, vh, a, row)
         else:
-            dsum, on = chebyshev_extrapolate_coloured(v, invm, tab, ab, goff, border, boff,
-                                                      nstrip, omega, hat, xh, mu, vh, a, threads,
-                                                      dsg)
-            threaded += on
+            dsum = 0.0
+            for g in range(2 * nstrip):   # per group, then in group order: the same sum on any
+                dsum += sums[g, 6]        # thread count
+            threaded += chebyshev_extrapolate_coloured(v, invm, tab, ab, goff, border, boff,
+                                                       nstrip, omega, hat, xh, mu, vh, a,
+                                                       threads)
         chebyshev_done(it, omega, dsum, cheb_state)
     store_iterate(cflt, nc, hat, uh, perm)
     store_status(cint, nc, status, perm)

@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .chebyshev import chebyshev_after_sweep, chebyshev_buffers
+from .chebyshev import chebyshev_after_sweep, chebyshev_buffers, chebyshev_next
 from .residual import (accurate, free_term_norm, iterate_error,  # noqa: F401 (re-exported)
                        natural_map_error, residual_rms, velocity_residual)
 from .impulse import (apply_impulse, contact_reactions,  # noqa: F401
@@ -240,17 +240,21 @@ def sweep(v, invm, cint, cflt, nc, relax, quad=True):
         uh[c, 0] = cflt[c, UN]
         uh[c, 1] = cflt[c, UT]
     sums = sweep_range(v, invm, status, sweep_table(cflt, nc), cint, 0, nc, relax, quad, hat, uh,
-                       False)
+                       False)[:6]
     store_iterate(cflt, nc, hat, uh)
     store_status(cint, nc, status)
     return sums
 
 
 @kernel
-def sweep_range(v, invm, status, tab, ab, lo, hi, relax, quad, hat, uh, skip_fixed_a):
+def sweep_range(v, invm, status, tab, ab, lo, hi, relax, quad, hat, uh, skip_fixed_a,
+                change=False):
     """The NLGS update of the sweep table's rows lo … hi−1 in turn: each local problem from the
     current v, solve_local, the impulse change pushed into v; returns the Quad sums (Σ|ΔV|²,
-    Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active count) over the active contacts.
+    Σ|WR|², Σ|ΔV|²|R|², Σ WR·R, Σ R·ΔV, active count) over the active contacts, and with
+    change the sweep's change of the impulses Σ|x̂_s − x_{s−1}|² (x_{s−1} what the sweep
+    started from; else 0), in the rows' order: the Chebyshev pass's restart test, which
+    reading x_{s−1} again in the pass cost a sixth of the pass's traffic at 9,500 grains.
 
     Everything is read at row p for the p-th update, front to back: the contact's fields from
     the sweep table tab (impulse.sweep_table), its bodies from ab (cint itself in contact order;
@@ -271,6 +275,7 @@ def sweep_range(v, invm, status, tab, ab, lo, hi, relax, quad, hat, uh, skip_fix
     s_wrr = 0.0
     s_dvor = 0.0
     nact = 0
+    s_dx = 0.0
     for p in range(lo, hi):
         # unsigned indices: no negative-index wraparound on each of the ~20 reads (8-12 % at 950)
         q = np.uint64(p)
@@ -314,6 +319,10 @@ def sweep_range(v, invm, status, tab, ab, lo, hi, relax, quad, hat, uh, skip_fix
         status[q] = st
         hat[q, 0] = rn
         hat[q, 1] = rt
+        if change:                        # (an open contact staying open adds 0: left out)
+            dn = rn - rn0
+            dt = rt - rt0
+            s_dx += dn * dn + dt * dt
         if not quad:
             continue
         wrn = wnn * rn + wnt * rt
@@ -332,7 +341,7 @@ def sweep_range(v, invm, status, tab, ab, lo, hi, relax, quad, hat, uh, skip_fix
             s_dvdvrr += dv2 * (rn * rn + rt * rt)
             s_wrr += wrn * rn + wrt * rt
             s_dvor += rn * dvn + rt * dvt
-    return s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact
+    return s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact, s_dx
 
 
 @kernel
@@ -391,15 +400,15 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
         it += 1
         # the norms are read from sweep min_iter on: the sweeps before need none (sweep_range)
         quad = it >= min_iter - 1
-        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact = sweep_range(v, invm, status, tab, cint, 0,
-                                                                    nc, relax, quad, hat, uh,
-                                                                    False)
+        omega = chebyshev_next(it, rho, max_iter, cheb_state)    # the pass after this sweep
+        s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact, change = sweep_range(
+            v, invm, status, tab, cint, 0, nc, relax, quad, hat, uh, False, omega > 1.0)
         converged, qdv, qdvr, mdvor = stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr,
                                                     s_dvdvrr, s_wrr, s_dvor, nact, tol,
                                                     min_iter, error_tol, res_tol, hat, tab,
                                                     cint, None, None, qnorm)
         if not converged:
-            chebyshev_after_sweep(v, invm, tab, cint, nc, it, rho, max_iter, hat, xh, mu, vh,
+            chebyshev_after_sweep(v, invm, tab, cint, nc, it, omega, change, hat, xh, mu, vh,
                                   cheb_state)
     store_iterate(cflt, nc, hat, uh)
     store_status(cint, nc, status)
