@@ -224,6 +224,7 @@ def bench(sample: dict | None = None, duration: float = 1.0, nu: float = 5.0,
     if threads is not None:
         numba.set_num_threads(threads)
     sim = build_run(sample, run)
+    sim.adapt_threads = False             # the bench measures the count it was given
     n = run.n_steps
     t_ns = np.zeros(n)
     nc = np.zeros(n)

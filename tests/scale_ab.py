@@ -39,6 +39,7 @@ def measure(which: str, rounds: int, scaling: str = "force") -> dict:
     base = RunParams(drive_scaling=scaling).for_sample(s)[0]
     S = build_run(s, base)
     C = build_run(s, dataclasses.replace(base, nlgs_order="coloured"))
+    S.adapt_threads = C.adapt_threads = False     # the counts this script sets
     for sim in (S, C):
         for _ in range(3):
             sim.step()

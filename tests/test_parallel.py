@@ -86,6 +86,7 @@ from incore.experiment.tile import tile_sample
 from incore.mechanics.layout import ST_ITER, ST_THREADED
 s = json.loads(resources.files("incore").joinpath("data/paper_box_seed0.json").read_text())
 sim = build_run(tile_sample(s, 3, 3), RunParams(nlgs_order="coloured"))
+sim.adapt_threads = False      # the count given, whatever the load (the bits would not change)
 for _ in range(15):
     sim.step()
 keys, r = sim.impulse_memory()

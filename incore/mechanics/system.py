@@ -17,7 +17,8 @@ from .detect import DETECT_PAR_MIN
 from .layout import (GRAIN, MAX_VERTICES, NCF, NLGS_ORDERS, NPAR, NSTAT, P_BETA, P_DRIVEN, P_FAMP,
                      P_FMEAN, P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON, P_CHEB,
                      P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_RTOL, P_OMEGA, P_RELAX, P_SLOP, P_T, P_THETA, P_TOL,
-                     ST_CONV, WALL)
+                     ST_CONV, ST_ITER, ST_NC, WALL)
+from .threads import ThreadGuard
 
 # Materials (index into the friction table).
 MAT_GRAIN, MAT_HWALL, MAT_VWALL = 0, 1, 2
@@ -265,6 +266,10 @@ class Simulation:
         self.nc = 0
         self.steps = 0
         self.unconverged_steps = 0
+        # the thread count chosen by timing (threads.py) when numba allows more than one: the
+        # bits do not depend on it; off for measurements of a fixed count (vibro bench)
+        self.adapt_threads = True
+        self.thread_guard = None
 
     # -- set-up -----------------------------------------------------------------------------
     def _alloc(self, cap):
@@ -318,21 +323,35 @@ class Simulation:
     def step(self) -> np.ndarray:
         """Advance one time step; returns the statistics array (layout.ST_*)."""
         # numba's thread count, read at every step (numba.set_num_threads may change it; no bits
-        # depend on it); a paper-size run in the sequential order never starts the threads
+        # depend on it), or chosen by the thread guard (adapt_threads, threads.py); a paper-size
+        # run in the sequential order never starts the threads
         step = self._step
+        guard = None
         if self.backend == "numba" and (self.params.nlgs_order != "sequential"
                                         or self.n_grains >= DETECT_PAR_MIN):
+            if self.adapt_threads and self.thread_guard is None and numba.get_num_threads() > 1:
+                self.thread_guard = ThreadGuard(numba.get_num_threads())
+            guard = self.thread_guard if self.adapt_threads else None
+            if guard is not None:
+                allowed = numba.get_num_threads()      # the caller's setting, given back below
+                numba.set_num_threads(min(guard.count(), allowed))
             self.par[P_THREADS] = numba.get_num_threads()
             step = kernels.step_threaded
-        while True:
-            nc = step(self.q, self.v, self.invm, self.fext, self.kind, self.mat, self.voff,
-                            self.vbody, self.radius, self.wnorm, self.mutab, self.par, self.qm,
-                            self.vworld, self.cint, self.cflt, self.wkeys, self.wr, self.wcount,
-                            self.react, self.stats)
-            if nc >= 0:
-                break
-            self._alloc(2 * max(-nc, self.cint.shape[0]))   # contacts did not fit: retry
+        try:
+            while True:
+                nc = step(self.q, self.v, self.invm, self.fext, self.kind, self.mat, self.voff,
+                          self.vbody, self.radius, self.wnorm, self.mutab, self.par, self.qm,
+                          self.vworld, self.cint, self.cflt, self.wkeys, self.wr, self.wcount,
+                          self.react, self.stats)
+                if nc >= 0:
+                    break
+                self._alloc(2 * max(-nc, self.cint.shape[0]))   # contacts did not fit: retry
+        finally:
+            if guard is not None:
+                numba.set_num_threads(allowed)
         self.nc = nc
+        if guard is not None:
+            guard.done(self.stats[ST_NC] * self.stats[ST_ITER])
         self.steps += 1
         if self.stats[ST_CONV] == 0.0:
             self.unconverged_steps += 1
