@@ -10,6 +10,7 @@
     reference.py  the same step in plain numpy and Python, written apart, to test the kernels
                   (its detection stage in reference_detect.py)
     system.py     `Simulation`: bodies and walls as flat arrays, the wrapper that steps them
+                  (threads.py: the thread count it steps on, chosen by timing)
     problem.py    the last step's local problem as matrices: H, W = H M⁻¹ Hᵀ (scipy.sparse),
                   q, μ and the answer (r, u), checked against the kernels' blocks
 

@@ -25,7 +25,8 @@ for bit (tests/test_parallel.py). A phase runs on threads (numba prange) only wh
 least PAR_MIN_CONTACTS contacts and more than one thread is allowed; otherwise the same groups
 run in a plain loop (a parallel region costs microseconds: more than a sweep of the paper box).
 A sweep joins its threads at least once, so on a machine whose cores are all busy with other jobs
-every join waits for a time slice: use one thread there (README, *The solver at scale*).
+every join waits for a time slice: one thread is faster there, and the thread guard of a run's
+Simulation finds it (threads.py).
 
 Stopping rule, error checks and statistics are solve.nlgs's; the sweeps before min_iter − 1
 leave out the local velocities and the norms, which no one reads (solve.sweep_range's quad).
