@@ -321,8 +321,9 @@ def add_bench_options(pb, run_options, positive_count):
         pb.add_argument(flag, dest=field, type=typ, default=None, help=text)
     pb.add_argument("--tile", nargs=2, metavar=("NX", "NY"), type=positive_count, default=(1, 1),
                     help="NX × NY copies of the sample (10 10: the paper box as 9,500 grains)")
-    pb.add_argument("--threads", type=positive_count, default=None, help="numba threads (default "
-                    "NUMBA_NUM_THREADS); changes no bits, only the coloured order uses them")
+    pb.add_argument("--threads", type=positive_count, default=None, help="numba threads, fixed "
+                    "for the bench (default NUMBA_NUM_THREADS; a run picks its own by timing its "
+                    "steps); changes no bits")
 
 
 def _threading_layer() -> str:
