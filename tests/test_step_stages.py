@@ -148,7 +148,11 @@ def _row_nlgs(invm, cint, cflt, nc, v, rho, sweeps, max_iter):
         if it < sweeps:
             hat = np.ascontiguousarray(cflt[:nc, [L.RN, L.RT]])
             omega = chebyshev.chebyshev_next(it, rho, max_iter, state)
-            change = chebyshev.iterate_change(hat, xh, nc, int(state[3]))    # from the slot
+            a = int(state[3])          # the sweep's change, from the slot x_{s−1} lies in
+            change = 0.0
+            for c in range(nc if omega > 1.0 else 0):
+                dn, dt = hat[c, 0] - xh[c, 2 * a], hat[c, 1] - xh[c, 2 * a + 1]
+                change += dn * dn + dt * dt
             chebyshev.chebyshev_after_sweep(v, invm, solve.sweep_table(cflt, nc), cint, nc, it,
                                             omega, change, hat, xh, mu, vh, state)
             cflt[:nc, L.RN], cflt[:nc, L.RT] = hat[:, 0], hat[:, 1]
@@ -360,7 +364,7 @@ def test_the_loops_of_the_step_compile_without_reference_counting():
              detect._wall_contacts, solve.build_local_problem, solve.free_local_velocity,
              solve.sweep_range, solve.stopping_rule, solve.store_impulses,
              impulse.store_iterate, impulse.store_status, impulse.contact_reactions, residual.natural_map_error,
-             residual.velocity_residual, chebyshev.extrapolate_range, chebyshev.iterate_change,
+             residual.velocity_residual, chebyshev.extrapolate_range,
              chebyshev.combine_velocities, chebyshev.chebyshev_record, coloured._sweep_group,
              kernels.predict_positions, kernels.update_positions, kernels.free_velocity]
     counted = [f.__name__ for f in loops if f.targetoptions.get("_nrt", True)]

@@ -120,18 +120,6 @@ def extrapolate_range(v, invm, tab, ab, lo, hi, omega, hat, xh, mu, b, skip_fixe
 
 
 @kernel
-def iterate_change(hat, xh, nc, a):
-    """Σ|x̂_s − x_{s−1}|² in contact order, x̂_s in hat and x_{s−1} in slot a: what
-    solve.sweep_range's change sums as it sweeps (the pass as a loop, for the tests)."""
-    dsum = 0.0
-    for c in range(nc):
-        dn = hat[c, 0] - xh[c, 2 * a]
-        dt = hat[c, 1] - xh[c, 2 * a + 1]
-        dsum += dn * dn + dt * dt
-    return dsum
-
-
-@kernel
 def combine_velocities(v, vh, order, lo, hi, omega, b):
     """Bodies lo … hi − 1, or order[lo … hi − 1], moved with the impulses: v = ω (v̂_s − v_{s−2})
     + v_{s−2} (v_{s−2} in slot b)."""

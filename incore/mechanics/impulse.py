@@ -144,6 +144,7 @@ def store_iterate(cflt, nc, hat, uh, perm=None):
     """The iterate and its local velocities (in the table's order, iterate_buffers) back into
     cflt's RN, RT (and UN, UT unless uh is empty) of each contact's row: before anything that
     reads the rows (the step after NLGS, the res_tol check)."""
+    with_u = uh.shape[0] == nc
     for p in range(nc):
         if perm is None:
             c = p
@@ -151,12 +152,7 @@ def store_iterate(cflt, nc, hat, uh, perm=None):
             c = perm[p]
         cflt[c, RN] = hat[p, 0]
         cflt[c, RT] = hat[p, 1]
-    if uh.shape[0] == nc:
-        for p in range(nc):
-            if perm is None:
-                c = p
-            else:
-                c = perm[p]
+        if with_u:
             cflt[c, UN] = uh[p, 0]
             cflt[c, UT] = uh[p, 1]
 
