@@ -14,7 +14,7 @@ import pytest
 from incore.experiment.box import build_run
 from incore.experiment.params import RunParams
 from incore.experiment.tile import tile_sample
-from incore.mechanics import threads as T
+from incore.mechanics import layout as L, threads as T
 
 
 class FakeStep:
@@ -67,7 +67,8 @@ def test_a_guard_drops_threads_that_cost_and_takes_them_back_when_they_pay():
 class Scripted:
     """A guard that asks for 2, 1, 2, 1, ... threads, whatever the times."""
 
-    def __init__(self):
+    def __init__(self, allowed):
+        self.allowed = allowed
         self.k = 0
 
     def count(self):
@@ -78,9 +79,10 @@ class Scripted:
         pass
 
 
-def _hash(sim, steps):
+def _hash(sim, steps, allowed):
     for _ in range(steps):
         sim.step()
+        assert numba.get_num_threads() == allowed        # the caller's count, after every step
     keys, r = sim.impulse_memory()
     return hashlib.sha256(sim.q.tobytes() + sim.v.tobytes() + r.tobytes()).hexdigest()
 
@@ -90,13 +92,43 @@ def test_the_count_changed_between_steps_changes_no_bit(paper_sample):
     at every step against 12 steps at the caller's count: the same bits, and the caller's count
     as it was after each step. Fails if the guard's count leaks out of the step, or if some
     stage's bits depended on the thread count."""
-    allowed = numba.get_num_threads()
-    if allowed < 2:
-        pytest.fail("numba allows one thread here: the test needs two (NUMBA_NUM_THREADS)")
+    allowed = _two_threads()
     sample = tile_sample(paper_sample, 3, 3)
     fixed = build_run(sample, RunParams(nlgs_order="coloured"))
     fixed.adapt_threads = False
     flipped = build_run(sample, RunParams(nlgs_order="coloured"))
-    flipped.thread_guard = Scripted()
-    assert _hash(flipped, 12) == _hash(fixed, 12)
-    assert numba.get_num_threads() == allowed and flipped.thread_guard.k == 12
+    flipped.thread_guard = Scripted(allowed)
+    assert _hash(flipped, 12, allowed) == _hash(fixed, 12, allowed)
+    assert flipped.thread_guard.k == 12
+
+
+def _two_threads():
+    allowed = numba.get_num_threads()
+    if allowed < 2:
+        pytest.fail("numba allows one thread here: the test needs two (NUMBA_NUM_THREADS)")
+    return allowed
+
+
+def test_the_guard_follows_the_callers_count(paper_sample):
+    """A caller that sets one thread between steps gets steps on one thread, the guard left
+    alone (no probe of one thread against itself); set back, the same guard goes on; a count
+    other than the guard's gets a new guard for it. Fails if the guard keeps the count it first
+    saw (a raised count never used)."""
+    allowed = _two_threads()
+    sim = build_run(tile_sample(paper_sample, 3, 3), RunParams(nlgs_order="coloured"))
+    sim.step()
+    first = sim.thread_guard
+    assert first is not None and first.allowed == allowed
+    numba.set_num_threads(1)
+    try:
+        for _ in range(3):
+            sim.step()
+            assert sim.par[L.P_THREADS] == 1 and numba.get_num_threads() == 1
+        assert sim.thread_guard is first          # untouched while the caller allows one
+    finally:
+        numba.set_num_threads(allowed)
+    sim.step()
+    assert sim.thread_guard is first and sim.par[L.P_THREADS] == allowed
+    sim.thread_guard.allowed = allowed + 1       # as if the caller's count had changed
+    sim.step()
+    assert sim.thread_guard is not first and sim.thread_guard.allowed == allowed

@@ -252,7 +252,7 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
         it += 1
         quad = it >= min_iter - 1         # the norms are read from sweep min_iter on
         omega = chebyshev_next(it, rho, max_iter, cheb_state)    # the pass after this sweep
-        change = omega > 1.0              # the sweep sums its change for the restart test
+        change = omega != 0.0 and omega != 1.0   # an extrapolation: the sweep sums its change
         threaded += _phase(v, invm, status, tab, ab, goff, 0, 1, nstrip, relax, sums, threads,
                            quad, hat, uh, change)
         threaded += _phase(v, invm, status, tab, ab, goff, nstrip, 2, n_even, relax, sums,

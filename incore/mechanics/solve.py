@@ -402,7 +402,8 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
         quad = it >= min_iter - 1
         omega = chebyshev_next(it, rho, max_iter, cheb_state)    # the pass after this sweep
         s_dvdv, s_wrwr, s_dvdvrr, s_wrr, s_dvor, nact, change = sweep_range(
-            v, invm, status, tab, cint, 0, nc, relax, quad, hat, uh, False, omega > 1.0)
+            v, invm, status, tab, cint, 0, nc, relax, quad, hat, uh, False,
+            omega != 0.0 and omega != 1.0)
         converged, qdv, qdvr, mdvor = stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr,
                                                     s_dvdvrr, s_wrr, s_dvor, nact, tol,
                                                     min_iter, error_tol, res_tol, hat, tab,

@@ -323,17 +323,18 @@ class Simulation:
     def step(self) -> np.ndarray:
         """Advance one time step; returns the statistics array (layout.ST_*)."""
         # numba's thread count, read at every step (numba.set_num_threads may change it; no bits
-        # depend on it), or chosen by the thread guard (adapt_threads, threads.py); a paper-size
+        # depend on it); with adapt_threads and more than one, the thread guard (threads.py)
+        # picks 1 or all of them, starting over when the caller's count changes; a paper-size
         # run in the sequential order never starts the threads
         step = self._step
         guard = None
         if self.backend == "numba" and (self.params.nlgs_order != "sequential"
                                         or self.n_grains >= DETECT_PAR_MIN):
-            if self.adapt_threads and self.thread_guard is None and numba.get_num_threads() > 1:
-                self.thread_guard = ThreadGuard(numba.get_num_threads())
-            guard = self.thread_guard if self.adapt_threads else None
-            if guard is not None:
-                allowed = numba.get_num_threads()      # the caller's setting, given back below
+            allowed = numba.get_num_threads()          # the caller's setting, given back below
+            if self.adapt_threads and allowed > 1:
+                if self.thread_guard is None or self.thread_guard.allowed != allowed:
+                    self.thread_guard = ThreadGuard(allowed)   # a new setting: a new guard
+                guard = self.thread_guard
                 numba.set_num_threads(min(guard.count(), allowed))
             self.par[P_THREADS] = numba.get_num_threads()
             step = kernels.step_threaded

@@ -16,7 +16,8 @@ TBB and 93–338 under OpenMP, whose waiting threads spin. The thread count chan
                   changes nothing (up to PROBE_EVERY_MAX) and reset after one that does.
 
 system.Simulation runs one when `adapt_threads` is on (the default) and numba allows more than
-one thread; `vibro bench`, which measures fixed counts, turns it off.
+one thread (a new one when the caller's count changes; none while it is one); `vibro bench`,
+which measures fixed counts, turns it off.
 """
 from __future__ import annotations
 
