@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .impulse import push_impulse
+from .impulse import entry, push_impulse
 from .jit import kernel
 from .layout import A, B, CHEB_DELAY, CHEB_SWEEPS, MU, T_CNA, T_CNB, T_CTA, T_CTB, T_NX, T_NY
 
@@ -48,10 +48,7 @@ def chebyshev_buffers(nc, nb, cflt, rho, perm=None):
     state = np.array([1.0, 0.0, np.inf, 0.0])
     mu = np.empty(n)
     for p in range(n):
-        if perm is None:
-            mu[p] = cflt[p, MU]
-        else:
-            mu[p] = cflt[perm[p], MU]
+        mu[p] = cflt[entry(perm, p), MU]
     return np.zeros((n, 4)), mu, np.zeros((m, 6)), state
 
 
@@ -75,10 +72,7 @@ def chebyshev_record(v, hat, nc, xh, vh, a, row=None):
     b = 1 - a
     dsum = 0.0
     for c in range(nc):
-        if row is None:
-            p = c
-        else:
-            p = row[c]
+        p = entry(row, c)
         hn = hat[p, 0]
         ht = hat[p, 1]
         dn = hn - xh[p, 2 * a]
@@ -124,10 +118,7 @@ def combine_velocities(v, vh, order, lo, hi, omega, b):
     """Bodies lo … hi − 1, or order[lo … hi − 1], moved with the impulses: v = ω (v̂_s − v_{s−2})
     + v_{s−2} (v_{s−2} in slot b)."""
     for j in range(lo, hi):
-        if order is None:
-            i = j
-        else:
-            i = order[j]
+        i = entry(order, j)
         for k in range(3):
             p = vh[i, 3 * b + k]
             v[i, k] = omega * (v[i, k] - p) + p

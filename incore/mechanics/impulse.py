@@ -51,6 +51,15 @@ def push_impulse(v, invm, a, b, nx, ny, cna, cta, cnb, ctb, drn, drt, skip_fixed
     v[b, 2] += invm[b, 2] * (cnb * drn + ctb * drt)
 
 
+@njit(cache=True, inline="always")
+def entry(order, k):
+    """k, or order[k]: the contact (or body) at row k of an order given as an index array, None
+    for the identity (sweep_table's perm, the error check's row)."""
+    if order is None:
+        return k
+    return order[k]
+
+
 @njit(cache=True)
 def local_velocity(v, cint, cflt, c):
     """(u_n, u_t) of contact c from the body velocities (the bodies' rows unsigned: no check
@@ -80,10 +89,7 @@ def sweep_table(cflt, nc, perm=None):
     off = ((-buf.ctypes.data) % (8 * TAB_LINE)) // 8
     tab = buf[off:off + nc * NTAB].reshape((nc, NTAB))
     for p in range(nc):
-        if perm is None:
-            c = p
-        else:
-            c = perm[p]
+        c = entry(perm, p)
         tab[p, T_NX] = cflt[c, NX]
         tab[p, T_NY] = cflt[c, NY]
         tab[p, T_CNA] = cflt[c, CNA]
@@ -126,10 +132,7 @@ def iterate_buffers(v, cint, cflt, nc, perm=None):
     uh = np.empty((nc, 2))
     status = np.empty(nc, np.int8)
     for p in range(nc):
-        if perm is None:
-            c = p
-        else:
-            c = perm[p]
+        c = entry(perm, p)
         hat[p, 0] = cflt[c, RN]
         hat[p, 1] = cflt[c, RT]
         un, ut = local_velocity(v, cint, cflt, c)
@@ -146,10 +149,7 @@ def store_iterate(cflt, nc, hat, uh, perm=None):
     reads the rows (the step after NLGS, the res_tol check)."""
     with_u = uh.shape[0] == nc
     for p in range(nc):
-        if perm is None:
-            c = p
-        else:
-            c = perm[p]
+        c = entry(perm, p)
         cflt[c, RN] = hat[p, 0]
         cflt[c, RT] = hat[p, 1]
         if with_u:
@@ -161,10 +161,7 @@ def store_iterate(cflt, nc, hat, uh, perm=None):
 def store_status(cint, nc, status, perm=None):
     """The sweeps' statuses (table order) into cint's STATUS, at the end of a solve."""
     for p in range(nc):
-        if perm is None:
-            c = p
-        else:
-            c = perm[p]
+        c = entry(perm, p)
         cint[c, STATUS] = status[p]
 
 

@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .impulse import local_velocity, relative_velocity, store_iterate
+from .impulse import entry, local_velocity, relative_velocity, store_iterate
 from .jit import kernel
 from .layout import (A, B, MU, QN, QT, RN, RT, SHIFT, T_CNA, T_CNB, T_CTA, T_CTB, T_MU, T_NX, T_NY,
                      T_SHIFT, WNN)
@@ -103,10 +103,7 @@ def iterate_error(v, tab, ab, row, hat, nc, qnorm):
     every ERROR_EVERY-th sweep)."""
     err2 = 0.0
     for c in range(nc):
-        if row is None:
-            p = np.uint64(c)
-        else:
-            p = np.uint64(row[c])
+        p = np.uint64(entry(row, c))
         un, ut = relative_velocity(v, np.uint64(ab[p, A]), np.uint64(ab[p, B]), tab[p, T_NX],
                                    tab[p, T_NY], tab[p, T_CNA], tab[p, T_CTA], tab[p, T_CNB],
                                    tab[p, T_CTB])

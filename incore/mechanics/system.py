@@ -335,7 +335,7 @@ class Simulation:
                 if self.thread_guard is None or self.thread_guard.allowed != allowed:
                     self.thread_guard = ThreadGuard(allowed)   # a new setting: a new guard
                 guard = self.thread_guard
-                numba.set_num_threads(min(guard.count(), allowed))
+                numba.set_num_threads(guard.count())       # 1 or allowed
             self.par[P_THREADS] = numba.get_num_threads()
             step = kernels.step_threaded
         try:

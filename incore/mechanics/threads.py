@@ -22,18 +22,13 @@ which measures fixed counts, turns it off.
 from __future__ import annotations
 
 import time
+from statistics import median
 
 FIRST_PROBE = 20        # steps at the start before the first probe (the first step compiles)
 PROBE = 6               # steps of a probe, and the chosen count's last steps it is held against
 PROBE_EVERY = 200       # steps at the chosen count between probes, at first
 PROBE_EVERY_MAX = 3200  # ... doubled after each probe that changed nothing, up to this
 MARGIN = 0.85           # the other count is taken when its median cost is below this × the chosen
-
-
-def _median(xs):
-    s = sorted(xs)
-    n = len(s)
-    return 0.5 * (s[(n - 1) // 2] + s[n // 2])
 
 
 class ThreadGuard:
@@ -78,7 +73,7 @@ class ThreadGuard:
             self.trial = []
 
     def _judge(self) -> None:
-        if _median(self.trial) < MARGIN * _median(self.recent):
+        if median(self.trial) < MARGIN * median(self.recent):
             self.chosen = self.other
             self.recent = self.trial[-PROBE:]
             self.switches += 1
