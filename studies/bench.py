@@ -90,12 +90,13 @@ def staged_step(sim, call=_timed) -> dict:
     `Simulation.step` chooses) calls, in its order, each through call(stage, kernel, *args) →
     (result, cost tuple); returns {stage: summed cost} (STAGES) and leaves sim as `sim.step()`
     would."""
-    from incore.mechanics import coloured, detect, kernels, layout as L, solve
+    from incore.mechanics import coloured, detect, kernels, layout as L, rows, solve
     p = sim.par
     threaded = sim.n_grains >= detect.DETECT_PAR_MIN or sim.params.nlgs_order != "sequential"
     if threaded:
         p[L.P_THREADS] = numba.get_num_threads()
-    cost = {}
+    nthreads = int(p[L.P_THREADS])
+    cost = {"memory": (0, 0)}
 
     def run(stage, kernel, *args):
         out, c = call(stage, kernel, *args)
@@ -104,23 +105,39 @@ def staged_step(sim, call=_timed) -> dict:
 
     h, theta = p[L.P_H], p[L.P_THETA]
     run("detection", kernels.predict_positions, sim.q, sim.v, h, theta, sim.qm)
-    run("detection", detect.transform_vertices, sim.qm, sim.kind, sim.voff, sim.vbody, sim.vworld)
+    if threaded:
+        edges, inner = np.empty((sim.vworld.shape[0], 3)), np.empty(sim.qm.shape[0])
+        run("detection", rows.vertices_and_edges, sim.qm, sim.kind, sim.voff, sim.vbody,
+            sim.vworld, edges, inner, nthreads)
+    else:
+        run("detection", detect.transform_vertices, sim.qm, sim.kind, sim.voff, sim.vbody,
+            sim.vworld)
     while True:
-        args = (sim.qm, sim.kind, sim.voff, sim.vworld, sim.radius, sim.wnorm, sim.mat, sim.mutab,
-                p[L.P_MARGIN], sim.cint, sim.cflt)
-        nc = (run("detection", detect.detect_contacts_threaded, *args, int(p[L.P_THREADS]))
-              if threaded else run("detection", detect.detect_contacts, *args))
+        rest = (sim.radius, sim.wnorm, sim.mat, sim.mutab, p[L.P_MARGIN], sim.cint, sim.cflt)
+        nc = (run("detection", detect.detect_contacts_threaded, sim.qm, sim.kind, sim.voff,
+                  sim.vworld, edges, inner, *rest, nthreads) if threaded else
+              run("detection", detect.detect_contacts, sim.qm, sim.kind, sim.voff, sim.vworld,
+                  *rest))
         if nc <= sim.cint.shape[0]:
             break
         sim._alloc(2 * max(nc, sim.cint.shape[0]))
-    run("local_problem", solve.build_local_problem, sim.qm, sim.invm, sim.cint, sim.cflt, nc)
     fdrive = -kernels.drive_force(p[L.P_T] + theta * h, p[L.P_FMEAN], p[L.P_FAMP], p[L.P_OMEGA])
-    run("local_problem", kernels.free_velocity, sim.v, sim.invm, sim.fext, h, int(p[L.P_DRIVEN]),
-        fdrive)
-    run("local_problem", solve.free_local_velocity, sim.v, sim.cint, sim.cflt, nc, h, theta,
-        p[L.P_BETA], p[L.P_SLOP])
-    run("warm_start", solve.warm_start, sim.v, sim.invm, sim.cint, sim.cflt, nc, sim.wkeys,
-        sim.wr, sim.wcount[0])
+    if threaded:       # kernels._local_problem_threaded: one pass over the rows, then the pushes
+        run("local_problem", kernels.free_velocity, sim.v, sim.invm, sim.fext, h,
+            int(p[L.P_DRIVEN]), fdrive)
+        found = run("local_problem", rows.contact_rows, sim.qm, sim.invm, sim.v, sim.cint,
+                    sim.cflt, nc, h, theta, p[L.P_BETA], p[L.P_SLOP], sim.wkeys, sim.wr,
+                    sim.wcount[0], nthreads)
+        run("warm_start", solve.warm_start_matched, sim.v, sim.invm, sim.cint, sim.cflt, nc,
+            sim.wkeys, sim.wr, sim.wcount[0], found)
+    else:
+        run("local_problem", solve.build_local_problem, sim.qm, sim.invm, sim.cint, sim.cflt, nc)
+        run("local_problem", kernels.free_velocity, sim.v, sim.invm, sim.fext, h,
+            int(p[L.P_DRIVEN]), fdrive)
+        run("local_problem", solve.free_local_velocity, sim.v, sim.cint, sim.cflt, nc, h, theta,
+            p[L.P_BETA], p[L.P_SLOP])
+        run("warm_start", solve.warm_start, sim.v, sim.invm, sim.cint, sim.cflt, nc, sim.wkeys,
+            sim.wr, sim.wcount[0])
     if threaded and int(p[L.P_ORDER]) == L.ORDER_COLOURED:
         run("nlgs", coloured.nlgs_coloured, sim.v, sim.invm, sim.kind, sim.qm, sim.cint, sim.cflt,
             nc, p[L.P_TOL], int(p[L.P_MINIT]), int(p[L.P_MAXIT]), p[L.P_ETOL],
@@ -130,11 +147,16 @@ def staged_step(sim, call=_timed) -> dict:
         run("nlgs", kernels._sequential_nlgs, sim.v, sim.invm, sim.cint, sim.cflt, nc, p,
             sim.stats)
         sim.stats[ST_THREADED] = 0.0
-    run("rest", kernels._finish, sim.q, sim.v, p, sim.qm, sim.cint, sim.cflt, nc, sim.wkeys,
-        sim.wr, sim.wcount, sim.react, sim.stats)
-    # _finish stored the impulses; storing them again gives the same memory, at the same cost
-    run("memory", solve.store_impulses, sim.cint, sim.cflt, nc, sim.q.shape[0], sim.wkeys, sim.wr)
-    cost["rest"] = tuple(a - b for a, b in zip(cost["rest"], cost["memory"]))
+    if threaded:       # the memory is stored in the same pass as the rest's rows: in "rest"
+        run("rest", kernels._finish_threaded, sim.q, sim.v, p, sim.qm, sim.cint, sim.cflt, nc,
+            sim.wkeys, sim.wr, sim.wcount, sim.react, sim.stats, nthreads)
+    else:
+        run("rest", kernels._finish, sim.q, sim.v, p, sim.qm, sim.cint, sim.cflt, nc,
+            sim.wkeys, sim.wr, sim.wcount, sim.react, sim.stats)
+        # _finish stored the impulses; storing them again gives the same memory, at the same cost
+        run("memory", solve.store_impulses, sim.cint, sim.cflt, nc, sim.q.shape[0], sim.wkeys,
+            sim.wr)
+        cost["rest"] = tuple(a - b for a, b in zip(cost["rest"], cost["memory"]))
     sim.nc = nc
     sim.steps += 1
     if sim.stats[ST_CONV] == 0.0:

@@ -21,7 +21,7 @@ from incore.experiment.box import build_run
 from incore.experiment.params import RunParams
 from incore.experiment.sample import validate_sample
 from incore.experiment.tile import tile_sample
-from incore.mechanics import closest, coloured, detect, jit, layout
+from incore.mechanics import closest, coloured, detect, jit, layout, rows
 from incore.mechanics.kernels import _drop_stale_cache
 from incore.mechanics.layout import (A, B, FID, GAP, GRAIN, MU, NX, NY, P_MARGIN, PX, PY,
                                      ST_CONV, ST_ERROR, WALL, contact_key)
@@ -187,16 +187,27 @@ def test_detection_finds_every_contact_of_a_30000_contact_packing():
 
 
 def test_detection_on_threads_gives_the_one_thread_contacts_in_order(paper_sample):
-    """The broad phase's row bands on 2 threads: the same rows, bit for bit and in the same
-    order, as one thread (so even the sequential NLGS order keeps its bits)."""
+    """The vertices and edges in shares of the bodies and the broad phase's row bands, on 1 and
+    2 threads: the same vertices and edges as transform_vertices and edge_normals, and the same
+    rows, bit for bit and in the same order (so even the sequential NLGS order keeps its
+    bits)."""
     import numba
     sim = build_run(tile_sample(paper_sample, 10, 10), RunParams())
     sim.step()
     assert numba.get_num_threads() == 2 or numba.config.NUMBA_NUM_THREADS < 2
     out = []
+    vworld, edges, inner = sim.vworld.copy(), np.empty((sim.vworld.shape[0], 3)), np.empty(len(sim.q))
+    detect.transform_vertices(sim.qm, sim.kind, sim.voff, sim.vbody, vworld)
+    detect.edge_normals(sim.qm, sim.voff, vworld, sim.kind, edges, inner)
+    grains = sim.kind == GRAIN
     for threads in (1, 2):
+        vw, ed, inn = np.full_like(vworld, np.nan), np.full_like(edges, np.nan), np.empty_like(inner)
+        rows.vertices_and_edges(sim.qm, sim.kind, sim.voff, sim.vbody, vw, ed, inn, threads)
+        assert np.array_equal(vw.view(np.int64), vworld.view(np.int64))
+        assert np.array_equal(ed.view(np.int64), edges.view(np.int64))
+        assert np.array_equal(inn[grains].view(np.int64), inner[grains].view(np.int64))
         cint, cflt = np.zeros_like(sim.cint), np.full_like(sim.cflt, np.nan)
-        nc = detect.detect_contacts_threaded(sim.qm, sim.kind, sim.voff, sim.vworld, sim.radius,
+        nc = detect.detect_contacts_threaded(sim.qm, sim.kind, sim.voff, vw, ed, inn, sim.radius,
                                              sim.wnorm, sim.mat, sim.mutab, sim.par[P_MARGIN],
                                              cint, cflt, threads)
         out.append((nc, cint[:nc].copy(), cflt[:nc, :MU + 1].copy()))
@@ -232,3 +243,47 @@ def test_the_order_left_to_the_rule_follows_the_box_alone(paper_sample):
         RunParams().solver()
     with pytest.raises(ValueError, match="nlgs_order must be one of"):
         RunParams(nlgs_order="red-black").validate()
+
+
+def _kernel_steps(sim, kernel, steps, threads):
+    """`steps` steps of sim by `kernel` (kernels.step or step_threaded) on `threads` threads."""
+    import numba
+    from incore.mechanics import layout as L
+    allowed = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    sim.par[L.P_THREADS] = threads
+    try:
+        for _ in range(steps):
+            nc = kernel(sim.q, sim.v, sim.invm, sim.fext, sim.kind, sim.mat, sim.voff, sim.vbody,
+                        sim.radius, sim.wnorm, sim.mutab, sim.par, sim.qm, sim.vworld, sim.cint,
+                        sim.cflt, sim.wkeys, sim.wr, sim.wcount, sim.react, sim.stats)
+            assert nc >= 0
+    finally:
+        numba.set_num_threads(allowed)
+    return nc
+
+
+def test_the_threaded_steps_row_passes_give_the_one_thread_steps_bits(paper_sample):
+    """The paper box tiled 3 × 3 (859 bodies, ~2,500 contacts: every pass of rows.py in shares)
+    in the sequential order: kernels.step_threaded on 2 threads and on 1, and kernels.step,
+    give the same q, v, reactions, statistics, impulse memory and rows, bit for bit (catches a
+    share that sums in its own order, a pass that reads a row another share is writing, the
+    warm start's search finding another row, a zero push skipped where it would change v)."""
+    import numba
+    from incore.mechanics import kernels, layout as L
+    from incore.mechanics.rows import ROWS_PAR_MIN
+    assert numba.config.NUMBA_NUM_THREADS >= 2, "the test needs two threads"
+    sample = tile_sample(paper_sample, 3, 3)
+    out = []
+    for kernel, threads in ((kernels.step, 1), (kernels.step_threaded, 1),
+                            (kernels.step_threaded, 2)):
+        sim = build_run(sample, RunParams())
+        nc = _kernel_steps(sim, kernel, 12, threads)
+        stats = np.delete(sim.stats, L.ST_THREADED)
+        n = int(sim.wcount[0])
+        out.append([a.copy() for a in (sim.q, sim.v, sim.react, stats, sim.wkeys[:n], sim.wr[:n],
+                                       sim.cint[:nc], sim.cflt[:nc])])
+    assert len(sample["grains"]) >= ROWS_PAR_MIN and nc >= ROWS_PAR_MIN
+    for other in out[1:]:
+        for a, b in zip(out[0], other):
+            assert np.array_equal(a.view(np.uint8), b.view(np.uint8))

@@ -401,3 +401,66 @@ def test_a_step_frees_every_array_it_allocates_and_no_kernel_returns_one(paper_s
                if any(isinstance(t, types.Array) for t in
                       (c.signature.return_type, *getattr(c.signature.return_type, "types", ())))]
     assert not returns, returns
+
+
+def _warm_start_as_before(v, invm, cint, cflt, nc, wkeys, wr, nw, skip_zero=False):
+    """The warm start as it was before match_rows (the row after the last match, else a dict of
+    the memory), every matched impulse pushed, in contact order: the bits to keep (skip_zero:
+    zero impulses not pushed, whatever v holds)."""
+    rows = {int(k): i for i, k in enumerate(wkeys[:nw])}
+    last = -1
+    for c in range(nc):
+        key = int(L.contact_key(cint[c, L.A], cint[c, L.B], cint[c, L.FID], v.shape[0]))
+        k = last + 1 if last + 1 < nw and wkeys[last + 1] == key else rows.get(key, -1)
+        cflt[c, L.RN], cflt[c, L.RT] = (wr[k, 0], wr[k, 1]) if k >= 0 else (0.0, 0.0)
+        if k >= 0:
+            last = k
+            if not (skip_zero and wr[k, 0] == 0.0 and wr[k, 1] == 0.0):
+                impulse.apply_impulse(v, invm, cint, cflt, c, wr[k, 0], wr[k, 1])
+
+
+@pytest.mark.parametrize("shares", [1, 3])
+def test_warm_start_keeps_the_bits_of_every_push(paper_sample, shares):
+    """warm_start and match_rows in `shares` shares of the rows (as threads search them) with
+    warm_start_matched, on the memories of the test above, with v as it is and with a −0 in
+    the velocity of a body whose contact's memory is a zero impulse: the same impulses and the
+    same v, bit for bit, as every matched impulse pushed in contact order (catches a row found
+    that is not the key's, a share that starts lost, and a zero push skipped where a −0 makes
+    it change v)."""
+    sim = build_run(paper_sample, RunParams())
+    for _ in range(5):
+        sim.step()
+    n = int(sim.wcount[0])
+    keys, r = sim.wkeys[:n].copy(), sim.wr[:n].copy()
+    nc, v0 = _pre_warm(sim)
+    rng = np.random.default_rng(1)
+    keep = np.sort(rng.permutation(n)[: int(0.9 * n)])
+    a, b, _ = L.split_key(keys, sim.q.shape[0])
+    counts = np.bincount(np.concatenate([a, b]), minlength=sim.q.shape[0])
+    body = np.flatnonzero(sim.kind == L.GRAIN)[counts[sim.kind == L.GRAIN].argmax()]
+    r_zero = r.copy()           # the grain with the most contacts: its memory made zero
+    r_zero[(a == body) | (b == body)] = 0.0               # impulses, its velocity −0
+    v_neg = v0.copy()
+    v_neg[body] = -0.0
+    skipped, f = v_neg.copy(), sim.cflt.copy()
+    _warm_start_as_before(skipped, sim.invm, sim.cint, f, nc, keys, r_zero, n, skip_zero=True)
+    pushed = v_neg.copy()
+    _warm_start_as_before(pushed, sim.invm, sim.cint, f, nc, keys, r_zero, n)
+    assert not np.array_equal(skipped.view(np.int64), pushed.view(np.int64))  # the case bites
+    cases = {"contact order": (keys, r, v0), "reversed": (keys[::-1], r[::-1], v0),
+             "a tenth gone": (keys[keep], r[keep], v0), "a −0 in v": (keys, r_zero, v_neg)}
+    for name, (wk, wr, v_start) in cases.items():
+        wk, wr = np.ascontiguousarray(wk), np.ascontiguousarray(wr)
+        want_v, want_f = v_start.copy(), sim.cflt.copy()
+        _warm_start_as_before(want_v, sim.invm, sim.cint, want_f, nc, wk, wr, len(wk))
+        got_v, got_f = v_start.copy(), sim.cflt.copy()
+        if shares == 1:
+            solve.warm_start(got_v, sim.invm, sim.cint, got_f, nc, wk, wr, len(wk))
+        else:
+            found = np.empty(nc, np.int64)
+            for k in range(shares):
+                solve.match_rows(sim.cint, got_f, k * nc // shares, (k + 1) * nc // shares, wk,
+                                 wr, len(wk), sim.q.shape[0], found)
+            solve.warm_start_matched(got_v, sim.invm, sim.cint, got_f, nc, wk, wr, len(wk), found)
+        assert np.array_equal(got_f[:nc].view(np.int64), want_f[:nc].view(np.int64)), name
+        assert np.array_equal(got_v.view(np.int64), want_v.view(np.int64)), name

@@ -28,22 +28,48 @@ from .layout import (A, B, CORNER_FID, CORNER_SEP, FID, FLIP_TOL, GAP, GRAIN, MU
 # of detection.
 
 
+@njit(cache=True)
+def grain_vertices(qm, voff, vbody, vworld, i):
+    """World coordinates of grain i's vertices at configuration qm."""
+    c = math.cos(qm[i, 2])
+    s = math.sin(qm[i, 2])
+    for k in range(voff[i], voff[i + 1]):
+        vworld[k, 0] = qm[i, 0] + c * vbody[k, 0] - s * vbody[k, 1]
+        vworld[k, 1] = qm[i, 1] + s * vbody[k, 0] + c * vbody[k, 1]
+
+
 @kernel
 def transform_vertices(qm, kind, voff, vbody, vworld):
     """World coordinates of every grain vertex at configuration qm."""
     for i in range(qm.shape[0]):
-        if kind[i] != GRAIN:
-            continue
-        c = math.cos(qm[i, 2])
-        s = math.sin(qm[i, 2])
-        for k in range(voff[i], voff[i + 1]):
-            vworld[k, 0] = qm[i, 0] + c * vbody[k, 0] - s * vbody[k, 1]
-            vworld[k, 1] = qm[i, 1] + s * vbody[k, 0] + c * vbody[k, 1]
+        if kind[i] == GRAIN:
+            grain_vertices(qm, voff, vbody, vworld, i)
 
 
 # ----------------------------------------------------------------------------- narrow phase
 SAT_SKIP_TOL = 1e-9   # m: an edge is skipped only when it is sure to lose by more than this,
                       # far above the round-off of a separation (~1e-17 m)
+
+
+@njit(cache=True)
+def grain_edges(qm, voff, vworld, edges, inner, i):
+    """edge_normals for grain i."""
+    o = voff[i]
+    n = voff[i + 1] - o
+    rin = np.inf
+    for k in range(n):
+        j = k + 1 if k + 1 < n else 0
+        ex = vworld[o + j, 0] - vworld[o + k, 0]
+        ey = vworld[o + j, 1] - vworld[o + k, 1]
+        length = math.sqrt(ex * ex + ey * ey)
+        inv = 1.0 / length
+        nx = ey * inv
+        ny = -ex * inv
+        edges[o + k, 0] = nx
+        edges[o + k, 1] = ny
+        edges[o + k, 2] = length
+        rin = min(rin, nx * (vworld[o + k, 0] - qm[i, 0]) + ny * (vworld[o + k, 1] - qm[i, 1]))
+    inner[i] = rin
 
 
 @kernel
@@ -54,24 +80,8 @@ def edge_normals(qm, voff, vworld, kind, edges, inner):
     distance from grain i's centre to its nearest edge line (a disc of that radius about the
     centre lies inside the grain)."""
     for i in range(kind.shape[0]):
-        if kind[i] != GRAIN:
-            continue
-        o = voff[i]
-        n = voff[i + 1] - o
-        rin = np.inf
-        for k in range(n):
-            j = k + 1 if k + 1 < n else 0
-            ex = vworld[o + j, 0] - vworld[o + k, 0]
-            ey = vworld[o + j, 1] - vworld[o + k, 1]
-            length = math.sqrt(ex * ex + ey * ey)
-            inv = 1.0 / length
-            nx = ey * inv
-            ny = -ex * inv
-            edges[o + k, 0] = nx
-            edges[o + k, 1] = ny
-            edges[o + k, 2] = length
-            rin = min(rin, nx * (vworld[o + k, 0] - qm[i, 0]) + ny * (vworld[o + k, 1] - qm[i, 1]))
-        inner[i] = rin
+        if kind[i] == GRAIN:
+            grain_edges(qm, voff, vworld, edges, inner, i)
 
 
 @njit(cache=True, inline="always")
@@ -274,7 +284,8 @@ def collide_wall(iw, ig, qm, wnorm, vw, voff, margin, mu, cint, cflt, nc):
 # ----------------------------------------------------------------------------- broad phase
 DETECT_CHUNKS = 8         # row bands of the cell grid detected side by side (fixed: the contact
                           # order is the one-thread order whatever the number of threads)
-DETECT_PAR_MIN = 2000     # grains below which detection runs in one thread
+DETECT_PAR_MIN = 500      # grains from which detection runs in bands on threads and a sequential
+                          # run takes kernels.step_threaded (950 grains: 0.94× a step, 2 threads)
 
 
 @njit(cache=True)
@@ -465,20 +476,18 @@ def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, c
 
 
 @njit(cache=True)
-def detect_contacts_threaded(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint,
-                             cflt, nthreads):
+def detect_contacts_threaded(qm, kind, voff, vworld, edges, inner, radius, wnorm, mat, mutab,
+                             margin, cint, cflt, nthreads):
     """detect_contacts, its grain–grain part on nthreads threads for DETECT_PAR_MIN grains or
     more: the same contacts in the same rows, bit for bit (a separate kernel, so that the
-    sequential step never compiles a parallel region)."""
+    sequential step never compiles a parallel region); the edges and inner radii as
+    edge_normals leaves them, from the caller (rows.vertices_and_edges)."""
     ng = 0
     for i in range(qm.shape[0]):
         if kind[i] == GRAIN:
             ng += 1
     nc = 0
     if ng > 0:
-        edges = np.empty((vworld.shape[0], 3))
-        inner = np.empty(qm.shape[0])
-        edge_normals(qm, voff, vworld, kind, edges, inner)
         start, order, gx, gy = _cell_grid(qm, kind, radius, margin)
         nc = -1
         if nthreads > 1 and ng >= DETECT_PAR_MIN and gy > 1:

@@ -1,9 +1,10 @@
 """Numba kernels of one Moreau–Jean time step, on flat arrays only (layout in `layout.py`).
 
 This module holds the step itself (`step`: one thread, the sequential NLGS order;
-`step_threaded`: detection and the coloured order on numba's threads) and its kinematics; the stages it calls live by stage:
-`detect.py` (vertices, broad and narrow phase) and `solve.py` (local problem, warm start, NLGS,
-reactions, impulse memory).
+`step_threaded`: the same on numba's threads: detection in bands, the coloured order, and the
+per-row passes of `rows.py`) and its kinematics; the stages it calls live by stage: `detect.py`
+(vertices, broad and narrow phase) and `solve.py` (local problem, warm start, NLGS, reactions,
+impulse memory).
 
 The step (θ-method, Jean 1999; as in LMGC90):
 
@@ -53,7 +54,8 @@ import numpy as np
 from numba import njit
 from numba.core.registry import CPUDispatcher as Dispatcher
 
-from . import accel, chebyshev, closest, coloured, detect, impulse, jit, layout, residual, solve
+from . import (accel, chebyshev, closest, coloured, detect, impulse, jit, layout, memory,
+               residual, rows, solve)
 from .accel import anderson_nlgs
 from .coloured import nlgs_coloured
 from .detect import detect_contacts, detect_contacts_threaded, transform_vertices
@@ -62,8 +64,10 @@ from .layout import (GAP, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MA
                      P_SLOP, P_T, P_THETA, P_TOL, ST_ERROR, ST_NC, ST_OVERLAP, ORDER_COLOURED,
                      P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON, ST_THREADED, P_RTOL, P_CHEB, G0, ST_RES,
                      ST_RES_MAX, ST_COULOMB)
+from .rows import contact_rows, step_end, vertices_and_edges
 from .solve import (build_local_problem, contact_reactions, free_local_velocity,
-                    natural_map_error, nlgs, store_impulses, velocity_residual, warm_start)
+                    natural_map_error, nlgs, store_impulses, velocity_residual, warm_start,
+                    warm_start_matched)
 
 
 # ----------------------------------------------------------------------------- kinematics
@@ -138,15 +142,21 @@ def _finish(q, v, par, qm, cint, cflt, nc, wkeys, wr, wcount, react, stats):
     """After NLGS: the error, q⁺, the impulse memory, the reactions and the step's statistics."""
     stats[ST_ERROR] = natural_map_error(v, cint, cflt, nc)
     s2, emax, nclosed, cex = velocity_residual(v, cint, cflt, nc, None)
-    stats[ST_RES] = math.sqrt(s2 / nclosed) / (G0 * par[P_H]) if nclosed > 0 else 0.0
-    stats[ST_RES_MAX] = emax
-    stats[ST_COULOMB] = cex
-    update_positions(qm, v, par[P_H], par[P_THETA], q)
     wcount[0] = store_impulses(cint, cflt, nc, q.shape[0], wkeys, wr)
     contact_reactions(cint, cflt, nc, react)
     overlap = 0.0
     for c in range(nc):
         overlap = max(overlap, -cflt[c, GAP])
+    _record(q, v, par, qm, nc, s2, emax, nclosed, cex, overlap, stats)
+
+
+@njit(cache=True)
+def _record(q, v, par, qm, nc, s2, emax, nclosed, cex, overlap, stats):
+    """The end of a step: its accuracy statistics from the residual's sums, q⁺, t + h."""
+    stats[ST_RES] = math.sqrt(s2 / nclosed) / (G0 * par[P_H]) if nclosed > 0 else 0.0
+    stats[ST_RES_MAX] = emax
+    stats[ST_COULOMB] = cex
+    update_positions(qm, v, par[P_H], par[P_THETA], q)
     stats[ST_NC] = nc
     stats[ST_OVERLAP] = overlap
     par[P_T] += par[P_H]
@@ -172,19 +182,47 @@ def step(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
 
 
 @njit(cache=True)
+def _local_problem_threaded(v, invm, fext, par, qm, cint, cflt, nc, wkeys, wr, wcount,
+                            nthreads):
+    """_local_problem with its per-contact passes in one, on threads (rows.contact_rows), and
+    the warm start's pushes after it in contact order: the same bits."""
+    h = par[P_H]
+    theta = par[P_THETA]
+    fdrive = -drive_force(par[P_T] + theta * h, par[P_FMEAN], par[P_FAMP], par[P_OMEGA])
+    free_velocity(v, invm, fext, h, int(par[P_DRIVEN]), fdrive)
+    found = contact_rows(qm, invm, v, cint, cflt, nc, h, theta, par[P_BETA], par[P_SLOP],
+                         wkeys, wr, wcount[0], nthreads)
+    warm_start_matched(v, invm, cint, cflt, nc, wkeys, wr, wcount[0], found)
+
+
+@njit(cache=True)
+def _finish_threaded(q, v, par, qm, cint, cflt, nc, wkeys, wr, wcount, react, stats, nthreads):
+    """_finish with its per-contact passes in one, on threads (rows.step_end), the sums after
+    it in contact order: the same bits."""
+    err2, q2, s2, nclosed, cex, emax, overlap = step_end(v, cint, cflt, nc, wkeys, wr, react,
+                                                         nthreads)
+    stats[ST_ERROR] = math.sqrt(err2) / (math.sqrt(q2) + 1.0)
+    _record(q, v, par, qm, nc, s2, emax, nclosed, cex, overlap, stats)
+    wcount[0] = nc
+
+
+@njit(cache=True)
 def step_threaded(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab, par,
                   qm, vworld, cint, cflt, wkeys, wr, wcount, react, stats):
-    """`step` on par[P_THREADS] threads: detection in row bands (the same contacts in the same
-    order) and NLGS in the order par[P_ORDER] (the coloured one on threads); the same bits as
-    `step` in the sequential order, and on any number of threads in either."""
+    """`step` on par[P_THREADS] threads: the per-body and per-contact passes in shares of the
+    rows (rows.py), detection in row bands (the same contacts in the same order) and NLGS in
+    the order par[P_ORDER] (the coloured one on threads); the same bits as `step` in the
+    sequential order, and on any number of threads in either."""
     nthreads = int(par[P_THREADS])
     predict_positions(q, v, par[P_H], par[P_THETA], qm)
-    transform_vertices(qm, kind, voff, vbody, vworld)
-    nc = detect_contacts_threaded(qm, kind, voff, vworld, radius, wnorm, mat, mutab,
-                                  par[P_MARGIN], cint, cflt, nthreads)
+    edges = np.empty((vworld.shape[0], 3))
+    inner = np.empty(qm.shape[0])
+    vertices_and_edges(qm, kind, voff, vbody, vworld, edges, inner, nthreads)
+    nc = detect_contacts_threaded(qm, kind, voff, vworld, edges, inner, radius, wnorm, mat,
+                                  mutab, par[P_MARGIN], cint, cflt, nthreads)
     if nc > cint.shape[0]:
         return -nc
-    _local_problem(q, v, invm, fext, par, qm, cint, cflt, nc, wkeys, wr, wcount, kind)
+    _local_problem_threaded(v, invm, fext, par, qm, cint, cflt, nc, wkeys, wr, wcount, nthreads)
     if int(par[P_ORDER]) == ORDER_COLOURED:
         nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, par[P_TOL], int(par[P_MINIT]),
                       int(par[P_MAXIT]), par[P_ETOL], res_tol_velocity(par), par[P_RELAX],
@@ -192,7 +230,7 @@ def step_threaded(q, v, invm, fext, kind, mat, voff, vbody, radius, wnorm, mutab
     else:
         _sequential_nlgs(v, invm, cint, cflt, nc, par, stats)
         stats[ST_THREADED] = 0.0
-    _finish(q, v, par, qm, cint, cflt, nc, wkeys, wr, wcount, react, stats)
+    _finish_threaded(q, v, par, qm, cint, cflt, nc, wkeys, wr, wcount, react, stats, nthreads)
     return nc
 
 
@@ -248,11 +286,14 @@ def _drop_stale_cache(dispatcher, modules, digest=None):
 
 for _mod, _deps in ((closest, ()), (detect, (closest, layout, jit)), (impulse, (layout, jit)),
                     (residual, (impulse, layout, jit)), (chebyshev, (impulse, layout, jit)),
-                    (solve, (impulse, residual, chebyshev, layout, jit)),
-                    (coloured, (solve, impulse, residual, chebyshev, layout, jit)),
-                    (accel, (solve, impulse, residual, layout, jit)),
+                    (memory, (impulse, layout, jit)),
+                    (solve, (impulse, residual, chebyshev, memory, layout, jit)),
+                    (coloured, (solve, impulse, residual, chebyshev, memory, layout, jit)),
+                    (accel, (solve, impulse, residual, memory, layout, jit)),
+                    (rows, (detect, closest, solve, impulse, residual, chebyshev, memory, layout,
+                            jit)),
                     (sys.modules[__name__], (accel, closest, detect, impulse, residual, chebyshev,
-                                             solve, coloured, layout, jit))):
+                                             memory, solve, coloured, rows, layout, jit))):
     _digest = _sources_digest((_mod,) + _deps)
     for _f in list(vars(_mod).values()):
         if isinstance(_f, Dispatcher) and _f.__module__ == _mod.__name__:

@@ -8,6 +8,7 @@ check, the step's statistics, the tests):
     velocity_residual    per contact, the natural-map residual in velocity units [m/s]: the
                          size-free accuracy measure (docs/method/accuracy.md)
     residual_rms         its RMS over the closed contacts
+    error_term, residual_term   one contact's terms of the two (rows.py sums them as well)
     accurate             the accuracy part of every NLGS stopping rule, on the iterate
 """
 from __future__ import annotations
@@ -43,6 +44,22 @@ def natural_map_residual(sn, st, wn, wt, mu):
     return sn - pn, st - pt
 
 
+@njit(cache=True)
+def error_term(cflt, c, wn, wt):
+    """Contact c's term dn² + dt² of natural_map_error at its velocity w = (wn, wt) (gap term
+    included)."""
+    dn, dt = natural_map_residual(cflt[c, RN], cflt[c, RT], wn, wt, cflt[c, MU])
+    return dn * dn + dt * dt
+
+
+@njit(cache=True)
+def residual_term(cflt, c, wn, wt):
+    """Contact c's e_c of velocity_residual at its velocity w = (wn, wt) (gap term included)."""
+    wnn = cflt[c, WNN]
+    dn, dt = natural_map_residual(wnn * cflt[c, RN], wnn * cflt[c, RT], wn, wt, cflt[c, MU])
+    return math.sqrt(dn * dn + dt * dt)
+
+
 @kernel
 def accurate(v, cint, cflt, nc, hat, tab, ab, perm, row, qnorm, error_tol, res_tol):
     """The accuracy part of every NLGS stopping rule, on the sweeps' iterate hat (in the sweep
@@ -72,12 +89,8 @@ def natural_map_error(v, cint, cflt, nc):
     err2 = 0.0
     q2 = 0.0
     for c in range(nc):
-        mu = cflt[c, MU]
-        rn = cflt[c, RN]
-        rt = cflt[c, RT]
         un, ut = local_velocity(v, cint, cflt, c)
-        dn, dt = natural_map_residual(rn, rt, un + cflt[c, SHIFT], ut, mu)
-        err2 += dn * dn + dt * dt
+        err2 += error_term(cflt, c, un + cflt[c, SHIFT], ut)
         q2 += cflt[c, QN] * cflt[c, QN] + cflt[c, QT] * cflt[c, QT]   # as free_term_norm, in
     return math.sqrt(err2) / (math.sqrt(q2) + 1.0)                    # the same pass over rows
 
@@ -137,24 +150,18 @@ def velocity_residual(v, cint, cflt, nc, e=None):
     if e is not None:           # numba prunes the branch for None
         store = e.shape[0] >= nc
     for c in range(nc):
-        mu = cflt[c, MU]
-        wnn = cflt[c, WNN]
-        rn = cflt[c, RN]
-        rt = cflt[c, RT]
-        sn = wnn * rn
-        st = wnn * rt
         un, ut = local_velocity(v, cint, cflt, c)
-        dn, dt = natural_map_residual(sn, st, un + cflt[c, SHIFT], ut, mu)
-        ec = math.sqrt(dn * dn + dt * dt)
+        ec = residual_term(cflt, c, un + cflt[c, SHIFT], ut)
         if e is not None:
             if store:
                 e[c] = ec
         s2 += ec * ec
         if ec > emax:
             emax = ec
+        rn = cflt[c, RN]
         if rn > 0.0:
             nclosed += 1
-            cex = max(cex, (abs(rt) - mu * rn) / rn)
+            cex = max(cex, (abs(cflt[c, RT]) - cflt[c, MU] * rn) / rn)
     return s2, emax, nclosed, cex
 
 

@@ -3,9 +3,9 @@
     build_local_problem  lever arms and the Delassus blocks W_αα of every contact
     free_local_velocity  the problem's free term q = Hᵀ v_free + (s(g)/(θh), 0), per contact
     warm_start           last step's impulses on the same (pair, feature), added to v
+                         (memory.py, with store_impulses; re-exported here)
     nlgs                 nonlinear Gauss–Seidel: solve_local on each contact in turn, until 'Quad'
                          (with chebyshev.py's semi-iteration between sweeps when ρ > 0)
-    store_impulses       (pair, feature) → r, for the next step's warm start
     (residual.py: natural_map_error and velocity_residual, the residual of the solution)
 
 Body velocities carry Σ M⁻¹ Hᵀ r, so a contact's u is read from them in O(1) and each impulse
@@ -27,21 +27,60 @@ from .impulse import (apply_impulse, contact_reactions,  # noqa: F401
                       push_impulse, relative_velocity, store_iterate, store_status,
                       sweep_table)
 from .jit import kernel
-from .layout import (A, B, CNA, CNB, CTA, CTB, FID, GAP, INN, INT, ISM, ISP, ITT, MU, NX, NY,
+from .memory import (MISS, contact_key, match_rows, store_impulses,  # noqa: F401 (re-exported)
+                     warm_start, warm_start_matched)
+from .layout import (A, B, CNA, CNB, CTA, CTB, GAP, INN, INT, ISM, ISP, ITT, MU, NX, NY,
                      OPEN, PX, PY, QN, QT, RN, RT, SHIFT, SLIDE, SLIDE_TOL, STICK_DET, ERROR_EVERY,
                      STATUS, STICK, UN, UT, WNN, WNT, WTT, ST_CONV, ST_ITER, T_CNA, T_CNB,
                      T_CTA, T_CTB, T_INN, T_INT, T_ISM, T_ISP, T_ITT, T_MU, T_NX, T_NY,
                      T_SHIFT, T_WNN, T_WNT, T_WTT,
-                     ST_MDVOR, ST_NACT, ST_QDV, ST_QDVR, contact_key as _contact_key)
+                     ST_MDVOR, ST_NACT, ST_QDV, ST_QDVR)
 
 # No fastmath anywhere: reassociation (and FMA contraction) would let the host CPU's vector
 # width change the last bits, which the chaotic dynamics amplify into different runs on
 # different machines. Measured on the NLGS inner loop (packaged box, 200 sweeps, min of 59
 # repeats, three alternations): 15.5 ns per contact-sweep with fastmath, 16.9 ns without (+9 %).
-contact_key = njit(cache=True)(_contact_key)
 
 
 # ----------------------------------------------------------------------------- local problem
+@njit(cache=True)
+def local_row(qm, invm, cint, cflt, c):
+    """build_local_problem for contact c."""
+    a = cint[c, A]
+    b = cint[c, B]
+    nx = cflt[c, NX]
+    ny = cflt[c, NY]
+    tx = -ny
+    ty = nx
+    rax = cflt[c, PX] - qm[a, 0]
+    ray = cflt[c, PY] - qm[a, 1]
+    rbx = cflt[c, PX] - qm[b, 0]
+    rby = cflt[c, PY] - qm[b, 1]
+    cna = rax * ny - ray * nx
+    cta = rax * ty - ray * tx
+    cnb = rbx * ny - rby * nx
+    ctb = rbx * ty - rby * tx
+    cflt[c, CNA] = cna
+    cflt[c, CTA] = cta
+    cflt[c, CNB] = cnb
+    cflt[c, CTB] = ctb
+    ma = invm[a]
+    mb = invm[b]
+    cflt[c, WNN] = (ma[0] + mb[0]) * nx * nx + (ma[1] + mb[1]) * ny * ny \
+        + ma[2] * cna * cna + mb[2] * cnb * cnb
+    cflt[c, WNT] = (ma[0] + mb[0]) * nx * tx + (ma[1] + mb[1]) * ny * ty \
+        + ma[2] * cna * cta + mb[2] * cnb * ctb
+    cflt[c, WTT] = (ma[0] + mb[0]) * tx * tx + (ma[1] + mb[1]) * ty * ty \
+        + ma[2] * cta * cta + mb[2] * ctb * ctb
+    inn, int_, itt, isp, ism = local_inverses(cflt[c, WNN], cflt[c, WNT], cflt[c, WTT],
+                                              cflt[c, MU])
+    cflt[c, INN] = inn
+    cflt[c, INT] = int_
+    cflt[c, ITT] = itt
+    cflt[c, ISP] = isp
+    cflt[c, ISM] = ism
+
+
 @kernel
 def build_local_problem(qm, invm, cint, cflt, nc):
     """Lever arms and the Delassus block W_αα = Σ_bodies J M⁻¹ Jᵀ of every contact.
@@ -50,39 +89,7 @@ def build_local_problem(qm, invm, cint, cflt, nc):
     velocity is u = (v_B + ω_B × r_B − v_A − ω_A × r_A)·(n, t).
     """
     for c in range(nc):
-        a = cint[c, A]
-        b = cint[c, B]
-        nx = cflt[c, NX]
-        ny = cflt[c, NY]
-        tx = -ny
-        ty = nx
-        rax = cflt[c, PX] - qm[a, 0]
-        ray = cflt[c, PY] - qm[a, 1]
-        rbx = cflt[c, PX] - qm[b, 0]
-        rby = cflt[c, PY] - qm[b, 1]
-        cna = rax * ny - ray * nx
-        cta = rax * ty - ray * tx
-        cnb = rbx * ny - rby * nx
-        ctb = rbx * ty - rby * tx
-        cflt[c, CNA] = cna
-        cflt[c, CTA] = cta
-        cflt[c, CNB] = cnb
-        cflt[c, CTB] = ctb
-        ma = invm[a]
-        mb = invm[b]
-        cflt[c, WNN] = (ma[0] + mb[0]) * nx * nx + (ma[1] + mb[1]) * ny * ny \
-            + ma[2] * cna * cna + mb[2] * cnb * cnb
-        cflt[c, WNT] = (ma[0] + mb[0]) * nx * tx + (ma[1] + mb[1]) * ny * ty \
-            + ma[2] * cna * cta + mb[2] * cnb * ctb
-        cflt[c, WTT] = (ma[0] + mb[0]) * tx * tx + (ma[1] + mb[1]) * ty * ty \
-            + ma[2] * cta * cta + mb[2] * ctb * ctb
-        inn, int_, itt, isp, ism = local_inverses(cflt[c, WNN], cflt[c, WNT], cflt[c, WTT],
-                                                  cflt[c, MU])
-        cflt[c, INN] = inn
-        cflt[c, INT] = int_
-        cflt[c, ITT] = itt
-        cflt[c, ISP] = isp
-        cflt[c, ISM] = ism
+        local_row(qm, invm, cint, cflt, c)
 
 
 @njit(cache=True, inline="always")
@@ -101,71 +108,15 @@ def local_inverses(wnn, wnt, wtt, mu):
     return inn, int_, itt, 1.0 / dp if dp > 0.0 else 0.0, 1.0 / dm if dm > 0.0 else 0.0
 
 
-@njit(cache=True, inline="always")
-def _slot(key, bits):
-    """Home slot of a key in a table of 2**bits slots (Fibonacci hashing of the int64 key)."""
-    return np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
-
-
 @njit(cache=True)
-def _key_table(wkeys, nw):
-    """Open-addressing table (linear probing, at most half full) of the rows of wkeys[:nw]:
-    (table, bits), table[slot] = a row or −1 (int32: 2**31 contacts are far beyond memory)."""
-    bits = 4
-    while (1 << bits) < 2 * nw:
-        bits += 1
-    table = np.full(1 << bits, -1, np.int32)
-    mask = np.int64((1 << bits) - 1)
-    for k in range(nw):
-        h = _slot(wkeys[k], bits)
-        while table[h] >= 0:
-            h = (h + 1) & mask
-        table[h] = k
-    return table, bits
-
-
-@njit(cache=True, inline="always")
-def _find_key(table, bits, wkeys, key):
-    """The row of wkeys holding key, or −1 (table: _key_table)."""
-    mask = np.int64((1 << bits) - 1)
-    h = _slot(key, bits)
-    while table[h] >= 0:
-        if wkeys[table[h]] == key:
-            return np.int64(table[h])
-        h = (h + 1) & mask
-    return -1
-
-
-@njit(cache=True)
-def warm_start(v, invm, cint, cflt, nc, wkeys, wr, nw):
-    """Start every contact from last step's impulse on the same (pair, feature), and add it to v.
-
-    wkeys[:nw] in any order (store_impulses leaves last step's contact order); unmatched contacts
-    start from zero. O(contacts): the contact order barely changes from a step to the next, so a
-    contact's key is first looked for in the row after the last match, and only when it is not
-    there in a hash table of the memory (built at the first such miss). Keys are unique, so this
-    finds what a search of the sorted keys found."""
-    nb = v.shape[0]
-    table = np.empty(0, np.int32)
-    bits = 0
-    built = False
-    last = -1
-    for c in range(nc):
-        key = contact_key(cint[c, A], cint[c, B], cint[c, FID], nb)
-        k = last + 1
-        if not (k < nw and wkeys[k] == key):
-            if not built:
-                table, bits = _key_table(wkeys, nw)
-                built = True
-            k = _find_key(table, bits, wkeys, key)
-        if k >= 0:
-            last = k
-            cflt[c, RN] = wr[k, 0]
-            cflt[c, RT] = wr[k, 1]
-            apply_impulse(v, invm, cint, cflt, c, wr[k, 0], wr[k, 1])
-        else:
-            cflt[c, RN] = 0.0
-            cflt[c, RT] = 0.0
+def free_row(v, cint, cflt, c, inv_th, beta, slop):
+    """free_local_velocity for contact c (inv_th = 1/(θh))."""
+    g = cflt[c, GAP]
+    shift = (g if g > 0.0 else beta * min(0.0, g + slop)) * inv_th
+    un, ut = local_velocity(v, cint, cflt, c)
+    cflt[c, SHIFT] = shift
+    cflt[c, QN] = un + shift
+    cflt[c, QT] = ut
 
 
 @kernel
@@ -179,12 +130,7 @@ def free_local_velocity(v, cint, cflt, nc, h, theta, beta, slop):
     Writes SHIFT = s(g)/(θh) and QN, QT [m/s]."""
     inv_th = 1.0 / (theta * h)
     for c in range(nc):
-        g = cflt[c, GAP]
-        shift = (g if g > 0.0 else beta * min(0.0, g + slop)) * inv_th
-        un, ut = local_velocity(v, cint, cflt, c)
-        cflt[c, SHIFT] = shift
-        cflt[c, QN] = un + shift
-        cflt[c, QT] = ut
+        free_row(v, cint, cflt, c, inv_th, beta, slop)
 
 
 @njit(cache=True)
@@ -420,14 +366,3 @@ def nlgs(v, invm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, r
     stats[ST_MDVOR] = mdvor
     stats[ST_NACT] = nact
     return converged
-
-
-@kernel
-def store_impulses(cint, cflt, nc, nb, wkeys, wr):
-    """Keep (pair, feature) → (r_n, r_t) of this step, in contact order (what warm_start reads
-    fastest); returns their number. Simulation.impulse_memory gives them sorted by key."""
-    for c in range(nc):
-        wkeys[c] = contact_key(cint[c, A], cint[c, B], cint[c, FID], nb)
-        wr[c, 0] = cflt[c, RN]
-        wr[c, 1] = cflt[c, RT]
-    return nc
