@@ -114,7 +114,7 @@ def staged_step(sim, call=_timed) -> dict:
             sim.vworld)
     while True:
         rest = (sim.radius, sim.wnorm, sim.mat, sim.mutab, p[L.P_MARGIN], sim.cint, sim.cflt)
-        nc = (run("detection", detect.detect_contacts_threaded, sim.qm, sim.kind, sim.voff,
+        nc = (run("detection", rows.detect_contacts_threaded, sim.qm, sim.kind, sim.voff,
                   sim.vworld, edges, inner, *rest, nthreads) if threaded else
               run("detection", detect.detect_contacts, sim.qm, sim.kind, sim.voff, sim.vworld,
                   *rest))

@@ -207,7 +207,7 @@ def test_detection_on_threads_gives_the_one_thread_contacts_in_order(paper_sampl
         assert np.array_equal(ed.view(np.int64), edges.view(np.int64))
         assert np.array_equal(inn[grains].view(np.int64), inner[grains].view(np.int64))
         cint, cflt = np.zeros_like(sim.cint), np.full_like(sim.cflt, np.nan)
-        nc = detect.detect_contacts_threaded(sim.qm, sim.kind, sim.voff, vw, ed, inn, sim.radius,
+        nc = rows.detect_contacts_threaded(sim.qm, sim.kind, sim.voff, vw, ed, inn, sim.radius,
                                              sim.wnorm, sim.mat, sim.mutab, sim.par[P_MARGIN],
                                              cint, cflt, threads)
         out.append((nc, cint[:nc].copy(), cflt[:nc, :MU + 1].copy()))

@@ -1,8 +1,8 @@
 """Contact detection at the predicted configuration: the first stage of the step.
 
     transform_vertices   world coordinates of every grain vertex at q_m
-    detect_contacts      broad phase (uniform cell grid, O(N); row bands on threads when big)
-                         and the narrow phase per pair:
+    detect_contacts      broad phase (uniform cell grid, O(N); row bands on threads when big:
+                         rows.detect_contacts_threaded) and the narrow phase per pair:
     collide_polygons     polygon–polygon, Box2D's reference-face clipping (0, 1 or 2 points;
                          one at the true closest points when corners face each other)
     collide_wall         polygon–half-plane (the two vertices closest to the face)
@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .closest import closest_points
 from .jit import kernel
@@ -28,7 +28,7 @@ from .layout import (A, B, CORNER_FID, CORNER_SEP, FID, FLIP_TOL, GAP, GRAIN, MU
 # of detection.
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def grain_vertices(qm, voff, vbody, vworld, i):
     """World coordinates of grain i's vertices at configuration qm."""
     c = math.cos(qm[i, 2])
@@ -51,7 +51,7 @@ SAT_SKIP_TOL = 1e-9   # m: an edge is skipped only when it is sure to lose by mo
                       # far above the round-off of a separation (~1e-17 m)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def grain_edges(qm, voff, vworld, edges, inner, i):
     """edge_normals for grain i."""
     o = voff[i]
@@ -399,45 +399,6 @@ def _cell_contacts(c0, c1, start, order, gx, gy, qm, voff, vworld, edges, inner,
     return nc
 
 
-@njit(cache=True, parallel=True)
-def _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, edges,
-                      inner, radius, mat, mutab, margin, cint, cflt):
-    """Band k's contacts into rows k·share … (k+1)·share − 1, all bands at the same time."""
-    for k in prange(bounds.shape[0] - 1):
-        lo = k * share
-        counts[k] = _cell_contacts(bounds[k], bounds[k + 1], start, order, gx, gy, qm, voff,
-                                   vworld, edges, inner, radius, mat, mutab, margin,
-                                   cint[lo:lo + share],
-                                   cflt[lo:lo + share])
-
-
-@njit(cache=True)
-def _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, edges, inner, radius,
-                               mat, mutab, margin, cint, cflt):
-    """The grain–grain contacts of _cell_contacts over the whole grid, on threads: DETECT_CHUNKS
-    bands of cell rows, each into its share of the arrays, then moved together in band order,
-    which is the one-thread order; returns their number, or −1 when a band overflowed its share."""
-    nbands = min(DETECT_CHUNKS, gy)
-    share = cint.shape[0] // nbands
-    bounds = np.empty(nbands + 1, np.int64)
-    for k in range(nbands + 1):
-        bounds[k] = (k * gy // nbands) * gx
-    counts = np.zeros(nbands, np.int64)
-    _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, edges,
-                      inner, radius, mat, mutab, margin, cint, cflt)
-    if counts.max() > share:
-        return -1
-    nc = 0
-    for k in range(nbands):
-        for r in range(k * share, k * share + counts[k]):   # rows only move up: never over
-            if nc != r:                                     # a row not yet moved
-                cint[nc, :] = cint[r, :]
-                for col in (NX, NY, GAP, PX, PY, MU):
-                    cflt[nc, col] = cflt[r, col]
-            nc += 1
-    return nc
-
-
 @kernel
 def _wall_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt, nc):
     """Every grain against every wall, by the distance of its centre to the face: O(N·walls)."""
@@ -471,30 +432,5 @@ def detect_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, c
             nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, edges, inner,
                                 radius, mat, mutab, margin, cint, cflt)
             break
-    return _wall_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
-                          nc)
-
-
-@njit(cache=True)
-def detect_contacts_threaded(qm, kind, voff, vworld, edges, inner, radius, wnorm, mat, mutab,
-                             margin, cint, cflt, nthreads):
-    """detect_contacts, its grain–grain part on nthreads threads for DETECT_PAR_MIN grains or
-    more: the same contacts in the same rows, bit for bit (a separate kernel, so that the
-    sequential step never compiles a parallel region); the edges and inner radii as
-    edge_normals leaves them, from the caller (rows.vertices_and_edges)."""
-    ng = 0
-    for i in range(qm.shape[0]):
-        if kind[i] == GRAIN:
-            ng += 1
-    nc = 0
-    if ng > 0:
-        start, order, gx, gy = _cell_grid(qm, kind, radius, margin)
-        nc = -1
-        if nthreads > 1 and ng >= DETECT_PAR_MIN and gy > 1:
-            nc = _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, edges, inner,
-                                            radius, mat, mutab, margin, cint, cflt)
-        if nc < 0:
-            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, edges, inner,
-                                radius, mat, mutab, margin, cint, cflt)
     return _wall_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
                           nc)

@@ -58,13 +58,13 @@ from . import (accel, chebyshev, closest, coloured, detect, impulse, jit, layout
                residual, rows, solve)
 from .accel import anderson_nlgs
 from .coloured import nlgs_coloured
-from .detect import detect_contacts, detect_contacts_threaded, transform_vertices
+from .detect import detect_contacts, transform_vertices
 from .jit import kernel
 from .layout import (GAP, P_BETA, P_DRIVEN, P_FAMP, P_FMEAN, P_H, P_MARGIN, P_MAXIT, P_MINIT, P_ETOL, P_OMEGA, P_RELAX,
                      P_SLOP, P_T, P_THETA, P_TOL, ST_ERROR, ST_NC, ST_OVERLAP, ORDER_COLOURED,
                      P_ORDER, P_STRIPS, P_THREADS, P_ANDERSON, ST_THREADED, P_RTOL, P_CHEB, G0, ST_RES,
                      ST_RES_MAX, ST_COULOMB)
-from .rows import contact_rows, step_end, vertices_and_edges
+from .rows import contact_rows, detect_contacts_threaded, step_end, vertices_and_edges
 from .solve import (build_local_problem, contact_reactions, free_local_velocity,
                     natural_map_error, nlgs, store_impulses, velocity_residual, warm_start,
                     warm_start_matched)

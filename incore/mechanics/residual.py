@@ -44,7 +44,7 @@ def natural_map_residual(sn, st, wn, wt, mu):
     return sn - pn, st - pt
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def error_term(cflt, c, wn, wt):
     """Contact c's term dn² + dt² of natural_map_error at its velocity w = (wn, wt) (gap term
     included)."""
@@ -52,7 +52,7 @@ def error_term(cflt, c, wn, wt):
     return dn * dn + dt * dt
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def residual_term(cflt, c, wn, wt):
     """Contact c's e_c of velocity_residual at its velocity w = (wn, wt) (gap term included)."""
     wnn = cflt[c, WNN]

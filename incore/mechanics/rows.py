@@ -2,6 +2,9 @@
 
     vertices_and_edges   each grain's world vertices, then its edges' normals (detection's
                          first pass: detect.grain_vertices, detect.grain_edges)
+    detect_contacts_threaded   detect.detect_contacts with its grain pairs in DETECT_CHUNKS
+                         bands of cell rows side by side, joined in band order (the one-thread
+                         order)
     contact_rows         each contact's lever arms and W block, its free term q and its row in
                          last step's impulse memory (solve.local_row, free_row; memory.match_rows);
                          the warm start's pushes into v follow in one thread
@@ -22,10 +25,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .detect import grain_edges, grain_vertices
+from .detect import (DETECT_CHUNKS, DETECT_PAR_MIN, _cell_contacts, _cell_grid, _wall_contacts,
+                     grain_edges, grain_vertices)
 from .impulse import local_velocity
 from .jit import kernel
-from .layout import A, B, FID, GAP, GRAIN, MU, NX, NY, QN, QT, RN, RT, SHIFT
+from .layout import A, B, FID, GAP, GRAIN, MU, NX, NY, PX, PY, QN, QT, RN, RT, SHIFT
 from .residual import error_term, residual_term
 from .memory import contact_key, match_rows
 from .solve import free_row, local_row
@@ -78,6 +82,83 @@ def vertices_and_edges(qm, kind, voff, vbody, vworld, edges, inner, nthreads):
         _vertex_threads(qm, kind, voff, vbody, vworld, edges, inner, nthreads)
     else:
         vertex_rows(qm, kind, voff, vbody, vworld, edges, inner, 0, qm.shape[0])
+
+
+# ----------------------------------------------------------------------------- detection
+@njit(cache=True, parallel=True)
+def _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, edges,
+                      inner, radius, mat, mutab, margin, cint, cflt):
+    """Band k's contacts into rows k·share … (k+1)·share − 1, all bands at the same time."""
+    for k in prange(bounds.shape[0] - 1):
+        lo = k * share
+        counts[k] = _cell_contacts(bounds[k], bounds[k + 1], start, order, gx, gy, qm, voff,
+                                   vworld, edges, inner, radius, mat, mutab, margin,
+                                   cint[lo:lo + share],
+                                   cflt[lo:lo + share])
+
+
+@njit(cache=True)
+def _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, edges, inner, radius,
+                               mat, mutab, margin, cint, cflt):
+    """The grain–grain contacts of _cell_contacts over the whole grid, on threads: DETECT_CHUNKS
+    bands of cell rows, each into its share of the arrays, then moved together in band order,
+    which is the one-thread order; returns their number, or −1 when a band overflowed its share."""
+    nbands = min(DETECT_CHUNKS, gy)
+    share = cint.shape[0] // nbands
+    bounds = np.empty(nbands + 1, np.int64)
+    for k in range(nbands + 1):
+        bounds[k] = (k * gy // nbands) * gx
+    counts = np.zeros(nbands, np.int64)
+    _bands_on_threads(bounds, counts, share, start, order, gx, gy, qm, voff, vworld, edges,
+                      inner, radius, mat, mutab, margin, cint, cflt)
+    if counts.max() > share:
+        return -1
+    return _join_bands(counts, share, cint, cflt)
+
+
+@kernel
+def _join_bands(counts, share, cint, cflt):
+    """The bands' rows moved together in band order; returns their number. (A kernel with
+    element copies: slices of a row, with numba's reference counts, cost 20 ns a row.)"""
+    nc = 0
+    for k in range(counts.shape[0]):
+        for r in range(k * share, k * share + counts[k]):   # rows only move up: never over
+            if nc != r:                                     # a row not yet moved
+                for col in range(cint.shape[1]):
+                    cint[nc, col] = cint[r, col]
+                cflt[nc, NX] = cflt[r, NX]
+                cflt[nc, NY] = cflt[r, NY]
+                cflt[nc, GAP] = cflt[r, GAP]
+                cflt[nc, PX] = cflt[r, PX]
+                cflt[nc, PY] = cflt[r, PY]
+                cflt[nc, MU] = cflt[r, MU]
+            nc += 1
+    return nc
+
+
+@njit(cache=True)
+def detect_contacts_threaded(qm, kind, voff, vworld, edges, inner, radius, wnorm, mat, mutab,
+                             margin, cint, cflt, nthreads):
+    """detect_contacts, its grain–grain part on nthreads threads for DETECT_PAR_MIN grains or
+    more: the same contacts in the same rows, bit for bit (a separate kernel, so that the
+    sequential step never compiles a parallel region); the edges and inner radii as
+    edge_normals leaves them, from the caller (rows.vertices_and_edges)."""
+    ng = 0
+    for i in range(qm.shape[0]):
+        if kind[i] == GRAIN:
+            ng += 1
+    nc = 0
+    if ng > 0:
+        start, order, gx, gy = _cell_grid(qm, kind, radius, margin)
+        nc = -1
+        if nthreads > 1 and ng >= DETECT_PAR_MIN and gy > 1:
+            nc = _grain_contacts_on_threads(start, order, gx, gy, qm, voff, vworld, edges, inner,
+                                            radius, mat, mutab, margin, cint, cflt)
+        if nc < 0:
+            nc = _cell_contacts(0, gx * gy, start, order, gx, gy, qm, voff, vworld, edges, inner,
+                                radius, mat, mutab, margin, cint, cflt)
+    return _wall_contacts(qm, kind, voff, vworld, radius, wnorm, mat, mutab, margin, cint, cflt,
+                          nc)
 
 
 # ----------------------------------------------------------------------------- the local problem

@@ -43,7 +43,7 @@ from .layout import (A, B, CNA, CNB, CTA, CTB, GAP, INN, INT, ISM, ISP, ITT, MU,
 
 
 # ----------------------------------------------------------------------------- local problem
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def local_row(qm, invm, cint, cflt, c):
     """build_local_problem for contact c."""
     a = cint[c, A]
@@ -108,7 +108,7 @@ def local_inverses(wnn, wnt, wtt, mu):
     return inn, int_, itt, 1.0 / dp if dp > 0.0 else 0.0, 1.0 / dm if dm > 0.0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def free_row(v, cint, cflt, c, inv_th, beta, slop):
     """free_local_velocity for contact c (inv_th = 1/(θh))."""
     g = cflt[c, GAP]
