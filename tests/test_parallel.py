@@ -268,7 +268,8 @@ def test_the_threaded_steps_row_passes_give_the_one_thread_steps_bits(paper_samp
     in the sequential order: kernels.step_threaded on 2 threads and on 1, and kernels.step,
     give the same q, v, reactions, statistics, impulse memory and rows, bit for bit (catches a
     share that sums in its own order, a pass that reads a row another share is writing, the
-    warm start's search finding another row, a zero push skipped where it would change v)."""
+    warm start's search finding another row, a zero push skipped where it would change v); and
+    the coloured order on 1 and 2 threads (its error check in shares: coloured._accurate)."""
     import numba
     from incore.mechanics import kernels, layout as L
     from incore.mechanics.rows import ROWS_PAR_MIN
@@ -287,3 +288,13 @@ def test_the_threaded_steps_row_passes_give_the_one_thread_steps_bits(paper_samp
     for other in out[1:]:
         for a, b in zip(out[0], other):
             assert np.array_equal(a.view(np.uint8), b.view(np.uint8))
+    # the coloured order (its error check's terms in shares as well) on 1 and 2 threads
+    col = []
+    for threads in (1, 2):
+        sim = build_run(sample, RunParams(nlgs_order="coloured"))
+        nc = _kernel_steps(sim, kernels.step_threaded, 12, threads)
+        col.append([a.copy() for a in (sim.q, sim.v, np.delete(sim.stats, L.ST_THREADED),
+                                       sim.cflt[:nc])])
+    for a, b in zip(*col):
+        assert np.array_equal(a.view(np.uint8), b.view(np.uint8))
+    assert not np.array_equal(col[0][0], out[0][0])       # another order: other bits

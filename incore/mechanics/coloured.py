@@ -33,6 +33,8 @@ leave out the local velocities and the norms, which no one reads (solve.sweep_ra
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, prange
 
@@ -40,8 +42,10 @@ from .chebyshev import (chebyshev_buffers, chebyshev_done, chebyshev_next, cheby
                         combine_velocities, extrapolate_range, record_velocities)
 from .impulse import table_bodies
 from .jit import kernel
-from .layout import (A, B, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
+from .layout import (A, B, ERROR_EVERY, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
                      ST_QDVR, ST_THREADED)
+from .residual import accurate, iterate_term
+from .rows import share, threads_pay
 from .solve import (free_term_norm, iterate_buffers, stopping_rule, store_iterate, store_status,
                     sweep_range, sweep_table)
 
@@ -217,6 +221,36 @@ def chebyshev_extrapolate_coloured(v, invm, tab, ab, goff, border, boff, nstrip,
     return 1 if on else 0
 
 
+@kernel
+def _error_terms(v, tab, ab, hat, perm, lo, hi, terms):
+    """terms[perm[p]] = residual.iterate_term of table rows lo … hi − 1."""
+    for p in range(lo, hi):
+        terms[perm[p]] = iterate_term(v, tab, ab, hat, np.uint64(p))
+
+
+@njit(cache=True, parallel=True)
+def _error_terms_threads(v, tab, ab, hat, perm, nc, terms, nshare):
+    for k in prange(nshare):
+        lo, hi = share(nc, k, nshare)
+        _error_terms(v, tab, ab, hat, perm, lo, hi, terms)
+
+
+@njit(cache=True)
+def _accurate(v, cint, cflt, nc, hat, tab, ab, perm, row, qnorm, error_tol, res_tol, terms,
+              nthreads):
+    """residual.accurate with iterate_error's terms computed in shares of the table's rows on
+    threads (when rows.threads_pay) and summed after them in contact order: the same bits."""
+    if error_tol > 0.0 and threads_pay(nc, nthreads):
+        _error_terms_threads(v, tab, ab, hat, perm, nc, terms, nthreads)
+        err2 = 0.0
+        for c in range(nc):
+            err2 += terms[c]
+        if math.sqrt(err2) / (qnorm + 1.0) > error_tol:
+            return False
+        error_tol = 0.0                   # checked: the rest of accurate
+    return accurate(v, cint, cflt, nc, hat, tab, ab, perm, row, qnorm, error_tol, res_tol)
+
+
 @njit(cache=True)
 def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, error_tol, res_tol, relax,
                   nstrip, nthreads, stats, rho=0.0):
@@ -239,6 +273,7 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     qnorm = free_term_norm(cflt, nc) if error_tol > 0.0 else 0.0
     hat, uh, status = iterate_buffers(v, cint, cflt, nc, perm)     # all in the table's order
     xh, mu, vh, cheb_state = chebyshev_buffers(nc, v.shape[0], cflt, rho, perm)
+    terms = np.empty(nc if error_tol > 0.0 else 0)     # the error check's terms (_accurate)
     it = 0
     converged = nc == 0
     qdv = 0.0
@@ -279,8 +314,12 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
             nact += int(sums[g, 5])
         converged, qdv, qdvr, mdvor = stopping_rule(v, cint, cflt, nc, it, s_dvdv, s_wrwr,
                                                     s_dvdvrr, s_wrr, s_dvor, nact, tol,
-                                                    min_iter, error_tol, res_tol, hat, tab, ab,
-                                                    perm, row, qnorm)
+                                                    min_iter, 0.0, 0.0, hat, tab, ab, perm, row,
+                                                    qnorm)
+        if converged and nact > 0 and (error_tol > 0.0 or res_tol > 0.0):   # stopping_rule's
+            converged = it % ERROR_EVERY == 0 and _accurate(v, cint, cflt, nc, hat, tab, ab,
+                                                            perm, row, qnorm, error_tol,
+                                                            res_tol, terms, nthreads)
         if converged:
             break
         if omega == 0.0:

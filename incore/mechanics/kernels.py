@@ -288,10 +288,11 @@ for _mod, _deps in ((closest, ()), (detect, (closest, layout, jit)), (impulse, (
                     (residual, (impulse, layout, jit)), (chebyshev, (impulse, layout, jit)),
                     (memory, (impulse, layout, jit)),
                     (solve, (impulse, residual, chebyshev, memory, layout, jit)),
-                    (coloured, (solve, impulse, residual, chebyshev, memory, layout, jit)),
-                    (accel, (solve, impulse, residual, memory, layout, jit)),
                     (rows, (detect, closest, solve, impulse, residual, chebyshev, memory, layout,
                             jit)),
+                    (coloured, (rows, detect, closest, solve, impulse, residual, chebyshev, memory,
+                                layout, jit)),
+                    (accel, (solve, impulse, residual, memory, layout, jit)),
                     (sys.modules[__name__], (accel, closest, detect, impulse, residual, chebyshev,
                                              memory, solve, coloured, rows, layout, jit))):
     _digest = _sources_digest((_mod,) + _deps)

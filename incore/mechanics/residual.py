@@ -116,14 +116,18 @@ def iterate_error(v, tab, ab, row, hat, nc, qnorm):
     every ERROR_EVERY-th sweep)."""
     err2 = 0.0
     for c in range(nc):
-        p = np.uint64(entry(row, c))
-        un, ut = relative_velocity(v, np.uint64(ab[p, A]), np.uint64(ab[p, B]), tab[p, T_NX],
-                                   tab[p, T_NY], tab[p, T_CNA], tab[p, T_CTA], tab[p, T_CNB],
-                                   tab[p, T_CTB])
-        dn, dt = natural_map_residual(hat[p, 0], hat[p, 1], un + tab[p, T_SHIFT], ut,
-                                      tab[p, T_MU])
-        err2 += dn * dn + dt * dt
+        err2 += iterate_term(v, tab, ab, hat, np.uint64(entry(row, c)))
     return math.sqrt(err2) / (qnorm + 1.0)
+
+
+@njit(cache=True, inline="always")
+def iterate_term(v, tab, ab, hat, p):
+    """iterate_error's term dn² + dt² of the contact at row p of the sweep table."""
+    un, ut = relative_velocity(v, np.uint64(ab[p, A]), np.uint64(ab[p, B]), tab[p, T_NX],
+                               tab[p, T_NY], tab[p, T_CNA], tab[p, T_CTA], tab[p, T_CNB],
+                               tab[p, T_CTB])
+    dn, dt = natural_map_residual(hat[p, 0], hat[p, 1], un + tab[p, T_SHIFT], ut, tab[p, T_MU])
+    return dn * dn + dt * dt
 
 
 @kernel
