@@ -39,7 +39,7 @@ import numpy as np
 from numba import njit, prange
 
 from .chebyshev import (chebyshev_buffers, chebyshev_done, chebyshev_next, chebyshev_record,
-                        combine_velocities, extrapolate_range, record_velocities)
+                        combine_velocities, extrapolate_range)
 from .impulse import table_bodies
 from .jit import kernel
 from .layout import (A, B, ERROR_EVERY, GRAIN, ST_CONV, ST_ITER, ST_MDVOR, ST_NACT, ST_QDV,
@@ -140,13 +140,26 @@ def _sweep_group(v, invm, status, tab, ab, lo, hi, relax, sums, g, quad, hat, uh
     sums[g, 6] = dx
 
 
+@kernel
+def _record_strip(v, vh, border, boff, s, b):
+    """Strip s's bodies' velocities into slot b of vh (the pass's record, chebyshev.py)."""
+    for j in range(boff[s], boff[s + 1]):
+        i = border[j]
+        for k in range(3):
+            vh[i, 3 * b + k] = v[i, k]
+
+
 @njit(cache=True, parallel=True)
 def _phase_threads(v, invm, status, tab, ab, goff, g0, step, n, relax, sums, quad, hat, uh,
-                   change):
+                   change, vh, border, boff, rec):
     """Groups g0, g0 + step, … (n of them) at the same time: they share no mobile body (nor
-    a contact: each writes its own rows of hat and uh)."""
+    a contact: each writes its own rows of hat and uh). rec ≥ 0 (the internal groups, g = the
+    strip): each strip's velocities first recorded into slot rec (the last pass's record,
+    deferred to here: until its strip's sweep starts, nothing writes a strip's bodies)."""
     for k in prange(n):
         g = g0 + k * step
+        if rec >= 0:
+            _record_strip(v, vh, border, boff, g, rec)
         _sweep_group(v, invm, status, tab, ab, goff[g], goff[g + 1], relax, sums, g, quad, hat,
                      uh, change)
 
@@ -166,15 +179,17 @@ def _threads_pay(goff, g0, step, n, threads):
 
 @njit(cache=True)
 def _phase(v, invm, status, tab, ab, goff, g0, step, n, relax, sums, threads, quad, hat, uh,
-           change):
+           change, vh, border, boff, rec):
     """The same groups as _phase_threads, in one thread unless it pays (_threads_pay); returns 1
     when they ran on threads."""
     if _threads_pay(goff, g0, step, n, threads):
         _phase_threads(v, invm, status, tab, ab, goff, g0, step, n, relax, sums, quad, hat, uh,
-                       change)
+                       change, vh, border, boff, rec)
         return 1
     for k in range(n):
         g = g0 + k * step
+        if rec >= 0:
+            _record_strip(v, vh, border, boff, g, rec)
         _sweep_group(v, invm, status, tab, ab, goff[g], goff[g + 1], relax, sums, g, quad, hat,
                      uh, change)
     return 0
@@ -205,7 +220,9 @@ def chebyshev_extrapolate_coloured(v, invm, tab, ab, goff, border, boff, nstrip,
     (side by side); then the interfaces and the leftovers in group order. Each contact and body
     gets the same arithmetic as in the pass in contact order, but a body's clipping pushes come
     strip's first, then the interfaces': bits of the coloured order's own, the same on any
-    number of threads. Returns 1 when the strips ran on threads."""
+    number of threads. The velocities' record into slot 1 − a is the fixed bodies' here, the
+    strips' at the start of the next sweep (_phase_threads' rec). Returns 1 when the strips ran
+    on threads."""
     b = 1 - a
     combine_velocities(v, vh, border, boff[nstrip], boff[nstrip + 1], omega, b)
     on = _threads_pay(goff, 0, 1, nstrip, threads)     # the strips' internal groups
@@ -217,8 +234,8 @@ def chebyshev_extrapolate_coloured(v, invm, tab, ab, goff, border, boff, nstrip,
             _extrapolate_strip(v, invm, tab, ab, goff, border, boff, s, omega, hat, xh, mu, vh, b)
     for g in range(nstrip, 2 * nstrip):
         extrapolate_range(v, invm, tab, ab, goff[g], goff[g + 1], omega, hat, xh, mu, b, True)
-    record_velocities(v, vh, b)
-    return 1 if on else 0
+    _record_strip(v, vh, border, boff, nstrip, b)    # the bodies that cannot move; the strips'
+    return 1 if on else 0                           # at the next sweep (_phase_threads)
 
 
 @kernel
@@ -283,17 +300,19 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
     threaded = 0
     n_even = nstrip // 2                  # interfaces 0, 2, 4, … of the nstrip − 1
     n_odd = (nstrip - 1) // 2
+    rec = -1                              # the slot of a pass's record still to make, or −1
     while not converged and it < max_iter:
         it += 1
         quad = it >= min_iter - 1         # the norms are read from sweep min_iter on
         omega = chebyshev_next(it, rho, max_iter, cheb_state)    # the pass after this sweep
         change = omega != 0.0 and omega != 1.0   # an extrapolation: the sweep sums its change
         threaded += _phase(v, invm, status, tab, ab, goff, 0, 1, nstrip, relax, sums, threads,
-                           quad, hat, uh, change)
+                           quad, hat, uh, change, vh, border, boff, rec)
+        rec = -1
         threaded += _phase(v, invm, status, tab, ab, goff, nstrip, 2, n_even, relax, sums,
-                           threads, quad, hat, uh, change)
+                           threads, quad, hat, uh, change, vh, border, boff, rec)
         threaded += _phase(v, invm, status, tab, ab, goff, nstrip + 1, 2, n_odd, relax, sums,
-                           threads, quad, hat, uh, change)
+                           threads, quad, hat, uh, change, vh, border, boff, rec)
         g = 2 * nstrip - 1
         _sweep_group(v, invm, status, tab, ab, goff[g], goff[g + 1], relax, sums, g, quad, hat,
                      uh, change)
@@ -334,6 +353,7 @@ def nlgs_coloured(v, invm, kind, qm, cint, cflt, nc, tol, min_iter, max_iter, er
             threaded += chebyshev_extrapolate_coloured(v, invm, tab, ab, goff, border, boff,
                                                        nstrip, omega, hat, xh, mu, vh, a,
                                                        threads)
+            rec = 1 - a                   # the strips' record, at the next sweep's start
         chebyshev_done(it, omega, dsum, cheb_state)
     store_iterate(cflt, nc, hat, uh, perm)
     store_status(cint, nc, status, perm)
