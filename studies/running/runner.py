@@ -125,7 +125,7 @@ def _pool(jobs, scheduler):
     if jobs <= 1:
         return None, lambda: None
     # workers share the cores: one numba thread each (threads change no bits, only the speed;
-    # a worker with 2,000+ grains would otherwise open parallel regions on busy cores), set in
+    # a worker with 500+ grains would otherwise open parallel regions on busy cores), set in
     # each worker, not in this process's environment (a NUMBA_NUM_THREADS left there can make a
     # later compile in this process fail: "Cannot set NUMBA_NUM_THREADS ... once the threads
     # have been launched")
