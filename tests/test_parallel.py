@@ -266,10 +266,11 @@ def _kernel_steps(sim, kernel, steps, threads):
 def test_the_threaded_steps_row_passes_give_the_one_thread_steps_bits(paper_sample):
     """The paper box tiled 3 × 3 (859 bodies, ~2,500 contacts: every pass of rows.py in shares)
     in the sequential order: kernels.step_threaded on 2 threads and on 1, and kernels.step,
-    give the same q, v, reactions, statistics, impulse memory and rows, bit for bit (catches a
-    share that sums in its own order, a pass that reads a row another share is writing, the
-    warm start's search finding another row, a zero push skipped where it would change v); and
-    the coloured order on 1 and 2 threads (its error check in shares: coloured._accurate)."""
+    give the same q, v, reactions, statistics, impulse memory and rows, bit for bit (catches
+    what depends on where a share starts: a share that sums in its own order, a pass that reads
+    a row another share is writing, a one-share result the shares do not rebuild; the warm
+    start's own search and pushes: test_step_stages); and the coloured order on 1 and 2
+    threads (its error check in shares: coloured._accurate)."""
     import numba
     from incore.mechanics import kernels, layout as L
     from incore.mechanics.rows import ROWS_PAR_MIN

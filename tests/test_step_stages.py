@@ -359,9 +359,13 @@ def test_the_loops_of_the_step_compile_without_reference_counting():
     reference counts on the arrays their inlined helpers receive: half of detection's time at
     950 grains). Fails when one of them goes back to plain njit; the bits are the same either way
     (test_determinism), so only this test sees it."""
-    from incore.mechanics import chebyshev, coloured, impulse, residual
+    from incore.mechanics import chebyshev, coloured, impulse, memory, residual, rows
     loops = [detect.transform_vertices, detect.edge_normals, detect._cell_contacts,
              detect._wall_contacts, solve.build_local_problem, solve.free_local_velocity,
+             rows.vertex_rows, rows._join_bands, rows._contact_share, rows.end_rows,
+             rows.end_sums, memory.match_rows, memory.push_matched, memory.has_negative_zero,
+             memory._misses, memory._look_up_misses, coloured._record_strip,
+             coloured._error_terms,
              solve.sweep_range, solve.stopping_rule, solve.store_impulses,
              impulse.store_iterate, impulse.store_status, impulse.contact_reactions, residual.natural_map_error,
              residual.velocity_residual, chebyshev.extrapolate_range,
@@ -372,8 +376,10 @@ def test_the_loops_of_the_step_compile_without_reference_counting():
 
 
 @pytest.mark.parametrize("params", [{}, {"nlgs_order": "coloured"}, {"anderson": 5},
-                                    {"res_tol": 0.05, "error_tol": 1e-5}],
-                         ids=["sequential", "coloured", "anderson", "res_tol"])
+                                    {"res_tol": 0.05, "error_tol": 1e-5}, {"tile": 3},
+                                    {"tile": 3, "nlgs_order": "coloured"}],
+                         ids=["sequential", "coloured", "anderson", "res_tol", "threaded",
+                              "threaded-coloured"])
 def test_a_step_frees_every_array_it_allocates_and_no_kernel_returns_one(paper_sample, params):
     """With reference counting off in the kernels (jit.kernel), numba no longer balances what a
     kernel might allocate through a plain njit callee it finds already compiled, nor a returned
@@ -383,9 +389,13 @@ def test_a_step_frees_every_array_it_allocates_and_no_kernel_returns_one(paper_s
     from numba.core.registry import CPUDispatcher
     from numba.core.runtime import _nrt_python, rtsys
     from numba.core import types
-    from incore.mechanics import chebyshev, coloured, impulse, residual
+    from incore.experiment.tile import tile_sample
+    from incore.mechanics import chebyshev, coloured, impulse, memory, residual, rows
     _nrt_python.memsys_enable_stats()
-    sim = build_run(paper_sample, RunParams(**params))
+    params = dict(params)
+    tile = params.pop("tile", 0)          # the 3 × 3 tile: the threaded step's row passes and
+    sample = tile_sample(paper_sample, tile, tile) if tile else paper_sample   # its bands
+    sim = build_run(sample, RunParams(**params))
     sim.step()
     before = rtsys.get_allocation_stats()
     for _ in range(10):
@@ -394,7 +404,8 @@ def test_a_step_frees_every_array_it_allocates_and_no_kernel_returns_one(paper_s
     assert after.alloc - before.alloc == after.free - before.free > 0
     assert after.mi_alloc - before.mi_alloc == after.mi_free - before.mi_free
     returns = [(f"{m.__name__}.{n}", str(c.signature.return_type))
-               for m in (detect, solve, impulse, residual, chebyshev, coloured, kernels)
+               for m in (detect, solve, impulse, residual, chebyshev, coloured, kernels, rows,
+                         memory)
                for n, f in vars(m).items()
                if isinstance(f, CPUDispatcher) and f.targetoptions.get("_nrt") is False
                for c in f.overloads.values()
@@ -464,3 +475,37 @@ def test_warm_start_keeps_the_bits_of_every_push(paper_sample, shares):
             solve.warm_start_matched(got_v, sim.invm, sim.cint, got_f, nc, wk, wr, len(wk), found)
         assert np.array_equal(got_f[:nc].view(np.int64), want_f[:nc].view(np.int64)), name
         assert np.array_equal(got_v.view(np.int64), want_v.view(np.int64)), name
+
+
+@pytest.mark.parametrize("shares", [1, 2])
+def test_the_warm_starts_search_finds_its_way_back_after_a_jump(paper_sample, shares):
+    """match_rows on a memory with 70 rows of keys no contact has inserted in its first half
+    (contacts gone since the last step: every later row 70 further on, and a second share's
+    start 70 off its own): every contact still found without the table (catches a search that
+    moves only on a hit, which then misses every later contact; it is the table that finds
+    them then, with the same bits but ten times the time)."""
+    sim = build_run(paper_sample, RunParams())
+    for _ in range(5):
+        sim.step()
+    n = int(sim.wcount[0])
+    keys, r = sim.wkeys[:n].copy(), sim.wr[:n].copy()
+    nc, _ = _pre_warm(sim)
+    nb = sim.q.shape[0]
+    current = L.contact_key(sim.cint[:nc, L.A], sim.cint[:nc, L.B], sim.cint[:nc, L.FID], nb)
+    held = np.isin(current, keys)             # the contacts the memory holds (not the new ones)
+    assert held.mean() > 0.9
+    gone = L.contact_key(np.zeros(70, np.int64), np.arange(70) + nb // 2, np.full(70, 5), nb)
+    gone = gone[~np.isin(gone, keys)]
+    at = n // 4
+    wk = np.concatenate([keys[:at], gone, keys[at:]])
+    wr = np.concatenate([r[:at], np.zeros((len(gone), 2)), r[at:]])
+    found = np.empty(nc, np.int64)
+    cflt = sim.cflt.copy()
+    for k in range(shares):
+        solve.match_rows(sim.cint, cflt, k * nc // shares, (k + 1) * nc // shares, wk, wr,
+                         len(wk), nb, found)
+    from incore.mechanics.memory import MATCH_WINDOW
+    assert len(gone) > MATCH_WINDOW
+    assert (found[held] != solve.MISS).all(), f"{int((found[held] == solve.MISS).sum())} misses"
+    assert np.array_equal(wk[found[held]], current[held]) and (found[~held] == solve.MISS).all()
+

@@ -50,8 +50,8 @@ from .solve import (free_term_norm, iterate_buffers, stopping_rule, store_iterat
                     sweep_range, sweep_table)
 
 PAR_MIN_CONTACTS = 1500   # a phase with fewer contacts runs in one thread: at ~20 ns a contact,
-                          # 1,500 take 30 µs, against a 2-thread tbb region's 2–15 µs on a quiet
-                          # machine (median 16–68 µs, mean 0.1–0.5 ms with 10–20 jobs on 2 cores)
+                          # 1,500 take 30 µs, against a 2-thread region's 1.6 µs under OpenMP on
+                          # free cores (TBB: 2–15 µs; on busy cores far more: threads.py)
 NSUM = 7                  # per-group sums: dv², wr², dv²r², wr·r, dv·r, active contacts, and the
                           # sweep's change of the impulses (sweep_range's change)
 

@@ -72,28 +72,45 @@ def warm_start(v, invm, cint, cflt, nc, wkeys, wr, nw):
     warm_start_matched(v, invm, cint, cflt, nc, wkeys, wr, nw, found)
 
 
-MATCH_WINDOW = 64    # rows of the memory match_rows looks through for a contact's key
+MATCH_WINDOW = 64    # rows after the last match where match_rows looks for a contact's key first
+MATCH_WIDE = 256     # then this many rows on either side of it, unless MATCH_GIVE_UP wide looks
+MATCH_GIVE_UP = 8    # in a row have failed (a memory in another order: the table does it)
 MISS = -2            # match_rows: not found there (warm_start_matched looks in the table)
+
+
+@njit(cache=True, inline="always")
+def _row_of(wkeys, nw, key, lo, hi):
+    """The row of wkeys[lo:hi] (clipped to [0, nw)) holding key, or −1."""
+    for k in range(max(lo, 0), min(hi, nw)):
+        if wkeys[k] == key:
+            return k
+    return -1
 
 
 @kernel
 def match_rows(cint, cflt, lo, hi, wkeys, wr, nw, nb, found):
     """warm_start's search without its table, for contacts lo … hi − 1 (a share of the rows
     that threads search side by side, rows.py): found[c] = the row k of wkeys[:nw] that holds
-    contact c's key, looked for in the MATCH_WINDOW rows from the one after the last match
-    (from lo − MATCH_WINDOW/2 before a first match), and c's impulse from wr[k]; or MISS, and
-    nothing written. Keys are unique: a row found is the row warm_start finds."""
-    last = lo - MATCH_WINDOW // 2 - 1
+    contact c's key, and c's impulse from wr[k]; or MISS, and nothing written. Looked for in
+    the MATCH_WINDOW rows after the last match (the contact order barely changes from a step to
+    the next), then MATCH_WIDE rows on either side of it (contacts gone or come since: a share
+    starts with last = lo − 1). Keys are unique: a row found is the row warm_start finds."""
+    last = lo - 1
+    fails = 0
     for c in range(lo, hi):
         key = contact_key(cint[c, A], cint[c, B], cint[c, FID], nb)
-        found[c] = MISS
-        for k in range(max(last + 1, 0), min(last + 1 + MATCH_WINDOW, nw)):
-            if wkeys[k] == key:
-                found[c] = k
-                cflt[c, RN] = wr[k, 0]
-                cflt[c, RT] = wr[k, 1]
-                last = k
-                break
+        k = _row_of(wkeys, nw, key, last + 1, last + 1 + MATCH_WINDOW)
+        if k < 0 and fails < MATCH_GIVE_UP:
+            k = _row_of(wkeys, nw, key, last + 1 - MATCH_WIDE, last + 1 + MATCH_WIDE)
+            fails = fails + 1 if k < 0 else 0
+        if k >= 0:
+            found[c] = k
+            cflt[c, RN] = wr[k, 0]
+            cflt[c, RT] = wr[k, 1]
+            last = k
+            fails = 0
+        else:
+            found[c] = MISS
 
 
 @kernel
@@ -148,8 +165,9 @@ def warm_start_matched(v, invm, cint, cflt, nc, wkeys, wr, nw, found):
     (built only when there is one), then every matched impulse added to v in contact order
     (push_matched). The same v, bit for bit, and zero impulses not pushed while no velocity is
     −0: v ± 0 = v for every other v under round-to-nearest, and a sum makes a −0 only from a
-    −0. So the open contacts of a jammed pile (half of them) skip the push and its read of
-    their rows. (The loops are kernels: a table array live in the loop cost reference counts
+    −0 (and for finite rows: an infinite lever arm times a zero impulse would have pushed a
+    NaN). So the open contacts of a jammed pile (60 % of the prepared 9,500-grain box's memory)
+    skip the push and its read of their rows. (The loops are kernels: a table array live in the loop cost reference counts
     at every contact, 16 ns each at 9,500 grains.)"""
     if _misses(found, nc) > 0:
         table, bits = _key_table(wkeys, nw)
