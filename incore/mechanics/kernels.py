@@ -3,8 +3,8 @@
 This module holds the step itself (`step`: one thread, the sequential NLGS order;
 `step_threaded`: the same on numba's threads: detection in bands, the coloured order, and the
 per-row passes of `rows.py`) and its kinematics; the stages it calls live by stage: `detect.py`
-(vertices, broad and narrow phase) and `solve.py` (local problem, warm start, NLGS, reactions,
-impulse memory).
+(vertices, broad and narrow phase), `solve.py` (local problem, NLGS), `memory.py` (warm start,
+impulse memory) and `residual.py`.
 
 The step (θ-method, Jean 1999; as in LMGC90):
 
