@@ -34,8 +34,9 @@ from .residual import error_term, residual_term
 from .memory import contact_key, match_rows
 from .solve import free_row, local_row
 
-ROWS_PAR_MIN = 500    # rows below which a stage runs in one thread: a region costs ~2–5 µs on
-                      # free cores, a row 20–400 ns (measured on the 950- and 9,500-grain boxes)
+ROWS_PAR_MIN = 500    # rows below which a stage runs in one thread: a 2-thread region costs
+                      # 1.6 µs under OpenMP on free cores, a row 20–400 ns (measured on the 950-
+                      # and 9,500-grain boxes)
 NEND = 5              # end_rows' per-contact columns: error term, q², e_c², impulse x, y
 NPART = 4             # end_rows' per-share results: closed contacts, Coulomb excess, e_max,
                       # overlap
